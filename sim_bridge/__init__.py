@@ -1,0 +1,1 @@
+"""The AeroAct simulator: procedural city, renderer, kinematic UAV, episodes, ROS bridge."""
