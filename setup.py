@@ -5,8 +5,15 @@ an apt-installed ROS they would shadow the system rclpy. The pip-only path insta
 them from requirements.txt (see the Makefile).
 """
 from glob import glob
+from pathlib import Path
 
 from setuptools import find_packages, setup
+
+
+def _requirements(name: str) -> list[str]:
+    lines = (Path(__file__).parent / name).read_text().splitlines()
+    return [line.strip() for line in lines if line.strip() and not line.startswith("#")]
+
 
 package_name = "aeroact_ros"
 
@@ -20,20 +27,7 @@ setup(
         ("share/" + package_name, ["package.xml"]),
         ("share/" + package_name + "/config", glob("config/*.yaml") + glob("config/*.json")),
     ],
-    install_requires=[
-        "numpy>=1.26",
-        "pyyaml>=6",
-        "tqdm>=4.66",
-        "pillow>=10",
-        "opencv-python-headless>=4.9",
-        "matplotlib>=3.8",
-        "rosbags>=0.10",
-        "pymavlink>=2.4.41",
-        "transformers>=4.46",
-        "safetensors>=0.4",
-        "tokenizers>=0.20",
-        "accelerate>=1.0",
-    ],
+    install_requires=_requirements("requirements-runtime.txt"),
     zip_safe=True,
     maintainer="aeroact_ros developers",
     maintainer_email="aeroact-ros@example.com",

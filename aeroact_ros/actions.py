@@ -5,6 +5,9 @@ live here too; everything is pure Python so training, evaluation and the node sh
 """
 from __future__ import annotations
 
+import math
+import re
+from collections.abc import Iterable, Mapping, Sequence
 from dataclasses import dataclass
 
 #: Primitive names, in AirVLN's integer-id order (0 = stop ... 7 = right), see `AIRVLN_ACTION_IDS`.
@@ -51,3 +54,251 @@ ACTION_SPACES: dict[str, ActionSpace] = {
          "ascend": 3.0, "descend": 3.0},
     ),
 }
+
+
+def get_space(space: str | ActionSpace) -> ActionSpace:
+    """Resolve an action-space name (or pass an `ActionSpace` through); unknown names raise ValueError."""
+    if isinstance(space, ActionSpace):
+        return space
+    try:
+        return ACTION_SPACES[space]
+    except (KeyError, TypeError):
+        raise ValueError(f"unknown action space {space!r}; known: {sorted(ACTION_SPACES)}") from None
+
+
+# ---------------------------------------------------------------------------------------------
+# Label text (AeroAct's format: "The next action is move forward 15 units.")
+# ---------------------------------------------------------------------------------------------
+
+LABEL_PREFIX = "The next action is "
+#: The words AeroAct's labels use for each primitive, and the unit word after the amount.
+_PHRASES = {
+    "forward": ("move forward", "units"),
+    "turn_left": ("turn left", "degrees"),
+    "turn_right": ("turn right", "degrees"),
+    "ascend": ("ascend", "units"),
+    "descend": ("descend", "units"),
+    "left": ("move left", "units"),
+    "right": ("move right", "units"),
+}
+_TURNS = frozenset({"turn_left", "turn_right"})
+
+
+def _format_amount(amount: float) -> str:
+    # Labels write whole numbers ("15 units"); non-integral steps keep up to 3 decimals.
+    return str(int(round(amount))) if abs(amount - round(amount)) < 1e-9 else f"{amount:.3f}".rstrip("0")
+
+
+def action_text(name: str, count: int = 1, space: str | ActionSpace = "aerialvln") -> str:
+    """Label text for `count` consecutive `name` primitives: the amount is count × the space's step.
+
+    Stop ignores `count` (there is only one way to stop).
+    """
+    spec = get_space(space)
+    spec.primitive(name)  # raises KeyError for a name outside the space
+    if isinstance(count, bool) or not isinstance(count, int) or count < 1:
+        raise ValueError(f"count must be a positive int, got {count!r}")
+    if name == "stop":
+        return LABEL_PREFIX + "stop."
+    words, unit = _PHRASES[name]
+    return f"{LABEL_PREFIX}{words} {_format_amount(count * spec.steps[name])} {unit}."
+
+
+# ---------------------------------------------------------------------------------------------
+# Parsing model output into primitives (paper, Appendix "Action Parsing Procedure")
+# ---------------------------------------------------------------------------------------------
+
+
+class ActionParseError(ValueError):
+    """Text that names no valid action for the space. `.text` is the input, `.reason` says why."""
+
+    def __init__(self, text: str, reason: str) -> None:
+        super().__init__(f"cannot parse action ({reason}): {text!r}")
+        self.text = text
+        self.reason = reason
+
+
+_SIDE = r"\s+(?:to\s+(?:the\s+)?)?"
+# One named group per primitive; re.search picks the leftmost match, so the first action
+# mentioned wins. Synonyms are only ones with a single reading: a bare "left"/"go left" could
+# be a turn or a lateral move, so lateral moves need a translation verb and turns a turn verb.
+_ACTION_RE = re.compile(
+    "|".join(
+        [
+            rf"(?P<turn_left>\b(?:turn|rotate|yaw)(?:s|ing)?{_SIDE}left\b)",
+            rf"(?P<turn_right>\b(?:turn|rotate|yaw)(?:s|ing)?{_SIDE}right\b)",
+            rf"(?P<left>\b(?:move|moving|moves|fly|flying|flies|strafe|strafing|shift|shifting|slide|sliding){_SIDE}left\b)",
+            rf"(?P<right>\b(?:move|moving|moves|fly|flying|flies|strafe|strafing|shift|shifting|slide|sliding){_SIDE}right\b)",
+            r"(?P<forward>\bforwards?\b|\b(?:go|going|move|moving|fly|flying|head|heading)\s+(?:straight\s+)?ahead\b)",
+            r"(?P<ascend>\bascend(?:s|ing)?\b|\b(?:go|going|fly|flying|move|moving|climb|climbing)\s+up(?:wards?)?\b"
+            r"|\b(?:rise|climb)\b)",
+            r"(?P<descend>\bdescend(?:s|ing)?\b|\b(?:go|going|fly|flying|move|moving)\s+down(?:wards?)?\b)",
+            r"(?P<stop>\bstop(?:s|ping)?\b|\bhalt\b)",
+        ]
+    )
+)
+# The amount must follow the action phrase directly ("turn left by 45°", "forward, 10 m").
+_AMOUNT_RE = re.compile(
+    r"\s*[,:]?\s*(?:(?:by|for|about|around|approximately|roughly|of)\s+)?"
+    r"(?P<num>[-+]?(?:[0-9]+(?:\.[0-9]+)?|\.[0-9]+))"
+    r"\s*(?P<unit>units?|meters?|metres?|m|degrees?|degs?|°)?(?![a-z0-9])"
+)
+_ANCHOR_RE = re.compile(r"next\s+action\s*(?:is|:)")
+_ANGLE_UNITS = frozenset({"degree", "degrees", "deg", "degs", "°"})
+
+
+@dataclass(frozen=True)
+class ActionCommand:
+    """What a text asks for before the per-decision cap: `count` primitives of `name`."""
+
+    name: str
+    count: int
+
+
+def interpret_action(text: str, space: str | ActionSpace = "aerialvln") -> ActionCommand:
+    """Find the action a text names and how many primitives it asks for (uncapped).
+
+    Text after "next action is" is searched when that phrase occurs, so leading chatter is
+    ignored; otherwise the first action mentioned counts. Amounts are rounded up to whole
+    primitives; no amount means one primitive.
+    """
+    spec = get_space(space)
+    if not isinstance(text, str):
+        raise ActionParseError(repr(text), "not a string")
+    lowered = text.lower()
+    anchor = _ANCHOR_RE.search(lowered)
+    region = lowered[anchor.end():] if anchor else lowered
+    found = _ACTION_RE.search(region)
+    if found is None:
+        raise ActionParseError(text, "no action phrase")
+    name = found.lastgroup
+    assert name is not None  # every alternative is a named group
+    if name not in spec.steps:
+        raise ActionParseError(text, f"{name!r} is not in the {spec.name} action space")
+    if name == "stop":
+        return ActionCommand("stop", 1)
+    amount = _AMOUNT_RE.match(region, found.end())
+    if amount is None:
+        return ActionCommand(name, 1)
+    unit = amount.group("unit")
+    if unit is not None and (unit in _ANGLE_UNITS) != (name in _TURNS):
+        raise ActionParseError(text, f"unit {unit!r} does not fit {name!r}")
+    value = float(amount.group("num"))
+    if not value > 0:
+        raise ActionParseError(text, f"amount must be positive, got {amount.group('num')}")
+    ratio = value / spec.steps[name]
+    if not math.isfinite(ratio):
+        return ActionCommand(name, _HUGE_COUNT)
+    # The small tolerance keeps "15 units" at exactly 3 steps despite float division.
+    return ActionCommand(name, min(_HUGE_COUNT, max(1, math.ceil(ratio - 1e-6))))
+
+
+# Counts are bounded so absurd amounts ("1e400 units") stay plain ints; callers cap far lower.
+_HUGE_COUNT = 10**6
+
+
+def parse_action(
+    text: str, space: str | ActionSpace = "aerialvln", max_primitives: int = 12
+) -> list[Primitive]:
+    """Parse model output into primitives, e.g. "move forward 15 units" -> 3 × forward(5 m).
+
+    A request for more than `max_primitives` is clipped to that many (use `interpret_action`
+    to see the uncapped count, e.g. to log the clip). Raises `ActionParseError` for text with no
+    valid action in the space; never guesses.
+    """
+    if isinstance(max_primitives, bool) or not isinstance(max_primitives, int) or max_primitives < 1:
+        raise ValueError(f"max_primitives must be a positive int, got {max_primitives!r}")
+    spec = get_space(space)
+    command = interpret_action(text, spec)
+    return [spec.primitive(command.name)] * min(command.count, max_primitives)
+
+
+# ---------------------------------------------------------------------------------------------
+# Action merging and keyframes at segment boundaries (paper, Data Preprocessing)
+# ---------------------------------------------------------------------------------------------
+
+
+@dataclass(frozen=True)
+class MergedAction:
+    """`count` consecutive `name` primitives starting at primitive index `start`, with its label."""
+
+    name: str
+    count: int
+    start: int
+    text: str
+
+
+def merge_actions(
+    names: Sequence[str], max_merge: int = 3, space: str | ActionSpace = "aerialvln"
+) -> list[MergedAction]:
+    """Merge runs of identical primitives into segments of at most `max_merge` (7 forwards -> 3, 3, 1).
+
+    Stop never merges: each stop is its own segment.
+    """
+    if isinstance(max_merge, bool) or not isinstance(max_merge, int) or max_merge < 1:
+        raise ValueError(f"max_merge must be a positive int, got {max_merge!r}")
+    spec = get_space(space)
+    merged: list[MergedAction] = []
+    i = 0
+    while i < len(names):
+        name = names[i]
+        if name not in spec.steps:
+            raise ValueError(f"primitive {name!r} at index {i} is not in the {spec.name} action space")
+        limit = 1 if name == "stop" else max_merge
+        j = i + 1
+        while j < len(names) and j - i < limit and names[j] == name:
+            j += 1
+        merged.append(MergedAction(name, j - i, i, action_text(name, j - i, spec)))
+        i = j
+    return merged
+
+
+def expand_merged(merged: Sequence[MergedAction]) -> list[str]:
+    """Inverse of `merge_actions`: the primitive names the segments stand for."""
+    return [m.name for m in merged for _ in range(m.count)]
+
+
+def keyframe_indices_for(merged: Sequence[MergedAction], n_frames: int) -> list[int]:
+    """Keyframes of a trajectory: the frame at each segment start, plus the final frame.
+
+    Frame i is the observation before primitive i (AerialVLN's layout), so segment starts index
+    frames directly.
+    """
+    if n_frames < 1:
+        raise ValueError(f"n_frames must be >= 1, got {n_frames}")
+    starts = sorted({m.start for m in merged} | {n_frames - 1})
+    if starts[-1] >= n_frames:
+        raise ValueError(f"segment start {starts[-1]} is outside a trajectory of {n_frames} frames")
+    return starts
+
+
+def names_from_airvln_ids(ids: Iterable[int]) -> list[str]:
+    """AirVLN integer action ids (0 = stop ... 7 = right) to primitive names."""
+    names = []
+    for i in ids:
+        if isinstance(i, bool) or not isinstance(i, int) or not 0 <= i < len(PRIMITIVE_NAMES):
+            raise ValueError(f"AirVLN action ids are ints 0..{len(PRIMITIVE_NAMES) - 1}, got {i!r}")
+        names.append(PRIMITIVE_NAMES[i])
+    return names
+
+
+# ---------------------------------------------------------------------------------------------
+# Label reweighting (paper, Eq. action_weight)
+# ---------------------------------------------------------------------------------------------
+
+
+def action_weights(label_counts: Mapping[str, float]) -> dict[str, float]:
+    """w(a) = sqrt((1/p(a)) / mean_b(1/p(b))) with p the label frequencies from `label_counts`.
+
+    Counts may be raw counts or probabilities (only ratios matter). Labels with count 0 have no
+    defined weight and are rejected, as are negative or non-finite counts.
+    """
+    if not label_counts:
+        raise ValueError("label_counts is empty")
+    for label, count in label_counts.items():
+        if isinstance(count, bool) or not isinstance(count, (int, float)) or not (0 < count < math.inf):
+            raise ValueError(f"count of {label!r} must be a positive finite number, got {count!r}")
+    total = float(sum(label_counts.values()))
+    inverse = {label: total / count for label, count in label_counts.items()}  # 1/p(a)
+    mean_inverse = sum(inverse.values()) / len(inverse)
+    return {label: math.sqrt(inv / mean_inverse) for label, inv in inverse.items()}
