@@ -56,6 +56,11 @@ ACTION_SPACES: dict[str, ActionSpace] = {
 }
 
 
+def _require_positive_int(value: object, what: str) -> None:
+    if isinstance(value, bool) or not isinstance(value, int) or value < 1:
+        raise ValueError(f"{what} must be a positive int, got {value!r}")
+
+
 def get_space(space: str | ActionSpace) -> ActionSpace:
     """Resolve an action-space name (or pass an `ActionSpace` through); unknown names raise ValueError."""
     if isinstance(space, ActionSpace):
@@ -96,8 +101,7 @@ def action_text(name: str, count: int = 1, space: str | ActionSpace = "aerialvln
     """
     spec = get_space(space)
     spec.primitive(name)  # raises KeyError for a name outside the space
-    if isinstance(count, bool) or not isinstance(count, int) or count < 1:
-        raise ValueError(f"count must be a positive int, got {count!r}")
+    _require_positive_int(count, "count")
     if name == "stop":
         return LABEL_PREFIX + "stop."
     words, unit = _PHRASES[name]
@@ -144,6 +148,7 @@ _AMOUNT_RE = re.compile(
     r"\s*(?P<unit>units?|meters?|metres?|m|degrees?|degs?|°)?(?![a-z0-9])"
 )
 _ANCHOR_RE = re.compile(r"next\s+action\s*(?:is|:)")
+_HUGE_COUNT = 10**6  # bounds absurd amounts ("1e400 units"); callers cap far lower
 _ANGLE_UNITS = frozenset({"degree", "degrees", "deg", "degs", "°"})
 
 
@@ -193,9 +198,6 @@ def interpret_action(text: str, space: str | ActionSpace = "aerialvln") -> Actio
     return ActionCommand(name, min(_HUGE_COUNT, max(1, math.ceil(ratio - 1e-6))))
 
 
-# Counts are bounded so absurd amounts ("1e400 units") stay plain ints; callers cap far lower.
-_HUGE_COUNT = 10**6
-
 
 def parse_action(
     text: str, space: str | ActionSpace = "aerialvln", max_primitives: int = 12
@@ -206,8 +208,7 @@ def parse_action(
     to see the uncapped count, e.g. to log the clip). Raises `ActionParseError` for text with no
     valid action in the space; never guesses.
     """
-    if isinstance(max_primitives, bool) or not isinstance(max_primitives, int) or max_primitives < 1:
-        raise ValueError(f"max_primitives must be a positive int, got {max_primitives!r}")
+    _require_positive_int(max_primitives, "max_primitives")
     spec = get_space(space)
     command = interpret_action(text, spec)
     return [spec.primitive(command.name)] * min(command.count, max_primitives)
@@ -235,8 +236,7 @@ def merge_actions(
 
     Stop never merges: each stop is its own segment.
     """
-    if isinstance(max_merge, bool) or not isinstance(max_merge, int) or max_merge < 1:
-        raise ValueError(f"max_merge must be a positive int, got {max_merge!r}")
+    _require_positive_int(max_merge, "max_merge")
     spec = get_space(space)
     merged: list[MergedAction] = []
     i = 0

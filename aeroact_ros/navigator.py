@@ -1,0 +1,501 @@
+"""The `navigator` node: camera + instruction -> AeroAct policy -> primitives -> cmd_vel / MAVLink.
+
+Execution follows the paper: one decision (one model call), its primitives flown open loop,
+then the first frame stamped after the motion ended (plus `settle_time`) is the next
+observation and the next keyframe. Subscription callbacks only decode and copy; the policy
+runs in a worker thread; a fixed-rate control timer on the node clock publishes the motion
+and a zero-velocity hold whenever the node is not flying a decision.
+"""
+from __future__ import annotations
+
+import enum
+import math
+import sys
+from concurrent.futures import Future, ThreadPoolExecutor
+from dataclasses import dataclass
+from typing import Any, Callable, Protocol, Sequence
+
+import numpy as np
+import rclpy
+from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
+from geometry_msgs.msg import TwistStamped
+from nav_msgs.msg import Odometry
+from rcl_interfaces.msg import ParameterDescriptor
+from rclpy.executors import ExternalShutdownException
+from rclpy.node import Node
+from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy, qos_profile_sensor_data
+from rclpy.serialization import deserialize_message
+from sensor_msgs.msg import CompressedImage, Image
+from std_msgs.msg import Empty, String
+
+from aeroact_ros.actions import ActionParseError, action_text, get_space, parse_action
+from aeroact_ros.executor import PrimitiveExecutor, Speeds, primitives_to_segments
+from aeroact_ros.keyframes import KeyframeBuffer
+from aeroact_ros.safety import Limits, Pose, RepetitionRule, Watchdog, check_plan, clamp_command, predict
+from aeroact_ros.state import NavigatorStatus, NavState
+from msg_adapters.image import ImageError, compressed_to_rgb, image_to_rgb
+from msg_adapters.twist import segment_to_twist
+
+Vec3 = tuple[float, float, float]
+
+#: Latched: a navigator started after the publisher still gets the current instruction.
+LATCHED_QOS = QoSProfile(depth=1, reliability=ReliabilityPolicy.RELIABLE, durability=DurabilityPolicy.TRANSIENT_LOCAL)
+
+
+class Policy(Protocol):
+    """What the navigator needs from `aeroact_ros.policy.Policy`."""
+
+    def decide(self, frames: list[np.ndarray], instruction: str) -> str: ...
+
+    def reset(self) -> None: ...
+
+
+class Phase(enum.Enum):
+    """Where the decide -> fly -> observe cycle is (finer than the published NavState)."""
+
+    IDLE = "idle"  # no active episode
+    WAIT_FRAME = "wait_frame"  # need a frame stamped at or after `_frame_after`
+    DECIDING = "deciding"  # the worker is running the policy
+    MOVING = "moving"  # flying the accepted primitives
+
+
+@dataclass(frozen=True)
+class Frame:
+    rgb: np.ndarray
+    stamp: float  # seconds on the node clock (header stamp, or receipt time when unset)
+
+
+# name -> (default, description); the type comes from the default.
+PARAMETERS: dict[str, tuple[Any, str]] = {
+    "policy": ("embedded", "Policy spec for aeroact_ros.policy.load_policy: 'embedded', a model directory, "
+                           "or 'expert' (privileged sim planner, tests only; needs odom and expert_* parameters)"),
+    "action_space": ("aerialvln", "Action space the model's text is parsed in: aerialvln | openfly"),
+    "num_frames": (8, "K: keyframes sampled per decision (first and current always kept)"),
+    "output": ("twist", "Motion output: twist (TwistStamped on cmd_vel) | mavlink (setpoints to mavlink_url)"),
+    "mavlink_url": ("udpout:127.0.0.1:14550", "pymavlink connection string of the vehicle when output=mavlink"),
+    "mavlink_request_offboard": (False, "Ask the vehicle for OFFBOARD/GUIDED mode and arm it (off by default)"),
+    "image_topic": ("camera/image_raw", "Camera topic (sensor_msgs/Image, sensor-data QoS)"),
+    "image_transport": ("raw", "raw | compressed (subscribes to <image_topic>/compressed)"),
+    "odom_topic": ("odom", "nav_msgs/Odometry used for the geofence and the expert; '' = dead reckoning only"),
+    "control_rate": (20.0, "Hz of the control timer that publishes motion or the zero-velocity hold"),
+    "linear_speed": (2.5, "m/s for forward/left/right primitives"),
+    "vertical_speed": (1.0, "m/s for ascend/descend primitives"),
+    "yaw_rate_deg": (30.0, "deg/s for turn primitives"),
+    "settle_time": (0.0, "s to wait after a motion ends before the next frame counts as the observation"),
+    "camera_timeout": (2.0, "s without a valid frame before holding in WAITING_FOR_CAMERA"),
+    "decision_timeout": (60.0, "s (node clock) a decision may take before it is abandoned and retried"),
+    "max_decision_retries": (3, "Re-decisions after unparseable output / policy errors / refusals before ABORTED"),
+    "parse_failure_fallback": ("", "Primitive flown on unparseable output instead of re-deciding "
+                                   "('turn_right' reproduces the paper's benchmark rule); '' = re-decide"),
+    "max_instruction_chars": (20000, "Longer instructions are rejected"),
+    "start_altitude": (0.0, "Assumed ENU z (m) at episode start when no odometry has arrived"),
+    "min_altitude": (0.0, "Geofence floor, ENU z in m"),
+    "max_altitude": (120.0, "Geofence ceiling, ENU z in m"),
+    "max_distance": (500.0, "Geofence radius: horizontal m from the episode start"),
+    "max_linear_speed": (5.0, "Clamp on the commanded horizontal speed, m/s"),
+    "max_vertical_speed": (2.0, "Clamp on the commanded vertical speed, m/s"),
+    "max_yaw_rate_deg": (60.0, "Clamp on the commanded yaw rate, deg/s"),
+    "max_primitives": (12, "Most primitives one decision may fly (longer requests are clipped)"),
+    "max_episode_steps": (500, "Primitive steps after which the episode is force-stopped"),
+    "repeat_stop_identical": (40, "Force stop after this many identical primitives in a row (0 = off)"),
+    "repeat_stop_turns": (30, "Force stop after this many turns in a row (0 = off)"),
+    "state_rate": (2.0, "Hz of the periodic /aeroact/state and /diagnostics publication"),
+    "expert_split": ("val_unseen", "Episode split for policy=expert (must match sim_bridge)"),
+    "expert_seed": (0, "Episode seed for policy=expert (must match sim_bridge)"),
+    "expert_episode_index": (0, "Episode index for policy=expert (must match sim_bridge)"),
+}
+
+
+def stamp_seconds(stamp: Any) -> float:
+    return float(stamp.sec) + float(stamp.nanosec) * 1e-9
+
+
+def odom_pose(msg: Odometry) -> Pose:
+    p, q = msg.pose.pose.position, msg.pose.pose.orientation
+    yaw = math.atan2(2.0 * (q.w * q.z + q.x * q.y), 1.0 - 2.0 * (q.y * q.y + q.z * q.z))
+    return Pose(float(p.x), float(p.y), float(p.z), yaw)
+
+
+class ExpertPolicy:
+    """The sim's privileged planner behind the Policy interface, fed by odometry.
+
+    Tests/evaluation only: it ignores the frames and reads the true pose, so a closed loop
+    through ROS can be checked (timing, frames of reference) independently of the model.
+    """
+
+    def __init__(self, split: str, seed: int, episode_index: int, pose: Callable[[], Pose | None],
+                 space: str) -> None:
+        from sim_bridge.node import load_episode  # the simulator is only a dependency of this policy
+
+        self.scene, self.episode = load_episode(split, seed, episode_index)
+        self._pose = pose
+        self._space = space
+
+    def decide(self, frames: list[np.ndarray], instruction: str) -> str:
+        from sim_bridge.expert import expert_action
+        from sim_bridge.uav import UAVState
+
+        pose = self._pose()
+        if pose is None:
+            raise RuntimeError("expert policy has no odometry yet")
+        name = expert_action(self.scene, self.episode, UAVState(np.array([pose.x, pose.y, pose.z]), pose.yaw))
+        return action_text(name, 1, self._space)
+
+    def reset(self) -> None:
+        """Stateless: the expert plans from the current pose each time."""
+
+
+class TwistOutput:
+    """cmd_vel publisher (body FLU TwistStamped)."""
+
+    def __init__(self, node: Node) -> None:
+        self._pub = node.create_publisher(TwistStamped, "cmd_vel", 10)
+
+    def send(self, linear: Vec3, yaw_rate: float, stamp: Any) -> None:
+        self._pub.publish(segment_to_twist(linear, yaw_rate, stamp))
+
+    def link_ok(self, t_now: float) -> bool:
+        return True
+
+    def close(self) -> None:
+        """Publisher is destroyed with the node."""
+
+
+class Navigator(Node):
+    """AeroAct navigator. `policy` overrides the `policy` parameter (tests inject scripted ones)."""
+
+    def __init__(self, policy: Policy | None = None, **node_kwargs: Any) -> None:
+        super().__init__("navigator", **node_kwargs)
+        for name, (default, description) in PARAMETERS.items():
+            self.declare_parameter(name, default, ParameterDescriptor(description=description))
+        p = {name: self.get_parameter(name).value for name in PARAMETERS}
+        self.space = get_space(p["action_space"]).name
+        self.speeds = Speeds(p["linear_speed"], p["vertical_speed"], p["yaw_rate_deg"])
+        self.limits = Limits(p["min_altitude"], p["max_altitude"], p["max_distance"], p["max_linear_speed"],
+                             p["max_vertical_speed"], p["max_yaw_rate_deg"], p["max_primitives"],
+                             p["max_episode_steps"])
+        self.period = 1.0 / p["control_rate"]
+        self.settle_time = p["settle_time"]
+        self.decision_timeout = p["decision_timeout"]
+        self.max_retries = p["max_decision_retries"]
+        self.fallback = get_space(self.space).primitive(p["parse_failure_fallback"]) if p["parse_failure_fallback"] else None
+        self.max_instruction_chars = p["max_instruction_chars"]
+        self.start_altitude = p["start_altitude"]
+
+        self.status = NavigatorStatus()
+        self._buffer = KeyframeBuffer(k=p["num_frames"])
+        self._camera_watchdog = Watchdog(p["camera_timeout"])
+        self._repetition = RepetitionRule(p["repeat_stop_identical"], p["repeat_stop_turns"])
+        self._phase = Phase.IDLE
+        self._frame: Frame | None = None
+        self._frame_after = 0.0
+        self._instruction = ""
+        self._odom: Pose | None = None
+        self._pose = Pose(0.0, 0.0, self.start_altitude, 0.0)
+        self._origin = self._pose
+        self._plan: list = []
+        self._motion: PrimitiveExecutor | None = None
+        self._future: Future | None = None
+        self._frames: list[np.ndarray] = []  # the sample the pending decision (and its retries) uses
+        self._decision_started = 0.0
+        self._invalid_streak = 0
+        self._last_state_json = ""
+
+        self._worker = ThreadPoolExecutor(max_workers=1, thread_name_prefix="aeroact-policy")
+        self.policy = policy if policy is not None else self._load_policy(p)
+        self.output = self._make_output(p)
+
+        if p["image_transport"] == "compressed":
+            self.create_subscription(CompressedImage, p["image_topic"] + "/compressed",
+                                     lambda m: self._on_image(m, compressed_to_rgb), qos_profile_sensor_data)
+        elif p["image_transport"] == "raw":
+            self.create_subscription(Image, p["image_topic"], lambda m: self._on_image(m, image_to_rgb),
+                                     qos_profile_sensor_data)
+        else:
+            raise ValueError(f"image_transport must be raw or compressed, got {p['image_transport']!r}")
+        # Raw bytes: a non-UTF-8 instruction must be counted, not crash the executor in deserialisation.
+        self.create_subscription(String, "/aeroact/instruction", self._on_instruction, LATCHED_QOS, raw=True)
+        self.create_subscription(Empty, "/aeroact/cancel", self._on_cancel, 10)
+        if p["odom_topic"]:
+            self.create_subscription(Odometry, p["odom_topic"], self._on_odom, 10)
+        self._action_pub = self.create_publisher(String, "/aeroact/action", 10)
+        self._state_pub = self.create_publisher(String, "/aeroact/state", LATCHED_QOS)
+        self._diag_pub = self.create_publisher(DiagnosticArray, "/diagnostics", 10)
+        self.create_timer(self.period, self._control_tick)
+        self.create_timer(1.0 / p["state_rate"], self._report)
+        self.get_logger().info(f"navigator ready: policy={p['policy']!r} space={self.space} output={p['output']}")
+
+    # ---------------------------------------------------------------- construction helpers
+
+    def _load_policy(self, p: dict[str, Any]) -> Policy:
+        if p["policy"] == "expert":
+            return ExpertPolicy(p["expert_split"], p["expert_seed"], p["expert_episode_index"],
+                                lambda: self._odom, self.space)
+        from aeroact_ros.policy import load_policy
+
+        return load_policy(p["policy"])
+
+    def _make_output(self, p: dict[str, Any]) -> Any:
+        if p["output"] == "twist":
+            return TwistOutput(self)
+        if p["output"] == "mavlink":
+            from aeroact_ros.navigator_mavlink import MavlinkOutput
+
+            return MavlinkOutput(self, p["mavlink_url"], p["mavlink_request_offboard"])
+        raise ValueError(f"output must be twist or mavlink, got {p['output']!r}")
+
+    def now(self) -> float:
+        return self.get_clock().now().nanoseconds * 1e-9
+
+    # ---------------------------------------------------------------- callbacks (copy only)
+
+    def _on_image(self, msg: Any, decode: Callable[[Any], np.ndarray]) -> None:
+        now = self.now()
+        try:
+            rgb = decode(msg)
+        except ImageError as exc:
+            self.status.counters.rejected_images += 1
+            self.get_logger().warning(f"rejected image: {exc}", throttle_duration_sec=5.0)
+            return
+        stamp = stamp_seconds(msg.header.stamp)
+        self._frame = Frame(rgb, stamp if stamp > 0 else now)
+        self._camera_watchdog.feed(now)
+
+    def _on_instruction(self, raw: bytes) -> None:
+        try:
+            text = deserialize_message(bytes(raw), String).data
+        except Exception as exc:  # rclpy raises UnicodeDecodeError or RuntimeError on bad CDR/UTF-8
+            self._reject_instruction(f"undecodable instruction message ({type(exc).__name__})")
+            return
+        text = text.strip()
+        if not text:
+            self._reject_instruction("empty instruction")
+        elif len(text) > self.max_instruction_chars:
+            self._reject_instruction(f"instruction of {len(text)} characters exceeds {self.max_instruction_chars}")
+        else:
+            self._start_episode(text)
+
+    def _reject_instruction(self, reason: str) -> None:
+        self.status.counters.rejected_instructions += 1
+        self.get_logger().warning(f"rejected instruction: {reason}")
+
+    def _on_cancel(self, _msg: Empty) -> None:
+        if self._phase is not Phase.IDLE:
+            self.status.counters.cancels += 1
+            self._end_episode(NavState.ABORTED, "cancelled")
+
+    def _on_odom(self, msg: Odometry) -> None:
+        self._odom = odom_pose(msg)
+
+    # ---------------------------------------------------------------- episode life cycle
+
+    def _start_episode(self, instruction: str) -> None:
+        """A new instruction always starts a clean episode, even mid-flight."""
+        self._abandon_decision()
+        self._motion = None
+        self._buffer.clear()
+        self._repetition.reset()
+        self._worker.submit(self.policy.reset)  # queued behind any running decide: never concurrent
+        self._instruction = instruction
+        self._invalid_streak = 0
+        self._pose = self._odom or Pose(0.0, 0.0, self.start_altitude, 0.0)
+        self._origin = self._pose
+        now = self.now()
+        self._frame_after = now
+        self._camera_watchdog.last = None
+        self._camera_watchdog.arm(now)
+        self._phase = Phase.WAIT_FRAME
+        self.status.new_episode(instruction)
+        self.get_logger().info(f"episode {self.status.episode_id}: {instruction[:120]!r}")
+        self._report()
+
+    def _end_episode(self, state: NavState, reason: str) -> None:
+        self._abandon_decision()
+        if self._motion is not None:
+            self._motion.cancel()
+        self._motion = None
+        self._phase = Phase.IDLE
+        self.status.set(state, reason)
+        log = self.get_logger().info if state is NavState.STOPPED else self.get_logger().warning
+        log(f"episode {self.status.episode_id} {state.value}: {reason} after {self.status.episode_step} steps")
+        self._report()
+
+    def _abandon_decision(self) -> None:
+        """Forget a running decision; its result is dropped when the worker finishes it."""
+        if self._future is not None:
+            self._future.cancel()
+            self._future = None
+
+    # ---------------------------------------------------------------- the control loop
+
+    def _control_tick(self) -> None:
+        now = self.now()
+        command: tuple[Vec3, float] | None = None
+        if self._phase is Phase.MOVING:
+            command = self._fly(now)
+        elif self._phase is Phase.WAIT_FRAME:
+            self._await_frame(now)
+        elif self._phase is Phase.DECIDING:
+            self._poll_decision(now)
+        linear, yaw_rate = clamp_command(*command, self.limits) if command else ((0.0, 0.0, 0.0), 0.0)
+        self.output.send(linear, yaw_rate, self.get_clock().now().to_msg())
+        if self.status.to_json() != self._last_state_json:
+            self._report()
+
+    def _fly(self, now: float) -> tuple[Vec3, float] | None:
+        assert self._motion is not None
+        command = self._motion.command(now, self.period)
+        if command is None:
+            self._motion_done(now)
+        return command
+
+    def _await_frame(self, now: float) -> None:
+        frame = self._frame
+        if self._camera_watchdog.expired(now):
+            if self.status.state is not NavState.WAITING_FOR_CAMERA:
+                self.status.counters.camera_timeouts += 1
+                self.status.set(NavState.WAITING_FOR_CAMERA, "no valid camera frame")
+                self.get_logger().warning("camera watchdog expired: holding")
+            return
+        if frame is None or frame.stamp < self._frame_after:
+            return
+        if self.status.state is NavState.WAITING_FOR_CAMERA:
+            self.status.set(NavState.NAVIGATING)
+        try:
+            self._buffer.add(frame.rgb, frame.stamp)
+        except ValueError as exc:  # stamp went backwards (clock reset, bag loop): wait for a newer one
+            self.get_logger().warning(f"frame not used: {exc}", throttle_duration_sec=5.0)
+            self._frame_after = now
+            return
+        self._frames = self._buffer.sample()
+        self._submit(now)
+
+    def _submit(self, now: float) -> None:
+        self._decision_started = now
+        self._future = self._worker.submit(self.policy.decide, self._frames, self._instruction)
+        self._phase = Phase.DECIDING
+
+    def _poll_decision(self, now: float) -> None:
+        future = self._future
+        if future is None:
+            return
+        latency = now - self._decision_started
+        if not future.done():
+            if latency > self.decision_timeout:
+                self.status.counters.decision_timeouts += 1
+                self._abandon_decision()
+                self._retry(f"decision exceeded decision_timeout {self.decision_timeout:g} s", now)
+            return
+        self._future = None
+        self.status.decision_latency_ms = 1000.0 * latency
+        try:
+            text = future.result()
+        except Exception as exc:  # a policy bug or a model failure must not kill the node
+            self.status.counters.policy_errors += 1
+            self._retry(f"policy error: {type(exc).__name__}: {exc}", now)
+            return
+        self._handle_text(text, now)
+
+    def _handle_text(self, text: Any, now: float) -> None:
+        shown = text if isinstance(text, str) else repr(text)
+        self._action_pub.publish(String(data=shown[:2000]))
+        try:
+            plan = parse_action(text, self.space, max_primitives=self.limits.max_primitives)
+        except ActionParseError as exc:
+            self.status.counters.parse_failures += 1
+            if self.fallback is None:
+                self._retry(f"unparseable model output ({exc.reason}): {shown[:80]!r}", now)
+                return
+            plan = [self.fallback]
+        pose = self._odom or self._pose
+        refusal = check_plan(self._origin, pose, plan, self.limits, self.status.episode_step)
+        if refusal:
+            self.status.counters.geofence_refusals += 1
+            self._retry(refusal, now)
+            return
+        self._invalid_streak = 0
+        self.status.counters.decisions += 1
+        self.status.last_action = shown[:200]
+        self.status.set(NavState.NAVIGATING)
+        self._plan = plan
+        self._pose = pose
+        self._motion = PrimitiveExecutor(primitives_to_segments(plan, self.speeds))
+        self._motion.start(now)
+        self._phase = Phase.MOVING
+        if self._motion.done:  # a bare "stop" has no motion
+            self._motion_done(now)
+
+    def _retry(self, reason: str, now: float) -> None:
+        """Hold and decide again on the same frames, at most `max_decision_retries` times."""
+        self._invalid_streak += 1
+        self.get_logger().warning(f"holding: {reason} (attempt {self._invalid_streak})")
+        if self._invalid_streak > self.max_retries:
+            self._end_episode(NavState.ABORTED, f"{self._invalid_streak} failed decisions; last: {reason}")
+            return
+        self.status.set(NavState.HOLDING, reason)
+        self._submit(now)
+
+    def _motion_done(self, now: float) -> None:
+        moving = []
+        for primitive in self._plan:
+            if primitive.name == "stop":
+                break
+            moving.append(primitive)
+            self._pose = predict(self._pose, primitive)
+        self._motion = None
+        self.status.episode_step += len(moving)
+        if len(moving) < len(self._plan):
+            self._end_episode(NavState.STOPPED, "policy chose stop")
+            return
+        forced = self._repetition.update([p.name for p in moving])
+        if not forced and self.status.episode_step >= self.limits.max_episode_steps:
+            forced = f"reached max_episode_steps {self.limits.max_episode_steps}"
+        if forced:
+            self.status.counters.forced_stops += 1
+            self._end_episode(NavState.STOPPED, f"forced stop: {forced}")
+            return
+        self._frame_after = now + self.settle_time
+        self._phase = Phase.WAIT_FRAME
+
+    # ---------------------------------------------------------------- reporting
+
+    def _report(self) -> None:
+        text = self.status.to_json()
+        self._last_state_json = text
+        self._state_pub.publish(String(data=text))
+        level = {NavState.ABORTED: DiagnosticStatus.ERROR, NavState.HOLDING: DiagnosticStatus.WARN,
+                 NavState.WAITING_FOR_CAMERA: DiagnosticStatus.WARN}.get(self.status.state, DiagnosticStatus.OK)
+        values = [KeyValue(key=k, value=str(v)) for k, v in vars(self.status.counters).items()]
+        values += [KeyValue(key="episode_step", value=str(self.status.episode_step)),
+                   KeyValue(key="decision_latency_ms", value=f"{self.status.decision_latency_ms:.1f}")]
+        diag = DiagnosticArray()
+        diag.header.stamp = self.get_clock().now().to_msg()
+        diag.status = [DiagnosticStatus(level=level, name="aeroact_ros: navigator", hardware_id="aeroact",
+                                        message=f"{self.status.state.value} {self.status.reason}".strip(),
+                                        values=values)]
+        self._diag_pub.publish(diag)
+
+    def destroy_node(self) -> None:
+        self._abandon_decision()
+        self._worker.shutdown(wait=False, cancel_futures=True)
+        self.output.close()
+        super().destroy_node()
+
+
+def main(args: Sequence[str] | None = None) -> None:
+    """Entry point `navigator` (ROS arguments, e.g. --ros-args --params-file config/navigator.yaml)."""
+    rclpy.init(args=args)
+    node = None
+    try:
+        node = Navigator()
+        rclpy.spin(node)
+    except (KeyboardInterrupt, ExternalShutdownException):
+        pass
+    finally:
+        if node is not None:
+            node.destroy_node()
+        rclpy.try_shutdown()
+
+
+if __name__ == "__main__":
+    main(sys.argv)

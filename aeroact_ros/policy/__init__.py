@@ -1,0 +1,103 @@
+"""Navigation policies: `load_policy(spec)` -> an object with `decide(frames, instruction) -> str`.
+
+spec is "embedded" (the checkpoint shipped in `policy/embedded/`), a local checkpoint directory
+(our AeroAct model when its config.json says model_type "aeroact", otherwise any transformers
+image-text-to-text VLM), or a name registered with `register_policy` (the simulator registers
+"expert"; this package never imports the simulator).
+"""
+from __future__ import annotations
+
+import json
+from abc import ABC, abstractmethod
+from collections.abc import Callable, Sequence
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import torch
+
+EMBEDDED_DIR = Path(__file__).resolve().parent / "embedded"
+TRAIN_HINT = "aeroact-train --config config/train_embedded.yaml"
+
+
+class Policy(ABC):
+    """Maps the sampled keyframes (H x W x 3 uint8 RGB, oldest first) and the instruction to action text."""
+
+    @abstractmethod
+    def decide(self, frames: Sequence[np.ndarray], instruction: str) -> str: ...
+
+    def reset(self) -> None:
+        """Forget per-episode state (none for the model policies: each decision is self-contained)."""
+
+
+class AeroActPolicy(Policy):
+    """Our AeroAct checkpoint: processor + model + (optionally constrained) greedy decoding."""
+
+    def __init__(self, path: str | Path, constrained: bool = True, space: str = "aerialvln",
+                 max_new_tokens: int = 16, num_threads: int | None = None, device: str = "cpu") -> None:
+        from aeroact_ros.policy.modeling import AeroActForCausalLM
+        from aeroact_ros.policy.processing import AeroActProcessor
+
+        if num_threads is not None:
+            torch.set_num_threads(num_threads)
+        self.processor = AeroActProcessor.from_pretrained(path)
+        self.model = AeroActForCausalLM.from_pretrained(path).to(device).eval()
+        self.constrained = constrained
+        self.space = space
+        self.max_new_tokens = max_new_tokens
+
+    def decide(self, frames: Sequence[np.ndarray], instruction: str) -> str:
+        from aeroact_ros.policy.decoding import generate
+
+        return generate(self.model, self.processor, frames, instruction, self.max_new_tokens,
+                        constrained=self.constrained, space=self.space)
+
+
+_REGISTRY: dict[str, Callable[..., Policy]] = {}
+
+
+def register_policy(name: str, factory: Callable[..., Policy]) -> None:
+    """Make `load_policy(name, **kw)` return `factory(**kw)` (e.g. the simulator's "expert")."""
+    _REGISTRY[name] = factory
+
+
+def _model_type(directory: Path) -> str | None:
+    config = directory / "config.json"
+    if not config.is_file():
+        return None
+    try:
+        return json.loads(config.read_text()).get("model_type")
+    except (json.JSONDecodeError, AttributeError) as err:
+        raise ValueError(f"{config} is not a JSON object: {err}") from None
+
+
+def load_policy(spec: str, **kw: Any) -> Policy:
+    """Build the policy `spec` names; keyword arguments go to its constructor.
+
+    AeroAct kwargs: constrained (default True), space, max_new_tokens, num_threads, device.
+    HF kwargs: constrained (default False), space, max_new_tokens, plus `from_pretrained`
+    kwargs such as dtype, device_map, quantization_config.
+    """
+    if spec in _REGISTRY:
+        return _REGISTRY[spec](**kw)
+    if spec == "embedded":
+        if _model_type(EMBEDDED_DIR) is None:
+            raise FileNotFoundError(
+                f"no embedded checkpoint in {EMBEDDED_DIR} (config.json missing); train it with `{TRAIN_HINT}`"
+            )
+        return AeroActPolicy(EMBEDDED_DIR, **kw)
+    directory = Path(spec).expanduser()
+    if not directory.is_dir():
+        known = ["embedded", *sorted(_REGISTRY)]
+        raise FileNotFoundError(f"policy spec {spec!r} is neither a registered name {known} nor a directory")
+    model_type = _model_type(directory)
+    if model_type is None:
+        raise FileNotFoundError(f"{directory} has no config.json, so it is not a model checkpoint")
+    if model_type == "aeroact":
+        return AeroActPolicy(directory, **kw)
+    from aeroact_ros.policy.hf_backend import HFVisionLanguagePolicy
+
+    return HFVisionLanguagePolicy(directory, **kw)
+
+
+__all__ = ["AeroActPolicy", "EMBEDDED_DIR", "Policy", "load_policy", "register_policy"]

@@ -1,0 +1,101 @@
+"""The navigator's observable state: the `/aeroact/state` JSON model and its error counters.
+
+Pure Python (no rclpy): the node owns one `NavigatorStatus`, mutates it, and publishes
+`to_json()`; tests and tools read it back with `NavigatorStatus.from_json`.
+"""
+from __future__ import annotations
+
+import json
+from dataclasses import asdict, dataclass, field, fields
+from enum import Enum
+from typing import Any
+
+
+class NavState(str, Enum):
+    """Top-level navigator state (DESIGN.md: `/aeroact/state` key `state`)."""
+
+    IDLE = "IDLE"  # no instruction yet, or the last episode was cancelled/finished and cleared
+    NAVIGATING = "NAVIGATING"  # deciding or flying primitives
+    HOLDING = "HOLDING"  # zero velocity while it cannot decide (bad output, refused motion, slow policy)
+    WAITING_FOR_CAMERA = "WAITING_FOR_CAMERA"  # camera watchdog expired: holding until frames return
+    STOPPED = "STOPPED"  # the policy said stop (or the repetition rule forced it): episode over
+    ABORTED = "ABORTED"  # episode ended by the navigator: cancel, repeated failures, limits
+
+
+#: States after which the episode is over and only a new instruction starts motion again.
+TERMINAL_STATES = frozenset({NavState.STOPPED, NavState.ABORTED})
+
+
+@dataclass
+class Counters:
+    """Monotonic error/event counters since node start (never reset by a new episode)."""
+
+    rejected_images: int = 0  # malformed Image/CompressedImage messages
+    rejected_instructions: int = 0  # empty, whitespace-only or oversized instructions
+    parse_failures: int = 0  # model text that parse_action could not read
+    policy_errors: int = 0  # exceptions raised by Policy.decide
+    decision_timeouts: int = 0  # decisions slower than decision_timeout
+    geofence_refusals: int = 0  # decisions refused because a primitive would leave the fence
+    camera_timeouts: int = 0  # times the camera watchdog expired
+    link_losses: int = 0  # times the MAVLink vehicle heartbeat was lost
+    cancels: int = 0  # /aeroact/cancel requests that stopped an episode
+    forced_stops: int = 0  # stops forced by the repetition rule or the step limit
+    decisions: int = 0  # completed (parsed and accepted) decisions
+
+
+@dataclass
+class NavigatorStatus:
+    """Everything published on `/aeroact/state`.
+
+    `episode_step` counts primitives flown in the current episode (AirVLN steps);
+    `decision_latency_ms` is the last decision's latency on the node clock (sim time when
+    `use_sim_time` is set, so it is what the vehicle waited, not CPU time).
+    """
+
+    state: NavState = NavState.IDLE
+    episode_id: int = 0  # increments with every accepted instruction
+    episode_step: int = 0
+    last_action: str = ""
+    decision_latency_ms: float = 0.0
+    reason: str = ""  # why the node holds, stopped or aborted ("" while all is well)
+    instruction: str = ""  # first 200 characters of the current instruction
+    counters: Counters = field(default_factory=Counters)
+
+    def set(self, state: NavState, reason: str = "") -> None:
+        self.state = state
+        self.reason = reason
+
+    def new_episode(self, instruction: str) -> None:
+        self.episode_id += 1
+        self.episode_step = 0
+        self.last_action = ""
+        self.decision_latency_ms = 0.0
+        self.instruction = instruction[:200]
+        self.set(NavState.NAVIGATING)
+
+    @property
+    def terminal(self) -> bool:
+        return self.state in TERMINAL_STATES
+
+    def to_dict(self) -> dict[str, Any]:
+        out = asdict(self)
+        out["state"] = self.state.value
+        return out
+
+    def to_json(self) -> str:
+        return json.dumps(self.to_dict(), sort_keys=True)
+
+    @classmethod
+    def from_json(cls, text: str) -> "NavigatorStatus":
+        """Parse a published state; raises ValueError on malformed JSON or unknown keys/states."""
+        try:
+            data = json.loads(text)
+            counters = Counters(**data.pop("counters"))
+            data["state"] = NavState(data["state"])
+            known = {f.name for f in fields(cls)}
+            unknown = set(data) - known
+            if unknown:
+                raise ValueError(f"unknown state keys {sorted(unknown)}")
+            return cls(counters=counters, **data)
+        except (KeyError, TypeError, json.JSONDecodeError) as exc:
+            raise ValueError(f"not a navigator state message: {exc}") from exc

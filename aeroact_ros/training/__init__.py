@@ -1,0 +1,9 @@
+"""Training and evaluation of AeroAct policies.
+
+- `dataset`: multi-task samples (navigation, spatial perception, trajectory reasoning) from
+  episodes in the AerialVLN layout, lazily decoded frames, batching;
+- `train`: weighted multi-task SFT on the transformers Trainer (`aeroact-train`);
+- `evaluate`: closed-loop evaluation in the simulator (`aeroact-eval`);
+- `baselines`: the random and action-sampling reference policies;
+- `ablations`: the paper's ablations as config overrides, trained and evaluated into one table.
+"""

@@ -1,0 +1,277 @@
+"""Multi-task training samples from episodes in the AerialVLN layout (paper, Data Preprocessing).
+
+Three sample kinds share one next-token format:
+
+- navigation ``(tau_t, I, a_t)``: reference actions merged (max 3), keyframes at merged
+  boundaries, K=8 uniformly sampled history frames, answer = merged action text, weight
+  ``w(a_t)`` (label reweighting Eq.);
+- spatial perception: one frame + a question from ``spatial_qa.json``, weight ``lambda_sp``;
+- trajectory reasoning: a sub-trajectory's keyframes from ``labeled_segments.json`` -> its
+  sub-instruction, plus compositions of 2-3 consecutive segments (paper appendix), weight
+  ``lambda_tr``.
+
+Samples hold frame *indices*; pixels are decoded lazily by `FrameStore` so a large export
+never has to fit in memory before training starts.
+"""
+from __future__ import annotations
+
+import json
+from collections import Counter
+from collections.abc import Iterable, Sequence
+from dataclasses import dataclass, field, fields
+from pathlib import Path
+from typing import Any, Protocol
+
+import numpy as np
+from PIL import Image
+
+from aeroact_ros.actions import action_weights, merge_actions
+from aeroact_ros.keyframes import sample_keyframe_indices
+from aeroact_ros.prompts import navigation_prompt, spatial_prompt, trajectory_prompt
+
+TASKS = ("nav", "sp", "tr")
+HISTORY_STRATEGIES = ("uniform", "fifo", "current")
+#: Instruction the "deaf" control sees instead of the real one.
+DEAF_INSTRUCTION = "Follow the route."
+
+
+class DatasetError(ValueError):
+    """The export is missing a file, or a sample refers to data that is not there."""
+
+
+class EpisodeRecord(Protocol):
+    """What the builder needs from `sim_bridge.export.load_dataset` records."""
+
+    episode_id: str
+    instruction: str
+    actions: Sequence[str]
+
+
+@dataclass(frozen=True)
+class DataConfig:
+    """Dataset switches; each ablation of the paper is one field."""
+
+    max_merge: int = 3  # AM: 1 = no action merging
+    keyframe_selection: bool = True  # KS: history from merged boundaries, else every frame
+    reweight: bool = True  # LR: w(a_t) from label frequencies, else 1
+    history: str = "uniform"  # uniform (K sampled) | fifo (last K) | current (only x_t)
+    num_frames: int = 8  # K
+    spatial: bool = True  # SP task
+    trajectory: bool = True  # TR task
+    lambda_sp: float = 1.0
+    lambda_tr: float = 0.5
+    max_compose: int = 3  # TR compositions of up to this many consecutive segments
+    blind: bool = False  # control: frames blacked out
+    deaf: bool = False  # control: instruction replaced by DEAF_INSTRUCTION
+
+    def __post_init__(self) -> None:
+        if self.max_merge < 1:
+            raise DatasetError(f"max_merge must be >= 1, got {self.max_merge}")
+        if self.num_frames < 1:
+            raise DatasetError(f"num_frames must be >= 1, got {self.num_frames}")
+        if self.history not in HISTORY_STRATEGIES:
+            raise DatasetError(f"history must be one of {HISTORY_STRATEGIES}, got {self.history!r}")
+        if self.max_compose < 1:
+            raise DatasetError(f"max_compose must be >= 1, got {self.max_compose}")
+
+    @classmethod
+    def from_dict(cls, d: dict[str, Any]) -> DataConfig:
+        known = {f.name for f in fields(cls)}
+        unknown = set(d) - known
+        if unknown:
+            raise DatasetError(f"unknown data config keys {sorted(unknown)}; known: {sorted(known)}")
+        return cls(**d)
+
+
+@dataclass(frozen=True)
+class Sample:
+    """One supervised example: the frames (indices into an episode's rgb/) plus prompt and answer."""
+
+    task: str
+    episode_id: str
+    frames: tuple[int, ...]
+    prompt: str
+    answer: str
+    weight: float = 1.0
+
+
+def select_history(pool: Sequence[int], strategy: str, k: int) -> list[int]:
+    """Frames shown at a decision, from the keyframes so far (the last one is the current frame)."""
+    if not pool:
+        raise DatasetError("history pool is empty")
+    if strategy == "uniform":
+        return [pool[i] for i in sample_keyframe_indices(len(pool), k)]
+    if strategy == "fifo":
+        return list(pool[-k:])
+    if strategy == "current":
+        return [pool[-1]]
+    raise DatasetError(f"unknown history strategy {strategy!r}")
+
+
+def instruction_for(record: EpisodeRecord, cfg: DataConfig) -> str:
+    return DEAF_INSTRUCTION if cfg.deaf else record.instruction
+
+
+def navigation_samples(record: EpisodeRecord, cfg: DataConfig) -> list[Sample]:
+    """Step-wise tuples (tau_t, I, a_t) of one episode; weights are set later by `reweight`."""
+    merged = merge_actions(list(record.actions), max_merge=cfg.max_merge)
+    boundaries = [m.start for m in merged]
+    instruction = instruction_for(record, cfg)
+    samples = []
+    for t, step in enumerate(merged):
+        pool = boundaries[: t + 1] if cfg.keyframe_selection else list(range(step.start + 1))
+        frames = select_history(pool, cfg.history, cfg.num_frames)
+        samples.append(Sample("nav", record.episode_id, tuple(frames),
+                              navigation_prompt(instruction, len(frames)), step.text))
+    return samples
+
+
+def label_counts(samples: Iterable[Sample]) -> dict[str, int]:
+    """Training label distribution: how often each merged action text is the answer."""
+    return dict(Counter(s.answer for s in samples if s.task == "nav"))
+
+
+def reweight(samples: Sequence[Sample], weights: dict[str, float]) -> list[Sample]:
+    """Navigation samples get w(a_t); labels unseen in `weights` keep weight 1."""
+    return [
+        Sample(s.task, s.episode_id, s.frames, s.prompt, s.answer, weights.get(s.answer, 1.0))
+        if s.task == "nav" else s
+        for s in samples
+    ]
+
+
+def spatial_samples(qa: Iterable[dict[str, Any]], episode_ids: set[str], lam: float) -> list[Sample]:
+    """Spatial-perception QA on single frames of the given episodes."""
+    out = []
+    for item in qa:
+        try:
+            episode_id, frame = str(item["episode_id"]), int(item["frame"])
+            question, answer = str(item["question"]), str(item["answer"])
+        except (KeyError, TypeError, ValueError) as exc:
+            raise DatasetError(f"malformed spatial QA entry {item!r}: {exc}") from exc
+        if episode_id in episode_ids:
+            out.append(Sample("sp", episode_id, (frame,), spatial_prompt(question), answer, lam))
+    return out
+
+
+def trajectory_samples(segments: dict[str, list[dict[str, Any]]], episode_ids: set[str],
+                       cfg: DataConfig) -> list[Sample]:
+    """Sub-trajectory -> sub-instruction, and 2..max_compose consecutive segments composed."""
+    out = []
+    for episode_id, segs in segments.items():
+        if episode_id not in episode_ids:
+            continue
+        try:
+            ordered = sorted(segs, key=lambda s: int(s["seg_id"]))
+            steps = [[int(i) for i in s["keyimstep"]] for s in ordered]
+            texts = [str(s["sub_instruction"]).strip() for s in ordered]
+        except (KeyError, TypeError, ValueError) as exc:
+            raise DatasetError(f"malformed labeled segments for {episode_id}: {exc}") from exc
+        for span in range(1, cfg.max_compose + 1):
+            for first in range(len(ordered) - span + 1):
+                # Consecutive segments share their boundary keyframe; keep it once.
+                keyframes = sorted({i for s in steps[first:first + span] for i in s})
+                if not keyframes:
+                    continue
+                chosen = tuple(keyframes[i] for i in sample_keyframe_indices(len(keyframes), cfg.num_frames))
+                out.append(Sample("tr", episode_id, chosen, trajectory_prompt(len(chosen)),
+                                  " ".join(texts[first:first + span]), cfg.lambda_tr))
+    return out
+
+
+def _read_json(path: Path) -> Any:
+    try:
+        return json.loads(path.read_text())
+    except FileNotFoundError as exc:
+        raise DatasetError(f"{path} is missing") from exc
+    except json.JSONDecodeError as exc:
+        raise DatasetError(f"{path} is not valid JSON: {exc}") from exc
+
+
+@dataclass
+class BuiltDataset:
+    """The training mixture plus the label statistics evaluation baselines need."""
+
+    samples: list[Sample]
+    label_counts: dict[str, int]
+    label_weights: dict[str, float]
+    task_counts: dict[str, int] = field(default_factory=dict)
+
+
+def build_samples(records: Sequence[EpisodeRecord], data_dir: str | Path, cfg: DataConfig) -> BuiltDataset:
+    """The full multi-task mixture for `records` whose frames and annotations live in `data_dir`."""
+    data_dir = Path(data_dir)
+    nav = [s for r in records for s in navigation_samples(r, cfg)]
+    counts = label_counts(nav)
+    weights = action_weights(counts) if cfg.reweight else {}
+    samples = reweight(nav, weights)
+    ids = {r.episode_id for r in records}
+    if cfg.spatial:
+        samples += spatial_samples(_read_json(data_dir / "spatial_qa.json"), ids, cfg.lambda_sp)
+    if cfg.trajectory:
+        samples += trajectory_samples(_read_json(data_dir / "labeled_segments.json"), ids, cfg)
+    return BuiltDataset(samples, counts, weights, dict(Counter(s.task for s in samples)))
+
+
+def frame_path(data_dir: str | Path, episode_id: str, index: int) -> Path:
+    """Where the exporter (and AerialVLN's layout) keeps frame `index` of an episode."""
+    return Path(data_dir) / episode_id / "rgb" / f"frame_{index:03d}.jpg"
+
+
+class FrameStore:
+    """Lazily decoded, resized RGB frames, cached in memory (each jpg is decoded once)."""
+
+    def __init__(self, data_dir: str | Path, image_size: int, blind: bool = False) -> None:
+        self.data_dir = Path(data_dir)
+        self.image_size = image_size
+        self.blind = blind
+        self._cache: dict[tuple[str, int], np.ndarray] = {}
+
+    def get(self, episode_id: str, index: int) -> np.ndarray:
+        key = (episode_id, index)
+        frame = self._cache.get(key)
+        if frame is None:
+            frame = self._load(frame_path(self.data_dir, episode_id, index))
+            self._cache[key] = frame
+        return frame
+
+    def _load(self, path: Path) -> np.ndarray:
+        if self.blind:
+            return np.zeros((self.image_size, self.image_size, 3), np.uint8)
+        try:
+            with Image.open(path) as im:
+                im = im.convert("RGB").resize((self.image_size, self.image_size), Image.BILINEAR)
+                return np.asarray(im, dtype=np.uint8)
+        except FileNotFoundError as exc:
+            raise DatasetError(f"frame {path} is missing") from exc
+
+    def __len__(self) -> int:
+        return len(self._cache)
+
+
+class AeroActDataset:
+    """Map-style dataset (torch-compatible): processor outputs of each sample plus its `weight`."""
+
+    def __init__(self, samples: Sequence[Sample], processor: Any, frames: FrameStore) -> None:
+        self.samples = list(samples)
+        self.processor = processor
+        self.frames = frames
+
+    def __len__(self) -> int:
+        return len(self.samples)
+
+    def __getitem__(self, i: int) -> dict[str, Any]:
+        import torch
+
+        s = self.samples[i]
+        item = self.processor(s.prompt, [self.frames.get(s.episode_id, j) for j in s.frames], s.answer)
+        item["weight"] = torch.tensor(s.weight, dtype=torch.float32)
+        return item
+
+    def collate(self, items: Sequence[dict[str, Any]]) -> dict[str, Any]:
+        """The processor's padding, with the per-sample loss weights W(u) alongside."""
+        import torch
+
+        batch = self.processor.collate(items)
+        batch["weight"] = torch.stack([item["weight"] for item in items])
+        return batch

@@ -1,0 +1,348 @@
+"""Closed-loop evaluation in the simulator (`aeroact-eval`).
+
+At each decision the policy sees K sampled keyframes (the frame at every decision is a
+keyframe) and the instruction; its text is parsed into primitives that run one by one in
+`NavEnv` until the policy stops, the UAV collides, or the step budget (500) is spent. Output
+that names no action is counted and handled by the configured fallback: "turn_right" (the
+paper's conservative action) or "hold" (decide again on the same view; the wasted decision
+still spends one step of the budget, so a policy stuck in bad output cannot loop forever).
+
+Episodes run in parallel worker processes (spawn-safe: each worker builds its own policy).
+"""
+from __future__ import annotations
+
+import argparse
+import json
+import multiprocessing as mp
+from collections.abc import Callable, Sequence
+from dataclasses import asdict, dataclass, fields, replace
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import yaml
+from tqdm import tqdm
+
+from aeroact_ros.actions import ACTION_SPACES, ActionParseError, action_text, parse_action
+from aeroact_ros.metrics import aggregate
+from aeroact_ros.training.baselines import ActionSamplingPolicy, RandomPolicy
+from aeroact_ros.training.dataset import DEAF_INSTRUCTION, select_history
+
+FALLBACKS = ("turn_right", "hold")
+PROVENANCE = "PROVENANCE.json"
+DEFAULT_CONFIG = Path(__file__).resolve().parents[2] / "config" / "eval.yaml"
+
+
+class EvalError(ValueError):
+    """Evaluation was configured with something that cannot run."""
+
+
+@dataclass(frozen=True)
+class EvalConfig:
+    """How episodes are flown. History/keyframe/control fields follow the policy's training."""
+
+    split: str = "val_unseen"
+    episodes: int = 20
+    seed: int = 0
+    max_steps: int = 500
+    image_size: int = 224
+    space: str = "aerialvln"
+    num_frames: int = 8
+    history: str = "uniform"
+    keyframe_selection: bool = True  # False: every primitive's frame enters the history
+    fallback: str = "turn_right"
+    max_primitives: int = 12
+    blind: bool = False
+    deaf: bool = False
+    label_counts: str = ""  # PROVENANCE.json / label-count JSON for "action-sampling"
+
+    def __post_init__(self) -> None:
+        if self.fallback not in FALLBACKS:
+            raise EvalError(f"fallback must be one of {FALLBACKS}, got {self.fallback!r}")
+        if self.space not in ACTION_SPACES:
+            raise EvalError(f"unknown action space {self.space!r}")
+        if self.episodes < 1 or self.max_steps < 1:
+            raise EvalError("episodes and max_steps must be >= 1")
+
+
+def read_provenance(spec: str) -> dict[str, Any]:
+    """The PROVENANCE.json beside a trained checkpoint (empty for policies without one)."""
+    path = policy_dir(spec)
+    if path is None or not (path / PROVENANCE).is_file():
+        return {}
+    return json.loads((path / PROVENANCE).read_text())
+
+
+def policy_dir(spec: str) -> Path | None:
+    if spec == "embedded":
+        from aeroact_ros.policy import EMBEDDED_DIR
+
+        return Path(EMBEDDED_DIR)
+    path = Path(spec)
+    return path if path.is_dir() else None
+
+
+def config_from_training(cfg: EvalConfig, provenance: dict[str, Any]) -> EvalConfig:
+    """Fly the policy with the history, keyframe and control settings it was trained with."""
+    data = provenance.get("config", {}).get("data", {})
+    export = provenance.get("config", {}).get("export", {})
+    keys = {"num_frames", "history", "keyframe_selection", "blind", "deaf"}
+    updates = {k: data[k] for k in keys if k in data}
+    if "image_size" in export:
+        updates["image_size"] = int(export["image_size"])
+    return replace(cfg, **updates)
+
+
+def load_label_counts(path: str) -> dict[str, float]:
+    """Training label distribution from a PROVENANCE.json (key label_counts) or a plain {label: count}."""
+    if not path:
+        raise EvalError("action-sampling needs label_counts: a PROVENANCE.json or a {label: count} JSON")
+    try:
+        data = json.loads(Path(path).read_text())
+    except (OSError, json.JSONDecodeError) as exc:
+        raise EvalError(f"cannot read label counts from {path}: {exc}") from exc
+    counts = data.get("label_counts", data)
+    if not isinstance(counts, dict) or not all(isinstance(v, (int, float)) for v in counts.values()):
+        raise EvalError(f"{path} holds no {{label: count}} mapping")
+    return counts
+
+
+class ExpertPolicy:
+    """Privileged planner: the simulator expert's next primitive for the env's true state."""
+
+    def __init__(self, env: Any, space: str) -> None:
+        self.env = env
+        self.space = space
+
+    def decide(self, frames: Sequence[np.ndarray], instruction: str) -> str:
+        from sim_bridge.expert import expert_action
+
+        name = expert_action(self.env.scene, self.env.episode, self.env.uav.state)
+        return action_text(name, 1, space=self.space)
+
+    def reset(self) -> None:
+        """The expert reads the env's state; nothing to forget."""
+
+
+PolicyFactory = Callable[[Any, int], Any]  # (env, episode seed) -> Policy
+
+
+def policy_factory(spec: str, cfg: EvalConfig) -> PolicyFactory:
+    """Build policies for one worker: a model is loaded once, baselines are seeded per episode."""
+    if spec == "expert":
+        return lambda env, seed: ExpertPolicy(env, cfg.space)
+    if spec == "random":
+        return lambda env, seed: RandomPolicy(seed, cfg.space)
+    if spec == "action-sampling":
+        counts = load_label_counts(cfg.label_counts)
+        return lambda env, seed: ActionSamplingPolicy(counts, seed)
+    from aeroact_ros.policy import load_policy
+
+    policy = load_policy(spec)
+
+    def reuse(env: Any, seed: int) -> Any:
+        policy.reset()
+        return policy
+
+    return reuse
+
+
+def _black(frame: np.ndarray) -> np.ndarray:
+    return np.zeros_like(frame)
+
+
+def run_episode(episode: Any, policy: Any, env: Any, cfg: EvalConfig) -> dict[str, Any]:
+    """Fly one episode closed loop; returns env metrics plus decision and parse statistics."""
+    obs = env.reset(episode)
+    instruction = DEAF_INSTRUCTION if cfg.deaf else episode.instruction
+    keyframes = [obs.rgb]
+    decisions: list[dict[str, Any]] = []
+    parse_failures = 0
+    budget = cfg.max_steps
+    fallback = ACTION_SPACES[cfg.space].primitive("turn_right")
+    while not obs.done and budget > 0:
+        chosen = select_history(range(len(keyframes)), cfg.history, cfg.num_frames)
+        frames = [_black(keyframes[i]) if cfg.blind else keyframes[i] for i in chosen]
+        text = policy.decide(frames, instruction)
+        try:
+            primitives = parse_action(text, cfg.space, cfg.max_primitives)
+        except ActionParseError:
+            parse_failures += 1
+            if cfg.fallback == "hold":
+                budget -= 1
+                decisions.append({"text": text, "primitives": []})
+                continue
+            primitives = [fallback]
+        decisions.append({"text": text, "primitives": [p.name for p in primitives]})
+        for primitive in primitives[:budget]:
+            obs = env.step(primitive)
+            budget -= 1
+            if not cfg.keyframe_selection:
+                keyframes.append(obs.rgb)
+            if obs.done:
+                break
+        if cfg.keyframe_selection:
+            keyframes.append(obs.rgb)  # the frame after a decision's primitives is a keyframe
+    result = dict(env.metrics())
+    result.update(episode_id=episode.episode_id, instruction=episode.instruction,
+                  decisions=len(decisions), parse_failures=parse_failures,
+                  actions=decisions, path=[list(p) for p in env.path])
+    return result
+
+
+# Worker state: one policy factory per process, built by the pool initializer.
+_WORKER: dict[str, Any] = {}
+
+
+def _init_worker(spec: str, cfg: EvalConfig, threads: int) -> None:
+    import torch
+
+    torch.set_num_threads(threads)
+    from sim_bridge.env import NavEnv
+
+    _WORKER["factory"] = policy_factory(spec, cfg)
+    _WORKER["cfg"] = cfg
+    # One env per worker: it caches a renderer per scene, the slow part of a reset.
+    _WORKER["env"] = NavEnv(split=cfg.split, max_steps=cfg.max_steps, image_size=cfg.image_size,
+                            space=cfg.space)
+
+
+def _worker_episode(job: tuple[int, Any]) -> tuple[int, dict[str, Any]]:
+    index, episode = job
+    cfg: EvalConfig = _WORKER["cfg"]
+    env = _WORKER["env"]
+    # Per-episode seeds keep stochastic baselines independent of the worker count.
+    policy = _WORKER["factory"](env, cfg.seed * 100_003 + index)
+    return index, run_episode(episode, policy, env, cfg)
+
+
+def evaluate(spec: str, cfg: EvalConfig, out_dir: str | Path, workers: int = 1,
+             plots: bool = False, threads_per_worker: int = 1) -> dict[str, Any]:
+    """Evaluate `spec` on `cfg.episodes` episodes of `cfg.split`; writes metrics.json/.md and episodes/."""
+    from sim_bridge.episodes import generate_episodes
+
+    out = Path(out_dir)
+    (out / "episodes").mkdir(parents=True, exist_ok=True)
+    episodes = generate_episodes(cfg.split, cfg.episodes, cfg.seed, space=cfg.space)
+    jobs = list(enumerate(episodes))
+    results: list[dict[str, Any] | None] = [None] * len(jobs)
+    init = (spec, cfg, threads_per_worker)
+    progress = tqdm(total=len(jobs), desc=f"eval {spec} {cfg.split}", unit="ep")
+    if workers <= 1:
+        _init_worker(*init)
+        done = map(_worker_episode, jobs)
+        for index, result in done:
+            results[index] = result
+            progress.update()
+    else:
+        with mp.get_context("spawn").Pool(workers, initializer=_init_worker, initargs=init) as pool:
+            for index, result in pool.imap_unordered(_worker_episode, jobs):
+                results[index] = result
+                progress.update()
+    progress.close()
+    finished = [r for r in results if r is not None]
+    for result in finished:
+        (out / "episodes" / f"{result['episode_id']}.json").write_text(json.dumps(result, indent=1))
+    if plots:
+        _plot_episodes(episodes, finished, out / "plots")
+    summary = summarize(spec, cfg, finished)
+    (out / "metrics.json").write_text(json.dumps(summary, indent=2))
+    (out / "metrics.md").write_text(metrics_markdown([summary]))
+    return summary
+
+
+def summarize(spec: str, cfg: EvalConfig, results: Sequence[dict[str, Any]]) -> dict[str, Any]:
+    metric_keys = ("ne", "success", "oracle_success", "ndtw", "sdtw", "spl", "path_length", "collision")
+    summary = aggregate([{k: r[k] for k in metric_keys if k in r} for r in results])
+    summary.setdefault("collision_rate", 100.0 * float(np.mean([bool(r.get("collision")) for r in results])))
+    decisions = sum(r["decisions"] for r in results)
+    summary.update(
+        episodes=len(results),
+        policy=spec,
+        split=cfg.split,
+        seed=cfg.seed,
+        parse_failures=sum(r["parse_failures"] for r in results),
+        parse_failure_rate=100.0 * sum(r["parse_failures"] for r in results) / max(1, decisions),
+        mean_steps=float(np.mean([r.get("steps", 0) for r in results])),
+        config=asdict(cfg),
+    )
+    return summary
+
+
+TABLE_COLUMNS = (("sr", "SR↑"), ("osr", "OSR↑"), ("ne", "NE↓"), ("ndtw", "nDTW↑"),
+                 ("sdtw", "SDTW↑"), ("spl", "SPL↑"), ("collision_rate", "Coll.↓"))
+
+
+def metrics_markdown(rows: Sequence[dict[str, Any]], label_key: str = "policy") -> str:
+    """A markdown table, one row per summary (rates in percent, NE in metres)."""
+    head = "| " + " | ".join([label_key, "split", "episodes"] + [t for _, t in TABLE_COLUMNS]) + " |"
+    sep = "|" + "---|" * (3 + len(TABLE_COLUMNS))
+    lines = [head, sep]
+    for r in rows:
+        cells = [str(r.get(label_key, "")), str(r.get("split", "")), str(r.get("episodes", ""))]
+        cells += [f"{float(r[k]):.1f}" if k in r else "–" for k, _ in TABLE_COLUMNS]
+        lines.append("| " + " | ".join(cells) + " |")
+    return "\n".join(lines) + "\n"
+
+
+def _plot_episodes(episodes: Sequence[Any], results: Sequence[dict[str, Any]], out: Path) -> None:
+    from sim_bridge.plot import plot_episode
+
+    out.mkdir(parents=True, exist_ok=True)
+    by_id = {e.episode_id: e for e in episodes}
+    for r in tqdm(results, desc="plots", unit="ep"):
+        plot_episode(by_id[r["episode_id"]], r["path"], out / f"{r['episode_id']}.png")
+
+
+def load_eval_config(path: str | Path | None) -> dict[str, Any]:
+    path = Path(path) if path else DEFAULT_CONFIG
+    if not path.is_file():
+        raise EvalError(f"eval config {path} not found")
+    data = yaml.safe_load(path.read_text()) or {}
+    known = {f.name for f in fields(EvalConfig)}
+    unknown = set(data) - known
+    if unknown:
+        raise EvalError(f"unknown eval config keys {sorted(unknown)} in {path}")
+    return data
+
+
+def build_parser() -> argparse.ArgumentParser:
+    p = argparse.ArgumentParser(
+        prog="aeroact-eval",
+        description="Closed-loop evaluation of a policy in the AeroAct simulator "
+                    "(NE, SR, OSR, nDTW, SDTW, SPL, collision rate).")
+    p.add_argument("--policy", required=True,
+                   help='"embedded", a model directory, "expert", "random" or "action-sampling"')
+    p.add_argument("--config", default=None, help=f"eval YAML (default {DEFAULT_CONFIG})")
+    p.add_argument("--split", help="train | val_seen | val_unseen")
+    p.add_argument("--episodes", type=int, help="number of episodes")
+    p.add_argument("--seed", type=int, help="episode generation seed")
+    p.add_argument("--out", required=True, help="output directory")
+    p.add_argument("--workers", type=int, default=1, help="parallel worker processes")
+    p.add_argument("--threads", type=int, default=1, help="torch threads per worker")
+    p.add_argument("--plots", action="store_true", help="write a top-down plot per episode")
+    p.add_argument("--fallback", choices=FALLBACKS, help="what unparseable output does")
+    p.add_argument("--label-counts", help="training label distribution for action-sampling")
+    p.add_argument("--max-steps", type=int, help="step budget per episode")
+    return p
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    args = build_parser().parse_args(argv)
+    try:
+        base = EvalConfig(**load_eval_config(args.config))
+        cfg = config_from_training(base, read_provenance(args.policy))
+        cli = {"split": args.split, "episodes": args.episodes, "seed": args.seed,
+               "fallback": args.fallback, "label_counts": args.label_counts, "max_steps": args.max_steps}
+        cfg = replace(cfg, **{k: v for k, v in cli.items() if v is not None})
+        if args.policy == "action-sampling" and not cfg.label_counts:
+            cfg = replace(cfg, label_counts=str(policy_dir("embedded") / PROVENANCE))
+        summary = evaluate(args.policy, cfg, args.out, args.workers, args.plots, args.threads)
+    except EvalError as exc:
+        raise SystemExit(f"aeroact-eval: {exc}") from exc
+    print(metrics_markdown([summary]), end="")
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

@@ -1,0 +1,330 @@
+"""Weighted multi-task SFT of AeroAct (`aeroact-train`), on the transformers Trainer.
+
+Loss (paper, Eq. final_loss): L = 1/|B| sum_u W(u) * CE(y_u, z_u), CE the mean token
+cross-entropy of sample u's answer and W(u) = w(a_t) / lambda_sp / lambda_tr by task.
+The Trainer gives the cosine schedule with warm-up, checkpoints, `--resume`, the progress bar,
+and multi-GPU runs: the same command works under `torchrun` / `accelerate launch`, and
+`train.deepspeed: config/deepspeed_zero3.json` switches on ZeRO-3 as the paper trained.
+
+One run: export simulator episodes (or reuse an export), build the samples, train the
+tokenizer on their texts, train the model, save it (safetensors) with PROVENANCE.json.
+"""
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import os
+import platform
+import subprocess
+import time
+from collections.abc import Sequence
+from dataclasses import asdict, dataclass, fields
+from pathlib import Path
+from typing import Any
+
+import torch
+import torch.nn.functional as F
+import yaml
+
+from aeroact_ros.training.dataset import AeroActDataset, BuiltDataset, DataConfig, FrameStore, build_samples
+
+REPO_ROOT = Path(__file__).resolve().parents[2]
+PROVENANCE = "PROVENANCE.json"
+TOKENIZER_DIR = "tokenizer"
+
+
+class TrainConfigError(ValueError):
+    """The training config is incomplete or inconsistent."""
+
+
+@dataclass(frozen=True)
+class ExportConfig:
+    """Which simulator episodes to train on; an existing export at `dir` is reused."""
+
+    dir: str = "data/sim_train"
+    split: str = "train"
+    episodes: int = 200
+    seed: int = 0
+    image_size: int = 96
+
+
+@dataclass(frozen=True)
+class OptimConfig:
+    """Optimisation and bookkeeping (the `train:` section)."""
+
+    output_dir: str = "aeroact_ros/policy/embedded"
+    work_dir: str = "runs/embedded"  # checkpoints and logs; --resume continues from here
+    learning_rate: float = 2e-5  # the paper's fine-tuning lr; from-scratch wants ~1e-3
+    epochs: float = 1.0
+    max_steps: int = -1  # > 0 overrides epochs
+    batch_size: int = 8
+    grad_accum: int = 1
+    warmup_ratio: float = 0.03
+    weight_decay: float = 0.0
+    max_grad_norm: float = 1.0
+    logging_steps: int = 10
+    save_steps: int = 200
+    save_total_limit: int = 2
+    num_threads: int = 2
+    dataloader_workers: int = 0
+    deepspeed: str | None = None  # path to a DeepSpeed JSON (config/deepspeed_zero3.json)
+    bf16: bool = False
+    seed: int = 0
+
+
+def _section(cls: type, d: dict[str, Any] | None, name: str) -> Any:
+    d = d or {}
+    known = {f.name for f in fields(cls)}
+    unknown = set(d) - known
+    if unknown:
+        raise TrainConfigError(f"unknown keys {sorted(unknown)} in `{name}:`; known: {sorted(known)}")
+    return cls(**d)
+
+
+@dataclass(frozen=True)
+class RunConfig:
+    export: ExportConfig
+    data: DataConfig
+    optim: OptimConfig
+    model: dict[str, Any]  # preset + overrides for aeroact_ros.policy config_for_tokenizer
+    tokenizer: dict[str, Any]  # build_tokenizer keyword arguments
+
+    @classmethod
+    def from_dict(cls, d: dict[str, Any]) -> RunConfig:
+        unknown = set(d) - {"export", "data", "train", "model", "tokenizer"}
+        if unknown:
+            raise TrainConfigError(f"unknown top-level config keys {sorted(unknown)}")
+        return cls(
+            export=_section(ExportConfig, d.get("export"), "export"),
+            data=DataConfig.from_dict(d.get("data") or {}),
+            optim=_section(OptimConfig, d.get("train"), "train"),
+            model=dict(d.get("model") or {}),
+            tokenizer=dict(d.get("tokenizer") or {}),
+        )
+
+    def to_dict(self) -> dict[str, Any]:
+        return {"export": asdict(self.export), "data": asdict(self.data), "train": asdict(self.optim),
+                "model": self.model, "tokenizer": self.tokenizer}
+
+
+def apply_overrides(config: dict[str, Any], overrides: Sequence[str]) -> dict[str, Any]:
+    """`section.key=value` overrides (value parsed as YAML), as the ablations use them."""
+    out = {k: dict(v) if isinstance(v, dict) else v for k, v in config.items()}
+    for item in overrides:
+        key, sep, value = item.partition("=")
+        section, dot, field = key.partition(".")
+        if not sep or not dot or not field:
+            raise TrainConfigError(f"override {item!r} is not section.key=value")
+        out.setdefault(section, {})[field] = yaml.safe_load(value)
+    return out
+
+
+def load_config(path: str | Path, overrides: Sequence[str] = ()) -> RunConfig:
+    try:
+        raw = yaml.safe_load(Path(path).read_text()) or {}
+    except OSError as exc:
+        raise TrainConfigError(f"cannot read config {path}: {exc}") from exc
+    return RunConfig.from_dict(apply_overrides(raw, overrides))
+
+
+def weighted_causal_lm_loss(logits: torch.Tensor, labels: torch.Tensor, weights: torch.Tensor) -> torch.Tensor:
+    """mean_u W(u) * mean_token CE_u over the supervised (label != -100) tokens of each sample.
+
+    logits (B, L, V) predict the next token, so they are compared with labels shifted by one.
+    A sample without supervised tokens contributes 0 (its CE is defined as 0).
+    """
+    shift_logits = logits[:, :-1].float()
+    shift_labels = labels[:, 1:]
+    token_ce = F.cross_entropy(shift_logits.reshape(-1, shift_logits.shape[-1]), shift_labels.reshape(-1),
+                               ignore_index=-100, reduction="none").view(shift_labels.shape)
+    mask = (shift_labels != -100).to(token_ce.dtype)
+    per_sample = (token_ce * mask).sum(1) / mask.sum(1).clamp(min=1.0)
+    return (per_sample * weights.to(per_sample.dtype)).mean()
+
+
+def _trainer_class() -> type:
+    from transformers import Trainer
+
+    class WeightedTrainer(Trainer):
+        """Trainer whose loss is the paper's per-sample weighted CE."""
+
+        # compute_loss returns a per-batch mean: the Trainer divides it by the accumulation steps.
+        loss_is_scaled_for_ga = False
+
+        def compute_loss(self, model: Any, inputs: dict[str, Any], return_outputs: bool = False,
+                         num_items_in_batch: Any = None) -> Any:
+            weights = inputs.pop("weight")
+            labels = inputs.pop("labels")
+            outputs = model(**inputs)
+            loss = weighted_causal_lm_loss(outputs.logits, labels, weights)
+            return (loss, outputs) if return_outputs else loss
+
+    return WeightedTrainer
+
+
+def ensure_export(cfg: ExportConfig) -> Path:
+    """Export simulator episodes with a fixed seed unless `cfg.dir` already holds that split."""
+    out = resolve(cfg.dir)
+    if not (out / f"{cfg.split}.json").is_file():
+        from sim_bridge.export import export_dataset
+
+        export_dataset(split=cfg.split, episodes=cfg.episodes, out=out, seed=cfg.seed,
+                       image_size=cfg.image_size)
+    return out
+
+
+def resolve(path: str | Path) -> Path:
+    """Relative config paths are relative to the repository root, not the caller's cwd."""
+    p = Path(path)
+    return p if p.is_absolute() else REPO_ROOT / p
+
+
+def build_training_set(cfg: RunConfig) -> tuple[Path, BuiltDataset]:
+    from sim_bridge.export import load_dataset
+
+    data_dir = ensure_export(cfg.export)
+    records = load_dataset(data_dir, cfg.export.split)
+    if not records:
+        raise TrainConfigError(f"{data_dir} holds no {cfg.export.split} episodes")
+    return data_dir, build_samples(records, data_dir, cfg.data)
+
+
+def corpus(built: BuiltDataset) -> list[str]:
+    """Distinct prompt and answer texts: what the tokenizer must encode well."""
+    return sorted({s.prompt for s in built.samples} | {s.answer for s in built.samples})
+
+
+def _tokenizer(cfg: RunConfig, built: BuiltDataset, work_dir: Path) -> Any:
+    """Train the tokenizer, or reuse the run's saved one so a resumed run keeps its vocabulary."""
+    from transformers import AutoTokenizer
+
+    from aeroact_ros.policy import build_tokenizer
+
+    saved = work_dir / TOKENIZER_DIR
+    if (saved / "tokenizer.json").is_file():
+        return AutoTokenizer.from_pretrained(saved)
+    tokenizer = build_tokenizer(corpus(built), **cfg.tokenizer)
+    tokenizer.save_pretrained(saved)
+    return tokenizer
+
+
+def git_commit() -> str:
+    try:
+        head = subprocess.run(["git", "rev-parse", "HEAD"], cwd=REPO_ROOT, capture_output=True,
+                              text=True, check=True).stdout.strip()
+        dirty = subprocess.run(["git", "status", "--porcelain", "--untracked-files=no"], cwd=REPO_ROOT,
+                               capture_output=True, text=True, check=True).stdout.strip()
+    except (OSError, subprocess.CalledProcessError):
+        return "unknown"
+    return head + ("-dirty" if dirty else "")
+
+
+def _total_steps(n_samples: int, optim: OptimConfig, world_size: int) -> int:
+    if optim.max_steps > 0:
+        return optim.max_steps
+    per_step = optim.batch_size * optim.grad_accum * world_size
+    return max(1, math.ceil(math.ceil(n_samples / per_step) * optim.epochs))
+
+
+def train(cfg: RunConfig, resume: bool | str = False, config_path: str | None = None) -> dict[str, Any]:
+    """Run the whole recipe; returns the provenance record written beside the model."""
+    from transformers import TrainingArguments, set_seed
+
+    from aeroact_ros.policy import AeroActForCausalLM, AeroActProcessor, config_for_tokenizer
+
+    started = time.time()
+    torch.set_num_threads(cfg.optim.num_threads)
+    set_seed(cfg.optim.seed)
+    work_dir, out_dir = resolve(cfg.optim.work_dir), resolve(cfg.optim.output_dir)
+    work_dir.mkdir(parents=True, exist_ok=True)
+    data_dir, built = build_training_set(cfg)
+    tokenizer = _tokenizer(cfg, built, work_dir)
+    model_cfg = dict(cfg.model)
+    model_config = config_for_tokenizer(tokenizer, model_cfg.pop("preset", "embedded"), **model_cfg)
+    model = AeroActForCausalLM(model_config)
+    processor = AeroActProcessor.for_config(tokenizer, model_config)
+    dataset = AeroActDataset(built.samples, processor,
+                             FrameStore(data_dir, processor.image_size, blind=cfg.data.blind))
+    o = cfg.optim
+    args = TrainingArguments(
+        output_dir=str(work_dir),
+        per_device_train_batch_size=o.batch_size,
+        gradient_accumulation_steps=o.grad_accum,
+        learning_rate=o.learning_rate,
+        num_train_epochs=o.epochs,
+        max_steps=o.max_steps,
+        lr_scheduler_type="cosine",
+        weight_decay=o.weight_decay,
+        max_grad_norm=o.max_grad_norm,
+        logging_steps=o.logging_steps,
+        save_strategy="steps",
+        save_steps=o.save_steps,
+        save_total_limit=o.save_total_limit,
+        dataloader_num_workers=o.dataloader_workers,
+        remove_unused_columns=False,
+        report_to=[],
+        seed=o.seed,
+        bf16=o.bf16,
+        deepspeed=str(resolve(o.deepspeed)) if o.deepspeed else None,
+    )
+    # Warm-up as a ratio of the real step count (portable across transformers versions).
+    args.warmup_steps = math.ceil(o.warmup_ratio * _total_steps(len(dataset), o, args.world_size))
+    trainer = _trainer_class()(model=model, args=args, train_dataset=dataset, data_collator=dataset.collate)
+    result = trainer.train(resume_from_checkpoint=resume or None)
+    losses = [h["loss"] for h in trainer.state.log_history if "loss" in h]
+    if not trainer.is_world_process_zero():
+        return {}
+    trainer.save_model(str(out_dir))
+    processor.save_pretrained(out_dir)
+    provenance = {
+        "config": cfg.to_dict(),
+        "config_path": config_path,
+        "data_dir": str(data_dir),
+        "data_seed": cfg.export.seed,
+        "git_commit": git_commit(),
+        "samples": built.task_counts,
+        "label_counts": built.label_counts,
+        "label_weights": built.label_weights,
+        "parameters": sum(p.numel() for p in model.parameters()),
+        "steps": trainer.state.global_step,
+        "train_loss": result.training_loss,
+        "first_logged_loss": losses[0] if losses else None,
+        "final_logged_loss": losses[-1] if losses else None,
+        "wall_time_s": round(time.time() - started, 1),
+        "host": {"python": platform.python_version(), "torch": torch.__version__,
+                 "cpu_threads": cfg.optim.num_threads, "machine": platform.machine()},
+    }
+    (out_dir / PROVENANCE).write_text(json.dumps(provenance, indent=2) + "\n")
+    return provenance
+
+
+def build_parser() -> argparse.ArgumentParser:
+    p = argparse.ArgumentParser(
+        prog="aeroact-train",
+        description="Weighted multi-task SFT of AeroAct: export simulator data, train the tokenizer "
+                    "and the model, save it with PROVENANCE.json. Multi-GPU: run under torchrun or "
+                    "accelerate launch; DeepSpeed ZeRO-3 via --set train.deepspeed=config/deepspeed_zero3.json.")
+    p.add_argument("--config", required=True, help="training YAML, e.g. config/train_embedded.yaml")
+    p.add_argument("--resume", nargs="?", const=True, default=False, metavar="CHECKPOINT",
+                   help="continue from the latest checkpoint in train.work_dir (or the one given)")
+    p.add_argument("--set", dest="overrides", action="append", default=[], metavar="SECTION.KEY=VALUE",
+                   help="override a config value (repeatable), e.g. --set data.history=fifo")
+    return p
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    args = build_parser().parse_args(argv)
+    os.environ.setdefault("TOKENIZERS_PARALLELISM", "false")
+    try:
+        cfg = load_config(args.config, args.overrides)
+        provenance = train(cfg, resume=args.resume, config_path=args.config)
+    except TrainConfigError as exc:
+        raise SystemExit(f"aeroact-train: {exc}") from exc
+    if provenance:
+        print(json.dumps({k: provenance[k] for k in ("samples", "steps", "train_loss", "wall_time_s")}))
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

@@ -1,0 +1,57 @@
+"""Frame conversions between ROS conventions (world ENU, body FLU) and MAVLink's (NED, FRD).
+
+ROS REP 103 uses x-East/y-North/z-Up for the world and x-Forward/y-Left/z-Up for the body;
+MAVLink uses x-North/y-East/z-Down and x-Forward/y-Right/z-Down. Each conversion is its own
+inverse, but both directions are named so call sites say which way they go.
+"""
+from __future__ import annotations
+
+import math
+
+Vec3 = tuple[float, float, float]
+
+
+def enu_to_ned(v: Vec3) -> Vec3:
+    """World vector East-North-Up -> North-East-Down."""
+    x, y, z = v
+    return (float(y), float(x), -float(z))
+
+
+def ned_to_enu(v: Vec3) -> Vec3:
+    """World vector North-East-Down -> East-North-Up."""
+    return enu_to_ned(v)
+
+
+def flu_to_frd(v: Vec3) -> Vec3:
+    """Body vector Forward-Left-Up -> Forward-Right-Down."""
+    x, y, z = v
+    return (float(x), -float(y), -float(z))
+
+
+def frd_to_flu(v: Vec3) -> Vec3:
+    """Body vector Forward-Right-Down -> Forward-Left-Up."""
+    return flu_to_frd(v)
+
+
+def yaw_rate_flu_to_frd(yaw_rate: float) -> float:
+    """Yaw rate about body Up (CCW positive, ROS) -> about body Down (CW positive, MAVLink)."""
+    return -float(yaw_rate)
+
+
+def yaw_rate_frd_to_flu(yaw_rate: float) -> float:
+    """Yaw rate about body Down (MAVLink) -> about body Up (ROS)."""
+    return -float(yaw_rate)
+
+
+def _wrap_pi(angle: float) -> float:
+    return math.atan2(math.sin(angle), math.cos(angle))
+
+
+def yaw_enu_to_ned(yaw: float) -> float:
+    """Heading in ENU (0 = East, CCW) -> NED (0 = North, CW), wrapped to (-pi, pi]."""
+    return _wrap_pi(math.pi / 2.0 - float(yaw))
+
+
+def yaw_ned_to_enu(yaw: float) -> float:
+    """Heading in NED (0 = North, CW) -> ENU (0 = East, CCW), wrapped to (-pi, pi]."""
+    return yaw_enu_to_ned(yaw)

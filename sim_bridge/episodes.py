@@ -1,0 +1,427 @@
+"""Grounded navigation episodes: landmark-anchored routes, expert reference paths, text and QA.
+
+An episode starts on a street, a few metres above the ground. Each of its 2-5 segments is
+anchored on a landmark that is in the camera's field of view, unoccluded, when the segment
+starts (after climbing and turning towards it): climb to a named height, turn towards Y,
+fly to / past / along Y, and the last one stops above or near W. Every segment is flown by
+the greedy expert (`sim_bridge.expert`) as it is planned, so the reference path is exactly
+what the closed-loop expert does from the start, and is collision-free by construction.
+"""
+from __future__ import annotations
+
+import math
+import zlib
+from dataclasses import asdict, dataclass, field
+from functools import lru_cache
+from typing import Any, Sequence
+
+import numpy as np
+
+from aeroact_ros.actions import ACTION_SPACES
+from sim_bridge import instructions as ins
+from sim_bridge.expert import fly_leg
+from sim_bridge.uav import UAV, UAVState, wrap_angle
+from sim_bridge.world import Landmark, Scene, generate_scene, scene_seeds
+
+RADIUS = 1.0  # UAV collision radius used for generation (NavEnv's default too)
+START_Z = 1.5  # just above the ground-collision height for RADIUS
+HFOV_DEG = 90.0  # the renderer's default camera; square images, so the vertical FOV is the same
+MAX_ALT = 90.0  # towers (95-120 m) are flown around, never over
+CRUISE_MIN = 10.0
+CLEARANCE = 4.0  # metres above the highest obstacle near a leg's corridor
+CORRIDOR = 6.0  # lateral half-width of a leg's corridor: the greedy path stays within ~7.5 deg of the line
+MIN_STEPS, MAX_STEPS = 20, 200
+_PLAN_BUDGET = 130  # aerialvln primitives; leaves room for the finer openfly forward step (3 m)
+
+
+class EpisodeError(ValueError):
+    """Invalid episode request or record."""
+
+
+@dataclass(frozen=True)
+class SubInstruction:
+    """One segment's text and its primitive-index range [start, end)."""
+
+    text: str
+    start: int
+    end: int
+
+
+@dataclass
+class Episode:
+    episode_id: str
+    scene_seed: int
+    split: str
+    instruction: str
+    actions: list[str]  # reference primitive names in `space`, ending with "stop"
+    reference_path: list[tuple[float, float, float]]  # position before each primitive
+    reference_yaw: list[float]  # yaw before each primitive
+    goal: tuple[float, float, float]
+    start_position: tuple[float, float, float]
+    start_yaw: float
+    sub_instructions: list[SubInstruction]
+    waypoints: list[tuple[float, float, float]]  # one per segment; the last is the goal
+    qa: list[dict[str, Any]] = field(default_factory=list)
+    space: str = "aerialvln"
+
+    def to_json(self) -> dict:
+        return asdict(self)
+
+    @classmethod
+    def from_json(cls, d: dict) -> "Episode":
+        try:
+            d = dict(d)
+            d["sub_instructions"] = [SubInstruction(**s) for s in d["sub_instructions"]]
+            for key in ("goal", "start_position"):
+                d[key] = tuple(d[key])
+            for key in ("reference_path", "waypoints"):
+                d[key] = [tuple(p) for p in d[key]]
+            return cls(**d)
+        except (KeyError, TypeError) as exc:
+            raise EpisodeError(f"malformed episode record: {exc!r}") from exc
+
+
+@lru_cache(maxsize=64)
+def scene_for(seed: int) -> Scene:
+    """Scenes are deterministic in their seed; generating one per episode would dominate."""
+    return generate_scene(seed)
+
+
+# ---------------------------------------------------------------- geometry (vectorised over boxes)
+
+def landmark_rect(scene: Scene, lm: Landmark) -> tuple[np.ndarray, np.ndarray]:
+    """xy bounding rectangle (lo, hi) of a landmark's boxes and patches."""
+    los = [scene.box_lo[i, :2] for i in lm.box_ids]
+    his = [scene.box_hi[i, :2] for i in lm.box_ids]
+    for i in lm.patch_ids:
+        p = scene.patches[i]
+        los.append(np.array([p.xmin, p.ymin]))
+        his.append(np.array([p.xmax, p.ymax]))
+    return np.min(los, axis=0), np.max(his, axis=0)
+
+
+def anchor_point(scene: Scene, lm: Landmark, from_xy: np.ndarray) -> np.ndarray:
+    """The point of `lm` one flies to: its centre, or for the (long) river the nearest centre-line point."""
+    lo, hi = landmark_rect(scene, lm)
+    centre = (lo + hi) / 2
+    if lm.kind == "river":
+        return np.array([float(np.clip(from_xy[0], lo[0] + 40, hi[0] - 40)), centre[1]])
+    return centre
+
+
+def _target_point(scene: Scene, lm: Landmark, from_xy: np.ndarray) -> np.ndarray:
+    """The 3-D point looked at when checking visibility: well inside the landmark's volume."""
+    z = 0.6 * lm.height if lm.box_ids and lm.kind != "park" else 0.5
+    return np.array([*anchor_point(scene, lm, from_xy), z])
+
+
+def line_of_sight(scene: Scene, a: np.ndarray, b: np.ndarray, ignore: Sequence[int] = (), step: float = 2.0) -> bool:
+    """No box (other than `ignore`) contains a sample of the segment a->b."""
+    n = max(2, int(np.linalg.norm(b - a) / step) + 1)
+    pts = a + np.linspace(0.0, 1.0, n)[:-1, None] * (b - a)
+    inside = np.all((scene.box_lo[None] <= pts[:, None]) & (pts[:, None] <= scene.box_hi[None]), axis=2)
+    inside[:, list(ignore)] = False
+    return not bool(inside.any())
+
+
+def relative_bearing(position: np.ndarray, yaw: float, xy: np.ndarray) -> float:
+    """Angle (rad, CCW+) of `xy` from the heading; positive = on the left."""
+    return wrap_angle(math.atan2(xy[1] - position[1], xy[0] - position[0]) - yaw)
+
+
+def visible(scene: Scene, position: np.ndarray, yaw: float, lm: Landmark, margin_deg: float = 5.0) -> bool:
+    """`lm`'s centre projects inside the camera image and the ray to it is not blocked."""
+    target = _target_point(scene, lm, position[:2])
+    half = math.radians(HFOV_DEG / 2 - margin_deg)
+    d = float(np.hypot(*(target[:2] - position[:2])))
+    elevation = math.atan2(target[2] - position[2], d)
+    if abs(relative_bearing(position, yaw, target[:2])) > half or abs(elevation) > half:
+        return False
+    return line_of_sight(scene, np.asarray(position, float), target, lm.box_ids)
+
+
+def corridor_height(scene: Scene, a_xy: np.ndarray, b_xy: np.ndarray, half_width: float = CORRIDOR) -> float:
+    """Highest obstacle top whose footprint, grown by `half_width`, meets the segment a->b."""
+    n = max(2, int(np.linalg.norm(b_xy - a_xy) / 2.0) + 1)
+    pts = a_xy + np.linspace(0.0, 1.0, n)[:, None] * (b_xy - a_xy)
+    lo, hi = scene.box_lo[:, :2] - half_width, scene.box_hi[:, :2] + half_width
+    hit = np.any(np.all((lo[None] <= pts[:, None]) & (pts[:, None] <= hi[None]), axis=2), axis=0)
+    return float(scene.box_hi[hit, 2].max()) if hit.any() else 0.0
+
+
+def first_box_ahead(scene: Scene, position: np.ndarray, yaw: float, max_range: float = 150.0) -> int | None:
+    """Index of the first box hit by the camera's optical axis (horizontal), if any."""
+    ray = np.array([math.cos(yaw), math.sin(yaw), 0.0])
+    pts = position + np.arange(1.0, max_range, 1.0)[:, None] * ray
+    inside = np.all((scene.box_lo[None] <= pts[:, None]) & (pts[:, None] <= scene.box_hi[None]), axis=2)
+    rows = np.flatnonzero(inside.any(axis=1))
+    return int(np.flatnonzero(inside[rows[0]])[0]) if rows.size else None
+
+
+def local_landmarks(scene: Scene, xy: np.ndarray, radius: float = 250.0) -> list[Landmark]:
+    """The scene's landmarks plus buildings whose colour is unique within `radius` (named by colour)."""
+    result = list(scene.landmarks)
+    near = [i for i, b in enumerate(scene.boxes) if b.kind == "building" and np.hypot(*(np.array(b.center) - xy)) <= radius]
+    by_colour: dict[str, list[int]] = {}
+    for i in near:
+        by_colour.setdefault(scene.boxes[i].color, []).append(i)
+    for colour, ids in by_colour.items():
+        if len(ids) == 1 and scene.boxes[ids[0]].z_max >= 12.0:
+            b = scene.boxes[ids[0]]
+            size = "tall " if b.z_max >= 40 else "low " if b.z_max < 18 else ""
+            result.append(Landmark(f"the {size}{colour} building", "building", colour, b.center, b.z_max, [ids[0]], []))
+    return result
+
+
+# ---------------------------------------------------------------- route planning
+
+@dataclass
+class _Leg:
+    waypoint: np.ndarray
+    text: str
+    landmark: str
+
+
+def _rect_exit(lo: np.ndarray, hi: np.ndarray, u: np.ndarray) -> float:
+    """Distance from the rectangle's centre to its edge along unit vector u."""
+    half = (hi - lo) / 2
+    return float(min(half[i] / abs(u[i]) if abs(u[i]) > 1e-9 else math.inf for i in range(2)))
+
+
+def _leg_waypoint(scene: Scene, lm: Landmark, pos: np.ndarray, kind: str, side: str, gap: float) -> np.ndarray | None:
+    """Horizontal waypoint for a leg of `kind` anchored on `lm`, or None if it does not fit."""
+    anchor = anchor_point(scene, lm, pos[:2])
+    lo, hi = landmark_rect(scene, lm)
+    d = anchor - pos[:2]
+    if np.linalg.norm(d) < 1e-6:
+        return None
+    u = d / np.linalg.norm(d)
+    if kind == "above":
+        return anchor
+    if kind in ("approach", "stop_near"):
+        return anchor - u * (_rect_exit(lo, hi, u) + gap)
+    if kind == "past":
+        right = np.array([u[1], -u[0]])
+        sign = 1.0 if side == "left" else -1.0  # landmark on the left -> pass on its right
+        return anchor + sign * right * (_rect_exit(lo, hi, right) + 12.0) + u * (_rect_exit(lo, hi, u) + gap)
+    if kind == "along":
+        return np.array([float(np.clip(pos[0] + gap, lo[0] + 30, hi[0] - 30)), anchor[1]])
+    raise EpisodeError(f"unknown leg kind {kind!r}")
+
+
+def _altitude_clause(rng: np.random.Generator, scene: Scene, pos: np.ndarray, yaw: float,
+                     need: float, first: bool, used: set[str]) -> tuple[float, str | None]:
+    """Leg altitude >= `need` and the clause that asks for it (None: keep the current altitude)."""
+    z = float(pos[2])
+    if need <= z and not (z - need > 20 and rng.random() < 0.4):
+        return z, None
+    if need <= z:
+        alt = 5.0 * math.ceil(need / 5.0)
+        return alt, ins.clause(rng, "descend", h=int(alt))
+    prefix = ins.pick(rng, ins.TAKEOFF) if first else ""
+    roofs = [lm for lm in local_landmarks(scene, pos[:2])
+             if lm.box_ids and lm.name not in used and need <= lm.height + 2.0 <= min(need + 25.0, MAX_ALT)
+             and visible(scene, pos, yaw, lm)]
+    if roofs and rng.random() < 0.6:
+        lm = roofs[int(rng.integers(len(roofs)))]
+        return lm.height + 2.0, prefix + ins.clause(rng, "climb_roof", x=lm.name)
+    if rng.random() < 0.5:
+        h = 5.0 * math.ceil((need - z) / 5.0)
+        return z + h, prefix + ins.clause(rng, "climb_by", h=int(h))
+    alt = 5.0 * math.ceil(need / 5.0)
+    return alt, prefix + ins.clause(rng, "climb_to", h=int(alt))
+
+
+def _turn_clause(rng: np.random.Generator, relative_deg: float, name: str) -> str:
+    if abs(relative_deg) < 10:
+        return ins.clause(rng, "ahead", y=name)
+    if abs(relative_deg) > 150:
+        return ins.clause(rng, "turn_around", y=name)
+    direction, side = ins.turn_words(relative_deg)
+    slots: dict[str, object] = {"dir": direction, "y": name}
+    if rng.random() < 0.5:
+        slots.update(side=side, deg=int(15 * round(abs(relative_deg) / 15)))
+    return ins.clause(rng, "turn", **slots)
+
+
+def _plan_leg(rng: np.random.Generator, scene: Scene, uav: UAV, final: bool, first: bool,
+              used: set[str], budget: int) -> tuple[_Leg, list] | None:
+    """Pick a visible landmark and a leg towards it that the expert flies collision-free."""
+    pos, yaw = uav.state.position, uav.state.yaw
+    space = ACTION_SPACES["aerialvln"]
+    candidates = [lm for lm in local_landmarks(scene, pos[:2]) if lm.name not in used]
+    for idx in rng.permutation(len(candidates)):
+        lm = candidates[int(idx)]
+        kinds = ["above", "stop_near"] if final else (["along"] if lm.kind == "river" else ["approach", "past"])
+        kind = kinds[int(rng.integers(len(kinds)))]
+        if kind == "along" and abs(pos[1] - anchor_point(scene, lm, pos[:2])[1]) > 30:
+            kind = "approach"
+        side = "left" if rng.random() < 0.5 else "right"
+        gap = float(rng.uniform(60, 150) * (1 if math.cos(yaw) >= 0 else -1)) if kind == "along" else float(rng.uniform(10, 30))
+        w = _leg_waypoint(scene, lm, pos, kind, side, gap)
+        if w is None:
+            continue
+        dist = float(np.hypot(*(w - pos[:2])))
+        if not 30.0 <= dist <= min(220.0, 4.0 * budget) or not scene.in_extent(*w):
+            continue
+        need = max(corridor_height(scene, pos[:2], w) + CLEARANCE, CRUISE_MIN)
+        if need > MAX_ALT:
+            continue
+        alt, climb = _altitude_clause(rng, scene, pos, yaw, need, first, used)
+        heading = math.atan2(w[1] - pos[1], w[0] - pos[0])
+        if not visible(scene, np.array([pos[0], pos[1], alt]), heading, lm):
+            continue
+        trial = UAV(scene, uav.state, uav.radius)
+        steps = fly_leg(trial, (w[0], w[1], alt), space, budget)
+        if steps is None:
+            continue
+        parts = [climb] if climb else []
+        parts.append(_turn_clause(rng, math.degrees(wrap_angle(heading - yaw)), lm.name))
+        parts.append(ins.clause(rng, kind, y=lm.name, side=side, d=ins.round_metres(dist), gap=ins.round_metres(abs(gap))))
+        uav.state = trial.state
+        return _Leg(np.array([w[0], w[1], alt]), ins.sentence(parts, rng), lm.name), steps
+    return None
+
+
+def _start_state(rng: np.random.Generator, scene: Scene) -> UAVState | None:
+    roads = [p for p in scene.patches if p.kind == "road"]
+    road = roads[int(rng.integers(len(roads)))]
+    wide_x = road.xmax - road.xmin > road.ymax - road.ymin
+    cx, cy = road.center
+    x = float(rng.uniform(road.xmin + 20, road.xmax - 20)) if wide_x else cx
+    y = cy if wide_x else float(rng.uniform(road.ymin + 20, road.ymax - 20))
+    # Nothing overhead (the bridge deck spans a road) and nothing within a few metres.
+    if corridor_height(scene, np.array([x, y]), np.array([x, y]), half_width=3.0) > 0.0:
+        return None
+    return UAVState(np.array([x, y, START_Z]), float(np.radians(rng.integers(0, 24) * 15.0)))
+
+
+def _rollout(scene: Scene, start: UAVState, waypoints: list[np.ndarray], space: str
+             ) -> tuple[list[str], list[tuple[float, float, float]], list[float], list[int]] | None:
+    """Fly the waypoints in `space`: (names incl. the final stop, positions and yaws before each
+    primitive, segment start indices), or None if the expert cannot fly them."""
+    uav = UAV(scene, start, RADIUS)
+    steps: list[tuple[str, UAVState]] = []
+    starts: list[int] = []
+    for w in waypoints:
+        starts.append(len(steps))
+        leg = fly_leg(uav, w, ACTION_SPACES[space], MAX_STEPS)
+        if leg is None:
+            return None
+        steps.extend(leg)
+    steps.append(("stop", uav.state.copy()))
+    path = [tuple(float(v) for v in st.position) for _, st in steps]
+    return [n for n, _ in steps], path, [st.yaw for _, st in steps], starts
+
+
+def _episode_rng(split: str, seed: int, index: int, attempt: int) -> np.random.Generator:
+    return np.random.default_rng([zlib.crc32(split.encode()), seed, index, attempt])
+
+
+def _try_episode(rng: np.random.Generator, split: str, scene_seed: int) -> tuple[UAVState, list[_Leg]] | None:
+    scene = scene_for(scene_seed)
+    start = _start_state(rng, scene)
+    if start is None:
+        return None
+    uav = UAV(scene, start, RADIUS)
+    legs: list[_Leg] = []
+    steps = 0
+    n_segments = int(rng.integers(2, 6))
+    used: set[str] = set()
+    while len(legs) < n_segments:
+        remaining = n_segments - len(legs)
+        planned = _plan_leg(rng, scene, uav, final=remaining == 1, first=not legs, used=used,
+                            budget=(_PLAN_BUDGET - steps) // remaining)
+        if planned is None:
+            if remaining == 1 or not legs:
+                return None  # the caller retries with a fresh draw
+            n_segments = len(legs) + 1  # no room for more: make the next leg the last one
+            continue
+        leg, leg_steps = planned
+        legs.append(leg)
+        used.add(leg.landmark)
+        steps += len(leg_steps)
+    return start, legs
+
+
+def generate_episodes(split: str, n: int, seed: int, space: str = "aerialvln") -> list[Episode]:
+    """`n` episodes on `split`'s scenes, fully determined by (split, n-independent index, seed)."""
+    if space not in ACTION_SPACES:
+        raise EpisodeError(f"unknown action space {space!r}; expected one of {sorted(ACTION_SPACES)}")
+    if n < 0:
+        raise EpisodeError(f"episode count must be >= 0, got {n}")
+    return [generate_episode(split, seed, i, space) for i in range(n)]
+
+
+def generate_episode(split: str, seed: int, index: int, space: str = "aerialvln") -> Episode:
+    """Episode `index` of (split, seed): independent of how many are generated, so workers can
+    generate disjoint indices in parallel."""
+    seeds = scene_seeds(split)
+    for attempt in range(200):
+        rng = _episode_rng(split, seed, index, attempt)
+        scene_seed = seeds[int(rng.integers(len(seeds)))]
+        planned = _try_episode(rng, split, scene_seed)
+        if planned is None:
+            continue
+        start, legs = planned
+        waypoints = [leg.waypoint for leg in legs]
+        scene = scene_for(scene_seed)
+        rollouts = {s: _rollout(scene, start, waypoints, s) for s in ("aerialvln", "openfly")}
+        if any(r is None or not MIN_STEPS <= len(r[0]) <= MAX_STEPS for r in rollouts.values()):
+            continue
+        names, path, yaws, starts = rollouts[space]
+        ends = [*starts[1:], len(names)]
+        subs = [SubInstruction(leg.text, s, e) for leg, s, e in zip(legs, starts, ends)]
+        episode = Episode(
+            episode_id=f"{split}-{seed}-{index:05d}", scene_seed=scene_seed, split=split,
+            instruction=" ".join(leg.text for leg in legs), actions=names, reference_path=path,
+            reference_yaw=yaws, goal=tuple(float(v) for v in waypoints[-1]),
+            start_position=tuple(float(v) for v in start.position), start_yaw=start.yaw,
+            sub_instructions=subs, waypoints=[tuple(float(v) for v in w) for w in waypoints], space=space,
+        )
+        episode.qa = spatial_qa(scene, episode, rng)
+        return episode
+    raise EpisodeError(f"could not generate episode {index} of {split} (seed {seed}) in 200 attempts")
+
+
+# ---------------------------------------------------------------- spatial-perception QA
+
+def qa_at(scene: Scene, position: np.ndarray, yaw: float, rng: np.random.Generator) -> list[dict[str, str]]:
+    """Ground-truth QA about what the camera sees at a pose (geometry, not pixels)."""
+    seen = []
+    for lm in local_landmarks(scene, position[:2]):
+        if visible(scene, position, yaw, lm):
+            target = _target_point(scene, lm, position[:2])
+            seen.append((lm, math.degrees(relative_bearing(position, yaw, target[:2])),
+                         float(np.linalg.norm(target - position))))
+    out: list[dict[str, str]] = []
+    for kind, lo, hi in (("left", 15.0, 45.0), ("ahead", -15.0, 15.0), ("right", -45.0, -15.0)):
+        inside = sorted((s for s in seen if lo <= s[1] <= hi), key=lambda s: s[2])
+        if inside:
+            out.append({"kind": kind, "question": ins.qa_question(rng, kind), "answer": inside[0][0].name[:1].upper() + inside[0][0].name[1:] + "."})
+    tall = [s for s in seen if s[0].box_ids and s[0].height > 0]
+    if len(tall) >= 2:
+        a, b = (tall[int(i)][0] for i in rng.choice(len(tall), 2, replace=False))
+        if abs(a.height - b.height) > 5.0:
+            higher = a if a.height > b.height else b
+            out.append({"kind": "higher", "question": ins.qa_question(rng, "higher", a=a.name, b=b.name),
+                        "answer": f"{higher.name[:1].upper() + higher.name[1:]} is higher."})
+    box = first_box_ahead(scene, position, yaw)
+    if box is not None and scene.boxes[box].kind in ("building", "tower", "stadium"):
+        b = scene.boxes[box]
+        out.append({"kind": "colour", "question": ins.qa_question(rng, "colour", thing=b.kind), "answer": f"It is {b.color}."})
+    if seen:
+        lm, _, d = seen[int(rng.integers(len(seen)))]
+        out.append({"kind": "distance", "question": ins.qa_question(rng, "distance", a=lm.name),
+                    "answer": f"About {ins.round_metres(d)} metres."})
+    return out
+
+
+def spatial_qa(scene: Scene, episode: Episode, rng: np.random.Generator) -> list[dict[str, Any]]:
+    """QA at each segment's first frame and at the final frame, tagged with the frame index."""
+    frames = sorted({s.start for s in episode.sub_instructions} | {len(episode.actions) - 1})
+    out = []
+    for f in frames:
+        for qa in qa_at(scene, np.array(episode.reference_path[f]), episode.reference_yaw[f], rng):
+            out.append({"frame": f, **qa})
+    return out

@@ -1,0 +1,118 @@
+"""Closed-loop privileged expert: the next primitive from any pose near an episode's route.
+
+A route is a list of waypoints; leg k flies from waypoint k-1 to waypoint k by first fixing
+the altitude to waypoint k's, then turning to face it (within half a turn step), then moving
+forward. The same greedy step produces the reference path at generation time, so flying the
+expert from the start reproduces the reference; from other poses it rejoins the route at the
+leg whose L-shaped (vertical, then horizontal) segment is nearest.
+"""
+from __future__ import annotations
+
+import math
+from typing import Protocol, Sequence
+
+import numpy as np
+
+from aeroact_ros.actions import ACTION_SPACES, ActionSpace
+from sim_bridge.uav import UAV, CollisionWorld, UAVState, wrap_angle
+
+#: A leg is "nearly as close" as the best one within this many metres; later legs win such ties,
+#: because a pose at a waypoint belongs to the leg that starts there.
+_TIE_M = 1.0
+
+
+class Route(Protocol):
+    """What the expert needs from an `Episode`."""
+
+    start_position: Sequence[float]
+    waypoints: Sequence[Sequence[float]]
+    space: str
+
+
+def tolerances(space: ActionSpace) -> tuple[float, float]:
+    """(horizontal, vertical) distance at which a waypoint counts as reached.
+
+    0.6 of a forward step horizontally so that, with the heading within half a turn step,
+    one forward step from just outside always lands inside (no oscillation around the point).
+    """
+    return 0.6 * space.steps["forward"], 0.5 * space.steps["ascend"]
+
+
+def reached(position: np.ndarray, waypoint: np.ndarray, space: ActionSpace) -> bool:
+    tol_h, tol_v = tolerances(space)
+    return bool(np.hypot(*(waypoint[:2] - position[:2])) <= tol_h and abs(waypoint[2] - position[2]) <= tol_v)
+
+
+def greedy_action(position: np.ndarray, yaw: float, waypoint: np.ndarray, space: ActionSpace) -> str | None:
+    """Altitude, then heading, then forward towards `waypoint`; None once it is reached."""
+    if reached(position, waypoint, space):
+        return None
+    dz = waypoint[2] - position[2]
+    if abs(dz) > tolerances(space)[1]:
+        return "ascend" if dz > 0 else "descend"
+    err = wrap_angle(math.atan2(waypoint[1] - position[1], waypoint[0] - position[0]) - yaw)
+    if abs(math.degrees(err)) > 0.5 * space.steps["turn_left"]:
+        return "turn_left" if err > 0 else "turn_right"
+    return "forward"
+
+
+def _segment_distance(p: np.ndarray, a: np.ndarray, b: np.ndarray) -> float:
+    ab = b - a
+    denom = float(ab @ ab)
+    t = 0.0 if denom == 0 else min(1.0, max(0.0, float((p - a) @ ab) / denom))
+    return float(np.linalg.norm(p - (a + t * ab)))
+
+
+def route_nodes(route: Route) -> np.ndarray:
+    """(start, waypoint_0, ..., waypoint_n) as an (n+2, 3) array."""
+    return np.array([list(route.start_position), *map(list, route.waypoints)], dtype=float)
+
+
+def current_leg(nodes: np.ndarray, position: np.ndarray, space: ActionSpace) -> int:
+    """Index (into `nodes`) of the waypoint to fly to next; len(nodes) when the goal is reached."""
+    dists = []
+    for k in range(1, len(nodes)):
+        corner = np.array([nodes[k - 1][0], nodes[k - 1][1], nodes[k][2]])
+        dists.append(min(_segment_distance(position, nodes[k - 1], corner),
+                         _segment_distance(position, corner, nodes[k])))
+    best = min(dists)
+    k = 1 + max(i for i, d in enumerate(dists) if d <= best + _TIE_M)
+    while k < len(nodes) and reached(position, nodes[k], space):
+        k += 1
+    return k
+
+
+def _collides(scene: CollisionWorld, state: UAVState, name: str, space: ActionSpace, radius: float) -> bool:
+    return UAV(scene, state, radius).apply(space.primitive(name))
+
+
+def safe_action(scene: CollisionWorld, state: UAVState, name: str, space: ActionSpace, radius: float) -> str:
+    """`name`, or the first of ascend / turn_left that does not collide (climbing clears most obstacles)."""
+    for candidate in (name, "ascend", "turn_left"):
+        if not _collides(scene, state, candidate, space, radius):
+            return candidate
+    return name
+
+
+def expert_action(scene: CollisionWorld, episode: Route, state: UAVState, radius: float = 1.0) -> str:
+    """The next primitive name for `state` on `episode`'s route ("stop" at the goal)."""
+    space = ACTION_SPACES[episode.space]
+    nodes = route_nodes(episode)
+    k = current_leg(nodes, state.position, space)
+    if k >= len(nodes):
+        return "stop"
+    name = greedy_action(state.position, state.yaw, nodes[k], space)
+    return safe_action(scene, state, name, space, radius) if name else "stop"
+
+
+def fly_leg(uav: UAV, waypoint: Sequence[float], space: ActionSpace, max_steps: int) -> list[tuple[str, UAVState]] | None:
+    """Fly `uav` greedily to `waypoint`: (primitive name, state before it) per step, or None on
+    collision / step limit."""
+    target = np.asarray(waypoint, dtype=float)
+    steps: list[tuple[str, UAVState]] = []
+    while (name := greedy_action(uav.state.position, uav.state.yaw, target, space)) is not None:
+        before = uav.state.copy()
+        if len(steps) >= max_steps or uav.apply(space.primitive(name)):
+            return None
+        steps.append((name, before))
+    return steps

@@ -1,0 +1,68 @@
+"""Task prompts and instruction cleanup."""
+from __future__ import annotations
+
+import pytest
+from hypothesis import given
+from hypothesis import strategies as st
+
+from aeroact_ros.prompts import (
+    IMAGE_TOKEN,
+    MAX_INSTRUCTION_CHARS,
+    PromptError,
+    clean_text,
+    count_image_tokens,
+    navigation_prompt,
+    spatial_prompt,
+    trajectory_prompt,
+)
+
+
+def test_navigation_prompt_is_aeroacts_wording():
+    prompt = navigation_prompt("  fly to the   red tower\n", 3)
+    assert prompt == (
+        "Imagine you are a robot programmed for navigation tasks. You have been given a video of "
+        "historical observations <image><image> and current observation <image>. Your assigned task "
+        'is: "fly to the red tower". Analyze this series of images to decide your next action, which '
+        "could be turning left or right by a specific degree, moving forward a certain distance, "
+        "ascend or descend a certain distance, or stop if the task is completed."
+    )
+
+
+@pytest.mark.parametrize("k", [1, 2, 8, 16])
+def test_one_image_token_per_frame(k):
+    assert count_image_tokens(navigation_prompt("go", k)) == k
+    assert count_image_tokens(trajectory_prompt(k)) == k
+    assert navigation_prompt("go", k).count("current observation <image>") == 1
+
+
+def test_spatial_and_trajectory_prompts():
+    sp = spatial_prompt("What is on the right side of the image?")
+    assert sp.endswith("current observation <image>. What is on the right side of the image?")
+    assert count_image_tokens(sp) == 1
+    tr = trajectory_prompt(4, "take off. turn right.")
+    assert 'Your assigned task is: "take off. turn right."' in tr
+    assert "which sub-instruction has been completed" in tr
+    assert "assigned task" not in trajectory_prompt(4)
+
+
+def test_clean_text_errors():
+    for bad in ("", "   \n\t", IMAGE_TOKEN, None, 3):
+        with pytest.raises(PromptError):
+            clean_text(bad)  # type: ignore[arg-type]
+    with pytest.raises(PromptError):
+        navigation_prompt("x" * (MAX_INSTRUCTION_CHARS + 1), 8)
+    for frames in (0, -1, 1.0, True):
+        with pytest.raises(PromptError):
+            navigation_prompt("go", frames)  # type: ignore[arg-type]
+    with pytest.raises(PromptError):
+        spatial_prompt(" ")
+    assert isinstance(PromptError("x"), ValueError)
+
+
+@given(st.text(max_size=300), st.integers(1, 10))
+def test_user_text_cannot_add_image_tokens(text, k):
+    try:
+        prompt = navigation_prompt(text + IMAGE_TOKEN, k)
+    except PromptError:
+        return
+    assert count_image_tokens(prompt) == k

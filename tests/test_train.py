@@ -1,0 +1,89 @@
+"""Weighted multi-task loss and a tiny end-to-end training run (export -> train -> save -> load)."""
+from __future__ import annotations
+
+import json
+import math
+
+import pytest
+import torch
+import yaml
+
+from aeroact_ros.training.train import (
+    PROVENANCE,
+    RunConfig,
+    TrainConfigError,
+    apply_overrides,
+    load_config,
+    train,
+    weighted_causal_lm_loss,
+)
+
+torch.set_num_threads(1)
+
+
+def test_weighted_loss_matches_hand_computation():
+    # Two samples, vocabulary of 3; logits at position i predict label i+1.
+    logits = torch.log(torch.tensor([
+        [[0.7, 0.2, 0.1], [0.1, 0.8, 0.1], [0.3, 0.3, 0.4], [1 / 3, 1 / 3, 1 / 3]],
+        [[0.5, 0.25, 0.25], [0.2, 0.2, 0.6], [0.9, 0.05, 0.05], [1 / 3, 1 / 3, 1 / 3]],
+    ]))
+    labels = torch.tensor([[-100, 0, 1, 2], [-100, -100, 2, 0]])
+    weights = torch.tensor([2.0, 0.5])
+    # Sample 0 supervises tokens 0, 1, 2 from positions 0, 1, 2; sample 1 tokens 2, 0 from 1, 2.
+    ce0 = -(math.log(0.7) + math.log(0.8) + math.log(0.4)) / 3
+    ce1 = -(math.log(0.6) + math.log(0.9)) / 2
+    expected = (2.0 * ce0 + 0.5 * ce1) / 2
+    assert weighted_causal_lm_loss(logits, labels, weights).item() == pytest.approx(expected, rel=1e-6)
+    # A sample with nothing supervised contributes zero rather than NaN.
+    empty = torch.full_like(labels, -100)
+    assert weighted_causal_lm_loss(logits, empty, weights).item() == 0.0
+
+
+def test_config_validation_and_overrides(tmp_path):
+    raw = {"data": {"max_merge": 3}, "train": {"learning_rate": 1e-3}}
+    merged = apply_overrides(raw, ["data.history=fifo", "train.max_steps=7", "model.preset=embedded"])
+    cfg = RunConfig.from_dict(merged)
+    assert cfg.data.history == "fifo" and cfg.optim.max_steps == 7 and cfg.model == {"preset": "embedded"}
+    assert raw["data"] == {"max_merge": 3}  # overrides never mutate the loaded YAML
+    with pytest.raises(TrainConfigError):
+        apply_overrides(raw, ["nodot=1"])
+    with pytest.raises(TrainConfigError):
+        RunConfig.from_dict({"train": {"learning_rat": 1.0}})
+    with pytest.raises(TrainConfigError):
+        load_config(tmp_path / "absent.yaml")
+
+
+TINY_MODEL = {
+    "preset": "embedded",
+    "vision": {"hidden_size": 32, "num_hidden_layers": 1, "num_attention_heads": 2, "intermediate_size": 64,
+               "image_size": 32, "patch_size": 16},
+    "text": {"hidden_size": 64, "num_hidden_layers": 1, "num_attention_heads": 2, "num_key_value_heads": 1,
+             "intermediate_size": 128},
+}
+
+
+def test_tiny_training_run_learns_saves_and_loads(tmp_path):
+    from aeroact_ros.policy import AeroActForCausalLM, AeroActProcessor
+
+    cfg = RunConfig.from_dict({
+        "export": {"dir": str(tmp_path / "data"), "episodes": 3, "seed": 1, "image_size": 32},
+        "data": {"num_frames": 4},
+        "tokenizer": {"vocab_size": 400},
+        "model": TINY_MODEL,
+        "train": {"output_dir": str(tmp_path / "model"), "work_dir": str(tmp_path / "run"),
+                  "learning_rate": 3e-3, "max_steps": 30, "batch_size": 4, "logging_steps": 5,
+                  "save_steps": 15, "num_threads": 1},
+    })
+    provenance = train(cfg)
+    assert provenance["final_logged_loss"] < 0.8 * provenance["first_logged_loss"]
+    saved = json.loads((tmp_path / "model" / PROVENANCE).read_text())
+    assert saved["data_seed"] == 1 and saved["steps"] == 30 and saved["samples"]["nav"] > 0
+    assert saved["config"]["data"]["num_frames"] == 4
+    assert list((tmp_path / "model").glob("*.safetensors"))
+    model = AeroActForCausalLM.from_pretrained(tmp_path / "model")
+    processor = AeroActProcessor.from_pretrained(tmp_path / "model")
+    assert processor.image_size == 32 and model.config.vision_config.image_size == 32
+    # Resuming from the last checkpoint with a larger budget continues at step 30.
+    longer = RunConfig.from_dict({**yaml.safe_load(yaml.safe_dump(cfg.to_dict())),
+                                  "train": {**cfg.to_dict()["train"], "max_steps": 32}})
+    assert train(longer, resume=True)["steps"] == 32
