@@ -149,6 +149,27 @@ def corridor_height(scene: Scene, a_xy: np.ndarray, b_xy: np.ndarray, half_width
     return float(scene.box_hi[hit, 2].max()) if hit.any() else 0.0
 
 
+def _points_to_segments(pts: np.ndarray, a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """(P, S) distances from points (P, 2) to segments a[s]->b[s] (S, 2)."""
+    ab = b - a
+    denom = np.maximum(np.einsum("sj,sj->s", ab, ab), 1e-12)
+    t = np.clip(np.einsum("psj,sj->ps", pts[:, None] - a[None], ab) / denom, 0.0, 1.0)
+    return np.linalg.norm(pts[:, None] - (a[None] + t[..., None] * ab[None]), axis=2)
+
+
+def revisits(route_xy: Sequence[np.ndarray], w: np.ndarray, gap: float = 20.0) -> bool:
+    """The leg from route_xy[-1] to w comes within `gap` of the earlier route (past its first
+    `gap` metres): the closed-loop expert, which locates itself by the nearest leg, would then be
+    ambiguous there."""
+    a = route_xy[-1]
+    length = float(np.linalg.norm(w - a))
+    if len(route_xy) < 2 or length <= gap:
+        return False
+    pts = a + np.linspace(gap / length, 1.0, max(2, int(length / 4)))[:, None] * (w - a)
+    nodes = np.array(route_xy)
+    return bool(_points_to_segments(pts, nodes[:-1], nodes[1:]).min() < gap)
+
+
 def first_box_ahead(scene: Scene, position: np.ndarray, yaw: float, max_range: float = 150.0) -> int | None:
     """Index of the first box hit by the camera's optical axis (horizontal), if any."""
     ray = np.array([math.cos(yaw), math.sin(yaw), 0.0])
@@ -245,7 +266,7 @@ def _turn_clause(rng: np.random.Generator, relative_deg: float, name: str) -> st
 
 
 def _plan_leg(rng: np.random.Generator, scene: Scene, uav: UAV, final: bool, first: bool,
-              used: set[str], budget: int) -> tuple[_Leg, list] | None:
+              used: set[str], budget: int, route_xy: list[np.ndarray]) -> tuple[_Leg, list] | None:
     """Pick a visible landmark and a leg towards it that the expert flies collision-free."""
     pos, yaw = uav.state.position, uav.state.yaw
     space = ACTION_SPACES["aerialvln"]
@@ -262,7 +283,7 @@ def _plan_leg(rng: np.random.Generator, scene: Scene, uav: UAV, final: bool, fir
         if w is None:
             continue
         dist = float(np.hypot(*(w - pos[:2])))
-        if not 30.0 <= dist <= min(220.0, 4.0 * budget) or not scene.in_extent(*w):
+        if not 30.0 <= dist <= min(220.0, 4.0 * budget) or not scene.in_extent(*w) or revisits(route_xy, w):
             continue
         need = max(corridor_height(scene, pos[:2], w) + CLEARANCE, CRUISE_MIN)
         if need > MAX_ALT:
@@ -331,7 +352,8 @@ def _try_episode(rng: np.random.Generator, split: str, scene_seed: int) -> tuple
     while len(legs) < n_segments:
         remaining = n_segments - len(legs)
         planned = _plan_leg(rng, scene, uav, final=remaining == 1, first=not legs, used=used,
-                            budget=(_PLAN_BUDGET - steps) // remaining)
+                            budget=(_PLAN_BUDGET - steps) // remaining,
+                            route_xy=[start.position[:2], *(leg.waypoint[:2] for leg in legs)])
         if planned is None:
             if remaining == 1 or not legs:
                 return None  # the caller retries with a fresh draw

@@ -1,7 +1,7 @@
 """Closed-loop privileged expert: the next primitive from any pose near an episode's route.
 
 A route is a list of waypoints; leg k flies from waypoint k-1 to waypoint k by first fixing
-the altitude to waypoint k's, then turning to face it (within half a turn step), then moving
+the altitude to waypoint k's, then turning to face it (within 0.6 of a turn step), then moving
 forward. The same greedy step produces the reference path at generation time, so flying the
 expert from the start reproduces the reference; from other poses it rejoins the route at the
 leg whose L-shaped (vertical, then horizontal) segment is nearest.
@@ -16,11 +16,6 @@ import numpy as np
 from aeroact_ros.actions import ACTION_SPACES, ActionSpace
 from sim_bridge.uav import UAV, CollisionWorld, UAVState, wrap_angle
 
-#: A leg is "nearly as close" as the best one within this many metres; later legs win such ties,
-#: because a pose at a waypoint belongs to the leg that starts there.
-_TIE_M = 1.0
-
-
 class Route(Protocol):
     """What the expert needs from an `Episode`."""
 
@@ -32,7 +27,7 @@ class Route(Protocol):
 def tolerances(space: ActionSpace) -> tuple[float, float]:
     """(horizontal, vertical) distance at which a waypoint counts as reached.
 
-    0.6 of a forward step horizontally so that, with the heading within half a turn step,
+    0.6 of a forward step horizontally so that, with the heading within 0.6 of a turn step,
     one forward step from just outside always lands inside (no oscillation around the point).
     """
     return 0.6 * space.steps["forward"], 0.5 * space.steps["ascend"]
@@ -51,7 +46,9 @@ def greedy_action(position: np.ndarray, yaw: float, waypoint: np.ndarray, space:
     if abs(dz) > tolerances(space)[1]:
         return "ascend" if dz > 0 else "descend"
     err = wrap_angle(math.atan2(waypoint[1] - position[1], waypoint[0] - position[0]) - yaw)
-    if abs(math.degrees(err)) > 0.5 * space.steps["turn_left"]:
+    # 0.6 (not 0.5) of a turn step: the bands of neighbouring headings overlap, so a target
+    # bearing halfway between two of them does not make the expert zigzag.
+    if abs(math.degrees(err)) > 0.6 * space.steps["turn_left"]:
         return "turn_left" if err > 0 else "turn_right"
     return "forward"
 
@@ -68,16 +65,28 @@ def route_nodes(route: Route) -> np.ndarray:
     return np.array([list(route.start_position), *map(list, route.waypoints)], dtype=float)
 
 
+def _passed(nodes: np.ndarray, k: int, position: np.ndarray, space: ActionSpace) -> bool:
+    """Waypoint k is done: within reach horizontally and between its altitude and the next
+    leg's (climbing away from a reached waypoint still counts as past it)."""
+    tol_h, tol_v = tolerances(space)
+    z_next = nodes[k + 1][2] if k + 1 < len(nodes) else nodes[k][2]
+    lo, hi = sorted((nodes[k][2], z_next))
+    return bool(np.hypot(*(nodes[k][:2] - position[:2])) <= tol_h and lo - tol_v <= position[2] <= hi + tol_v)
+
+
 def current_leg(nodes: np.ndarray, position: np.ndarray, space: ActionSpace) -> int:
-    """Index (into `nodes`) of the waypoint to fly to next; len(nodes) when the goal is reached."""
+    """Index (into `nodes`) of the waypoint to fly to next; len(nodes) when the goal is reached.
+
+    The nearest leg (earliest on ties: a pose at a waypoint is on both legs), then past every
+    waypoint already passed.
+    """
     dists = []
     for k in range(1, len(nodes)):
         corner = np.array([nodes[k - 1][0], nodes[k - 1][1], nodes[k][2]])
         dists.append(min(_segment_distance(position, nodes[k - 1], corner),
                          _segment_distance(position, corner, nodes[k])))
-    best = min(dists)
-    k = 1 + max(i for i, d in enumerate(dists) if d <= best + _TIE_M)
-    while k < len(nodes) and reached(position, nodes[k], space):
+    k = 1 + int(np.argmin(dists))
+    while k < len(nodes) and _passed(nodes, k, position, space):
         k += 1
     return k
 

@@ -46,6 +46,7 @@ _FACE_CORNERS = np.array([[0, 2, 6, 4], [1, 3, 7, 5], [0, 1, 5, 4], [2, 3, 7, 6]
 _CORNER_BITS = np.array([[(k >> a) & 1 for a in range(3)] for k in range(8)], bool)
 _WINDOW_KINDS = ("building", "tower")
 _SHIFT = 4  # fillConvexPoly sub-pixel bits
+_REMAP_COLS = 1024
 _WINDOW_FADE_M = 140.0  # windows fade out by this distance, before they would alias
 
 
@@ -269,7 +270,10 @@ class Renderer:
     def _ground(self, gx: np.ndarray, gy: np.ndarray, dist: np.ndarray, norm: np.ndarray, up: np.ndarray) -> np.ndarray:
         """Texture colour at ground points, from the mip level matching each pixel's ground footprint."""
         col, row = self._tf.world_to_px(gx, gy)
-        col, row = (col - 0.5).astype(np.float32)[None], (row - 0.5).astype(np.float32)[None]
+        # remap wants 2-D maps under 32767 wide: fold the pixel list into rows of _REMAP_COLS.
+        pad = -gx.size % _REMAP_COLS
+        col = np.pad(col - 0.5, (0, pad), constant_values=-10).astype(np.float32).reshape(-1, _REMAP_COLS)
+        row = np.pad(row - 0.5, (0, pad), constant_values=-10).astype(np.float32).reshape(-1, _REMAP_COLS)
         footprint = dist * norm / (self.camera.focal * -up)  # metres of ground per screen pixel
         level = np.log2(np.maximum(footprint / self._tf.m_per_px, 1.0)) / 2
         last = len(self._mips) - 1
@@ -281,7 +285,7 @@ class Renderer:
             s = np.float32(0.25 ** k)
             sample = cv2.remap(mip, col * s, row * s, cv2.INTER_LINEAR, borderMode=cv2.BORDER_CONSTANT,
                                borderValue=GROUND_COLORS["field"])
-            out += sample[0] * w[:, None]
+            out += sample.reshape(-1, 3)[: gx.size] * w[:, None]
         return out
 
     @staticmethod

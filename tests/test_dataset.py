@@ -2,13 +2,11 @@
 from __future__ import annotations
 
 import json
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
 import pytest
-import torch
-from PIL import Image
 
 from aeroact_ros.actions import action_weights, expand_merged, merge_actions, parse_action
 from aeroact_ros.prompts import IMAGE_TOKEN
@@ -19,10 +17,8 @@ from aeroact_ros.training.dataset import (
     DatasetError,
     FrameStore,
     build_samples,
-    frame_path,
     navigation_samples,
     select_history,
-    trajectory_samples,
 )
 
 DEMO = Path("/work/shared/data/aerialvln_demo")
@@ -33,6 +29,10 @@ class Record:
     episode_id: str
     instruction: str
     actions: list[str]
+    frames: list[Path] = field(default_factory=list)
+    keyframes: list[list[int]] = field(default_factory=list)
+    sub_instructions: list = field(default_factory=list)
+    qa: list = field(default_factory=list)
 
 
 def _record(n_forward: int = 20) -> Record:
@@ -90,80 +90,86 @@ def test_select_history_rejects_bad_input():
         DataConfig.from_dict({"max_merge": 3, "typo": 1})
 
 
-def test_trajectory_samples_from_real_segments():
-    segments = json.loads((DEMO / "labeled_segments.json").read_text())
-    (episode_id,) = segments
-    out = trajectory_samples(segments, {episode_id}, DataConfig())
-    subs = [s["sub_instruction"].strip() for s in sorted(segments[episode_id], key=lambda s: s["seg_id"])]
+def test_real_aerialvln_demo_gives_trajectory_samples():
+    """AeroAct's released demo folder (frames + labeled segments, no actions) through load_dataset."""
+    from sim_bridge.export import load_dataset
+
+    (record,) = load_dataset(DEMO, "train")
+    built = build_samples([record], DataConfig())
+    subs = [s.text.strip() for s in record.sub_instructions]
     # Two segments: each alone plus their composition (max_compose 3 cannot exceed 2 here).
-    assert [s.answer for s in out] == [subs[0], subs[1], f"{subs[0]} {subs[1]}"]
-    assert all(s.weight == 0.5 and s.task == "tr" and len(s.frames) == 8 for s in out)
-    composed = out[2]
+    assert [s.answer for s in built.samples] == [subs[0], subs[1], f"{subs[0]} {subs[1]}"]
+    assert all(s.weight == 0.5 and s.task == "tr" and len(s.frames) == 8 for s in built.samples)
+    composed = built.samples[2]
     assert composed.frames[0] == 0 and composed.frames[-1] == 60  # spans both segments
-    assert trajectory_samples(segments, {"other"}, DataConfig()) == []
-    with pytest.raises(DatasetError):
-        trajectory_samples({"e": [{"seg_id": 1}]}, {"e"}, DataConfig())
+    assert FrameStore([record], 32).get(record.episode_id, 60).shape == (32, 32, 3)
 
 
-def _tiny_export(tmp_path: Path, rec: Record) -> Path:
-    rng = np.random.default_rng(0)
-    for i in range(len(rec.actions)):
-        path = frame_path(tmp_path, rec.episode_id, i)
-        path.parent.mkdir(parents=True, exist_ok=True)
-        Image.fromarray(rng.integers(0, 255, (40, 40, 3), dtype=np.uint8)).save(path)
-    (tmp_path / "spatial_qa.json").write_text(json.dumps([
-        {"episode_id": rec.episode_id, "frame": 3, "question": "What is ahead?", "answer": "A red tower."},
-        {"episode_id": "elsewhere", "frame": 0, "question": "Q?", "answer": "A."}]))
-    (tmp_path / "labeled_segments.json").write_text(json.dumps({rec.episode_id: [
-        {"seg_id": 1, "keyimstep": [0, 1, 2, 6], "sub_instruction": "Take off and turn left."},
-        {"seg_id": 2, "keyimstep": [6, 9, 12], "sub_instruction": "Fly to the red tower."}]}))
-    return tmp_path
+@pytest.fixture(scope="module")
+def export_dir(tmp_path_factory):
+    from sim_bridge.export import export
+
+    out = tmp_path_factory.mktemp("export")
+    export("train", 3, out, seed=0, image_size=32, progress=False)
+    return out
 
 
-def test_build_samples_mixture_and_weights(tmp_path):
-    rec = _record()
-    built = build_samples([rec], _tiny_export(tmp_path, rec), DataConfig())
-    assert built.task_counts == {"nav": len(merge_actions(rec.actions)), "sp": 1, "tr": 3}
+def test_build_samples_on_simulator_export(export_dir):
+    from sim_bridge.export import load_dataset
+
+    records = load_dataset(export_dir, "train")
+    built = build_samples(records, DataConfig())
+    n_nav = sum(len(merge_actions(r.actions)) for r in records)
+    n_tr = sum(len(r.sub_instructions) for r in records)
+    assert built.task_counts["nav"] == n_nav and built.task_counts["tr"] >= n_tr
+    assert built.task_counts["sp"] == sum(len(r.qa) for r in records) > 0
     weights = action_weights(built.label_counts)
     for s in built.samples:
         expected = {"nav": weights.get(s.answer), "sp": 1.0, "tr": 0.5}[s.task]
         assert s.weight == pytest.approx(expected)
-    # The rare ascend label outweighs the frequent "forward 15".
-    assert weights["The next action is ascend 4 units."] > weights["The next action is move forward 15 units."]
-    flat = build_samples([rec], tmp_path, DataConfig(reweight=False, spatial=False, trajectory=False))
+    # A rare label outweighs the most frequent one.
+    common = max(built.label_counts, key=built.label_counts.get)
+    rare = min(built.label_counts, key=built.label_counts.get)
+    assert weights[rare] > weights[common]
+    flat = build_samples(records, DataConfig(reweight=False, spatial=False, trajectory=False))
     assert {s.weight for s in flat.samples} == {1.0} and set(flat.task_counts) == {"nav"}
 
 
-def test_missing_annotations_raise(tmp_path):
-    with pytest.raises(DatasetError, match="spatial_qa.json"):
-        build_samples([_record()], tmp_path, DataConfig())
+def test_sample_frames_must_exist():
+    rec = _record()
+    rec.frames, rec.keyframes, rec.sub_instructions, rec.qa = [Path("f.jpg")] * 3, [], [], []
+    with pytest.raises(DatasetError, match="frames"):
+        build_samples([rec], DataConfig())
 
 
-def test_frame_store_lazy_resized_cached(tmp_path):
-    rec = _record(5)
-    _tiny_export(tmp_path, rec)
-    store = FrameStore(tmp_path, 24)
+def test_frame_store_lazy_resized_cached(export_dir):
+    from sim_bridge.export import load_dataset
+
+    records = load_dataset(export_dir, "train")
+    eid = records[0].episode_id
+    store = FrameStore(records, 24)
     assert len(store) == 0
-    a = store.get("ep0", 2)
-    assert a.shape == (24, 24, 3) and a.dtype == np.uint8 and len(store) == 1
-    assert store.get("ep0", 2) is a
-    assert not FrameStore(tmp_path, 24, blind=True).get("ep0", 2).any()
-    with pytest.raises(DatasetError, match="missing"):
-        store.get("ep0", 999)
+    a = store.get(eid, 2)
+    assert a.shape == (24, 24, 3) and a.dtype == np.uint8 and a.any() and len(store) == 1
+    assert store.get(eid, 2) is a
+    assert not FrameStore(records, 24, blind=True).get(eid, 2).any()
+    with pytest.raises(DatasetError, match="no frame"):
+        store.get(eid, 10_000)
 
 
-def test_torch_dataset_and_collate(tmp_path):
+def test_torch_dataset_and_collate(export_dir):
     from aeroact_ros.policy.processing import AeroActProcessor
     from aeroact_ros.policy.tokenizer import build_tokenizer
+    from sim_bridge.export import load_dataset
 
-    rec = _record(8)
-    built = build_samples([rec], _tiny_export(tmp_path, rec), DataConfig())
+    records = load_dataset(export_dir, "train")[:1]
+    built = build_samples(records, DataConfig())
     texts = [s.prompt for s in built.samples] + [s.answer for s in built.samples]
     processor = AeroActProcessor(build_tokenizer(texts, vocab_size=400), image_size=32, patch_size=16)
-    ds = AeroActDataset(built.samples, processor, FrameStore(tmp_path, 32))
+    ds = AeroActDataset(built.samples, processor, FrameStore(records, 32))
     items = [ds[i] for i in range(len(ds))]
     batch = ds.collate(items)
-    assert batch["pixel_values"].shape[:2] == (len(ds), max(len(s.frames) for s in built.samples))
+    assert batch["pixel_values"].shape[:2] == (len(ds), 8)
     assert batch["weight"].tolist() == pytest.approx([s.weight for s in built.samples])
     # The sp sample has one real frame; the rest of its row is padding.
     sp = next(i for i, s in enumerate(built.samples) if s.task == "sp")

@@ -7,15 +7,7 @@ import time
 import pytest
 from pymavlink import mavutil
 
-from msg_adapters.frames import (
-    enu_to_ned,
-    flu_to_frd,
-    frd_to_flu,
-    ned_to_enu,
-    yaw_enu_to_ned,
-    yaw_ned_to_enu,
-    yaw_rate_flu_to_frd,
-)
+from msg_adapters import frames
 from msg_adapters.mavlink import (
     TYPE_MASK_VELOCITY,
     TYPE_MASK_VELOCITY_YAW_RATE,
@@ -114,14 +106,14 @@ def test_type_masks_follow_pymavlink_bit_definitions():
 
 
 def test_frame_conversions():
-    assert enu_to_ned((1.0, 2.0, 3.0)) == (2.0, 1.0, -3.0)
-    assert ned_to_enu(enu_to_ned((1.0, 2.0, 3.0))) == (1.0, 2.0, 3.0)
-    assert flu_to_frd((1.0, 2.0, 3.0)) == (1.0, -2.0, -3.0)
-    assert frd_to_flu(flu_to_frd((1.0, 2.0, 3.0))) == (1.0, 2.0, 3.0)
-    assert yaw_rate_flu_to_frd(0.5) == -0.5
-    assert yaw_enu_to_ned(0.0) == pytest.approx(math.pi / 2)  # facing east
-    assert yaw_enu_to_ned(math.pi / 2) == pytest.approx(0.0)  # facing north
-    assert yaw_ned_to_enu(yaw_enu_to_ned(2.5)) == pytest.approx(2.5)
+    assert frames.enu_to_ned((1.0, 2.0, 3.0)) == (2.0, 1.0, -3.0)  # east, north, up -> north, east, down
+    assert frames.ned_to_enu(frames.enu_to_ned((1.0, 2.0, 3.0))) == (1.0, 2.0, 3.0)
+    assert frames.flu_to_frd((1.0, 2.0, 3.0)) == (1.0, -2.0, -3.0)
+    assert frames.frd_to_flu(frames.flu_to_frd((1.0, 2.0, 3.0))) == (1.0, 2.0, 3.0)
+    assert frames.yaw_rate_flu_to_frd(0.5) == -0.5 and frames.yaw_rate_frd_to_flu(-0.5) == 0.5
+    assert frames.yaw_enu_to_ned(0.0) == pytest.approx(math.pi / 2)  # facing east
+    assert frames.yaw_enu_to_ned(math.pi / 2) == pytest.approx(0.0)  # facing north
+    assert frames.yaw_ned_to_enu(frames.yaw_enu_to_ned(2.5)) == pytest.approx(2.5)
 
 
 def test_velocity_setpoint_bytes_decode_with_frd_signs():
@@ -176,7 +168,8 @@ def test_stream_rate_signs_heartbeat_and_no_mode_requests_by_default(vehicle):
         assert (sp.vx, sp.vy, sp.vz, sp.yaw_rate) == pytest.approx((2.5, -1.0, -0.5, -0.3))
         assert (sp.get_srcSystem(), sp.get_srcComponent()) == (1, mavlink.MAV_COMP_ID_ONBOARD_COMPUTER)
         assert (sp.target_system, sp.target_component) == (1, 1)
-    assert heartbeats and all(hb.type == mavlink.MAV_TYPE_ONBOARD_CONTROLLER
+    assert 1 <= len(heartbeats) <= 3, "heartbeat is not ~1 Hz"
+    assert all(hb.type == mavlink.MAV_TYPE_ONBOARD_CONTROLLER
                               and hb.autopilot == mavlink.MAV_AUTOPILOT_INVALID for _, hb in heartbeats)
     assert not vehicle.messages("COMMAND_LONG")
 

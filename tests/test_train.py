@@ -63,7 +63,8 @@ TINY_MODEL = {
 
 
 def test_tiny_training_run_learns_saves_and_loads(tmp_path):
-    from aeroact_ros.policy import AeroActForCausalLM, AeroActProcessor
+    from aeroact_ros.policy.modeling import AeroActForCausalLM
+    from aeroact_ros.policy.processing import AeroActProcessor
 
     cfg = RunConfig.from_dict({
         "export": {"dir": str(tmp_path / "data"), "episodes": 3, "seed": 1, "image_size": 32},

@@ -68,9 +68,15 @@ def _text(hidden: int, layers: int, heads: int, kv_heads: int, mlp: int, vocab: 
                 tie_word_embeddings=tie, max_position_embeddings=4096 if hidden < 1024 else 32768)
 
 
-#: Size presets. "embedded" is the shipped CPU model (~7M parameters with a 2k vocabulary);
+#: Size presets. "tiny" is for unit tests (48 px frames: a 3x3 patch map, zero-padded by STC to
+#: 2x2 tokens); "embedded" is the shipped CPU model (~7M parameters with a 2k vocabulary);
 #: the "paper-*" ones follow NVILA-lite (SigLIP so400m at 448 px / patch 14 + Qwen2-1.5B / 7B).
 PRESETS: dict[str, dict[str, Any]] = {
+    "tiny": dict(
+        vision=_vision(hidden=32, layers=1, heads=2, mlp=64, image=48, patch=16),
+        text=_text(hidden=32, layers=2, heads=2, kv_heads=1, mlp=64, vocab=512, tie=True),
+        stc_grid=2,
+    ),
     "embedded": dict(
         vision=_vision(hidden=192, layers=4, heads=3, mlp=768, image=96, patch=16),
         text=_text(hidden=256, layers=4, heads=4, kv_heads=2, mlp=1024, vocab=2048, tie=True),

@@ -17,6 +17,7 @@ import torch
 from PIL import Image
 from transformers import AutoImageProcessor, AutoModelForImageTextToText, AutoProcessor, AutoTokenizer
 
+from aeroact_ros.policy import Policy
 from aeroact_ros.policy.decoding import action_candidates, token_trie, trie_allowed
 from aeroact_ros.policy.processing import FrameError, check_frame
 from aeroact_ros.prompts import IMAGE_TOKEN, navigation_prompt
@@ -86,7 +87,7 @@ def load_processor(path: Path) -> Any:
         return QwenVLInputs(tokenizer, AutoImageProcessor.from_pretrained(path))
 
 
-class HFVisionLanguagePolicy:
+class HFVisionLanguagePolicy(Policy):
     """Policy over a transformers image-text-to-text checkpoint directory.
 
     `model_kwargs` pass straight to `from_pretrained`, e.g. `dtype=torch.bfloat16`,

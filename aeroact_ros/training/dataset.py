@@ -15,7 +15,6 @@ never has to fit in memory before training starts.
 """
 from __future__ import annotations
 
-import json
 from collections import Counter
 from collections.abc import Iterable, Sequence
 from dataclasses import dataclass, field, fields
@@ -40,11 +39,15 @@ class DatasetError(ValueError):
 
 
 class EpisodeRecord(Protocol):
-    """What the builder needs from `sim_bridge.export.load_dataset` records."""
+    """What the builder reads from `sim_bridge.export.load_dataset` records."""
 
     episode_id: str
     instruction: str
-    actions: Sequence[str]
+    actions: Sequence[str]  # reference primitive names (empty for annotation-only episodes)
+    frames: Sequence[Path]  # frame i = the observation before primitive i
+    keyframes: Sequence[Sequence[int]]  # keyimstep of each labeled segment, in segment order
+    sub_instructions: Sequence[Any]  # objects with .text, one per labeled segment
+    qa: Sequence[dict[str, Any]]  # spatial QA: frame, question, answer
 
 
 @dataclass(frozen=True)
@@ -140,52 +143,35 @@ def reweight(samples: Sequence[Sample], weights: dict[str, float]) -> list[Sampl
     ]
 
 
-def spatial_samples(qa: Iterable[dict[str, Any]], episode_ids: set[str], lam: float) -> list[Sample]:
-    """Spatial-perception QA on single frames of the given episodes."""
+def spatial_samples(record: EpisodeRecord, lam: float) -> list[Sample]:
+    """Spatial-perception QA on single frames of one episode."""
     out = []
-    for item in qa:
+    for item in record.qa:
         try:
-            episode_id, frame = str(item["episode_id"]), int(item["frame"])
-            question, answer = str(item["question"]), str(item["answer"])
+            frame, question, answer = int(item["frame"]), str(item["question"]), str(item["answer"])
         except (KeyError, TypeError, ValueError) as exc:
-            raise DatasetError(f"malformed spatial QA entry {item!r}: {exc}") from exc
-        if episode_id in episode_ids:
-            out.append(Sample("sp", episode_id, (frame,), spatial_prompt(question), answer, lam))
+            raise DatasetError(f"malformed spatial QA entry of {record.episode_id}: {item!r}") from exc
+        out.append(Sample("sp", record.episode_id, (frame,), spatial_prompt(question), answer, lam))
     return out
 
 
-def trajectory_samples(segments: dict[str, list[dict[str, Any]]], episode_ids: set[str],
-                       cfg: DataConfig) -> list[Sample]:
-    """Sub-trajectory -> sub-instruction, and 2..max_compose consecutive segments composed."""
+def trajectory_samples(record: EpisodeRecord, cfg: DataConfig) -> list[Sample]:
+    """Sub-trajectory keyframes -> sub-instruction, and 2..max_compose consecutive segments composed."""
+    steps = [[int(i) for i in keys] for keys in record.keyframes]
+    texts = [str(sub.text).strip() for sub in record.sub_instructions]
+    if len(steps) != len(texts):
+        raise DatasetError(f"{record.episode_id}: {len(steps)} keyframe lists for {len(texts)} sub-instructions")
     out = []
-    for episode_id, segs in segments.items():
-        if episode_id not in episode_ids:
-            continue
-        try:
-            ordered = sorted(segs, key=lambda s: int(s["seg_id"]))
-            steps = [[int(i) for i in s["keyimstep"]] for s in ordered]
-            texts = [str(s["sub_instruction"]).strip() for s in ordered]
-        except (KeyError, TypeError, ValueError) as exc:
-            raise DatasetError(f"malformed labeled segments for {episode_id}: {exc}") from exc
-        for span in range(1, cfg.max_compose + 1):
-            for first in range(len(ordered) - span + 1):
-                # Consecutive segments share their boundary keyframe; keep it once.
-                keyframes = sorted({i for s in steps[first:first + span] for i in s})
-                if not keyframes:
-                    continue
-                chosen = tuple(keyframes[i] for i in sample_keyframe_indices(len(keyframes), cfg.num_frames))
-                out.append(Sample("tr", episode_id, chosen, trajectory_prompt(len(chosen)),
-                                  " ".join(texts[first:first + span]), cfg.lambda_tr))
+    for span in range(1, cfg.max_compose + 1):
+        for first in range(len(steps) - span + 1):
+            # Consecutive segments share their boundary keyframe; keep it once.
+            keyframes = sorted({i for keys in steps[first:first + span] for i in keys})
+            if not keyframes:
+                continue
+            chosen = tuple(keyframes[i] for i in sample_keyframe_indices(len(keyframes), cfg.num_frames))
+            out.append(Sample("tr", record.episode_id, chosen, trajectory_prompt(len(chosen)),
+                              " ".join(texts[first:first + span]), cfg.lambda_tr))
     return out
-
-
-def _read_json(path: Path) -> Any:
-    try:
-        return json.loads(path.read_text())
-    except FileNotFoundError as exc:
-        raise DatasetError(f"{path} is missing") from exc
-    except json.JSONDecodeError as exc:
-        raise DatasetError(f"{path} is not valid JSON: {exc}") from exc
 
 
 @dataclass
@@ -198,31 +184,29 @@ class BuiltDataset:
     task_counts: dict[str, int] = field(default_factory=dict)
 
 
-def build_samples(records: Sequence[EpisodeRecord], data_dir: str | Path, cfg: DataConfig) -> BuiltDataset:
-    """The full multi-task mixture for `records` whose frames and annotations live in `data_dir`."""
-    data_dir = Path(data_dir)
+def build_samples(records: Sequence[EpisodeRecord], cfg: DataConfig) -> BuiltDataset:
+    """The full multi-task mixture of `records`; every sample's frames exist in its record."""
     nav = [s for r in records for s in navigation_samples(r, cfg)]
     counts = label_counts(nav)
-    weights = action_weights(counts) if cfg.reweight else {}
+    weights = action_weights(counts) if cfg.reweight and counts else {}
     samples = reweight(nav, weights)
-    ids = {r.episode_id for r in records}
     if cfg.spatial:
-        samples += spatial_samples(_read_json(data_dir / "spatial_qa.json"), ids, cfg.lambda_sp)
+        samples += [s for r in records for s in spatial_samples(r, cfg.lambda_sp)]
     if cfg.trajectory:
-        samples += trajectory_samples(_read_json(data_dir / "labeled_segments.json"), ids, cfg)
+        samples += [s for r in records for s in trajectory_samples(r, cfg)]
+    n_frames = {r.episode_id: len(r.frames) for r in records}
+    for s in samples:
+        if max(s.frames) >= n_frames[s.episode_id] or min(s.frames) < 0:
+            raise DatasetError(f"{s.task} sample of {s.episode_id} uses frame {max(s.frames)} but the "
+                               f"episode has {n_frames[s.episode_id]} frames")
     return BuiltDataset(samples, counts, weights, dict(Counter(s.task for s in samples)))
-
-
-def frame_path(data_dir: str | Path, episode_id: str, index: int) -> Path:
-    """Where the exporter (and AerialVLN's layout) keeps frame `index` of an episode."""
-    return Path(data_dir) / episode_id / "rgb" / f"frame_{index:03d}.jpg"
 
 
 class FrameStore:
     """Lazily decoded, resized RGB frames, cached in memory (each jpg is decoded once)."""
 
-    def __init__(self, data_dir: str | Path, image_size: int, blind: bool = False) -> None:
-        self.data_dir = Path(data_dir)
+    def __init__(self, records: Sequence[EpisodeRecord], image_size: int, blind: bool = False) -> None:
+        self.paths = {r.episode_id: list(r.frames) for r in records}
         self.image_size = image_size
         self.blind = blind
         self._cache: dict[tuple[str, int], np.ndarray] = {}
@@ -231,19 +215,22 @@ class FrameStore:
         key = (episode_id, index)
         frame = self._cache.get(key)
         if frame is None:
-            frame = self._load(frame_path(self.data_dir, episode_id, index))
+            frame = self._load(episode_id, index)
             self._cache[key] = frame
         return frame
 
-    def _load(self, path: Path) -> np.ndarray:
+    def _load(self, episode_id: str, index: int) -> np.ndarray:
+        paths = self.paths.get(episode_id)
+        if paths is None or not 0 <= index < len(paths):
+            raise DatasetError(f"episode {episode_id!r} has no frame {index}")
         if self.blind:
             return np.zeros((self.image_size, self.image_size, 3), np.uint8)
         try:
-            with Image.open(path) as im:
+            with Image.open(paths[index]) as im:
                 im = im.convert("RGB").resize((self.image_size, self.image_size), Image.BILINEAR)
                 return np.asarray(im, dtype=np.uint8)
-        except FileNotFoundError as exc:
-            raise DatasetError(f"frame {path} is missing") from exc
+        except OSError as exc:
+            raise DatasetError(f"cannot read frame {paths[index]}: {exc}") from exc
 
     def __len__(self) -> int:
         return len(self._cache)

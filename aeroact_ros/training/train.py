@@ -47,6 +47,7 @@ class ExportConfig:
     episodes: int = 200
     seed: int = 0
     image_size: int = 96
+    workers: int = 2  # export processes
 
 
 @dataclass(frozen=True)
@@ -167,10 +168,9 @@ def ensure_export(cfg: ExportConfig) -> Path:
     """Export simulator episodes with a fixed seed unless `cfg.dir` already holds that split."""
     out = resolve(cfg.dir)
     if not (out / f"{cfg.split}.json").is_file():
-        from sim_bridge.export import export_dataset
+        from sim_bridge.export import export
 
-        export_dataset(split=cfg.split, episodes=cfg.episodes, out=out, seed=cfg.seed,
-                       image_size=cfg.image_size)
+        export(cfg.split, cfg.episodes, out, seed=cfg.seed, workers=cfg.workers, image_size=cfg.image_size)
     return out
 
 
@@ -180,14 +180,15 @@ def resolve(path: str | Path) -> Path:
     return p if p.is_absolute() else REPO_ROOT / p
 
 
-def build_training_set(cfg: RunConfig) -> tuple[Path, BuiltDataset]:
+def build_training_set(cfg: RunConfig) -> tuple[Path, list[Any], BuiltDataset]:
+    """The export directory, its episode records and the sample mixture built from them."""
     from sim_bridge.export import load_dataset
 
     data_dir = ensure_export(cfg.export)
     records = load_dataset(data_dir, cfg.export.split)
     if not records:
         raise TrainConfigError(f"{data_dir} holds no {cfg.export.split} episodes")
-    return data_dir, build_samples(records, data_dir, cfg.data)
+    return data_dir, records, build_samples(records, cfg.data)
 
 
 def corpus(built: BuiltDataset) -> list[str]:
@@ -199,7 +200,7 @@ def _tokenizer(cfg: RunConfig, built: BuiltDataset, work_dir: Path) -> Any:
     """Train the tokenizer, or reuse the run's saved one so a resumed run keeps its vocabulary."""
     from transformers import AutoTokenizer
 
-    from aeroact_ros.policy import build_tokenizer
+    from aeroact_ros.policy.tokenizer import build_tokenizer
 
     saved = work_dir / TOKENIZER_DIR
     if (saved / "tokenizer.json").is_file():
@@ -231,21 +232,23 @@ def train(cfg: RunConfig, resume: bool | str = False, config_path: str | None = 
     """Run the whole recipe; returns the provenance record written beside the model."""
     from transformers import TrainingArguments, set_seed
 
-    from aeroact_ros.policy import AeroActForCausalLM, AeroActProcessor, config_for_tokenizer
+    from aeroact_ros.policy.configuration import config_for_tokenizer
+    from aeroact_ros.policy.modeling import AeroActForCausalLM
+    from aeroact_ros.policy.processing import AeroActProcessor
 
     started = time.time()
     torch.set_num_threads(cfg.optim.num_threads)
     set_seed(cfg.optim.seed)
     work_dir, out_dir = resolve(cfg.optim.work_dir), resolve(cfg.optim.output_dir)
     work_dir.mkdir(parents=True, exist_ok=True)
-    data_dir, built = build_training_set(cfg)
+    data_dir, records, built = build_training_set(cfg)
     tokenizer = _tokenizer(cfg, built, work_dir)
     model_cfg = dict(cfg.model)
     model_config = config_for_tokenizer(tokenizer, model_cfg.pop("preset", "embedded"), **model_cfg)
     model = AeroActForCausalLM(model_config)
     processor = AeroActProcessor.for_config(tokenizer, model_config)
     dataset = AeroActDataset(built.samples, processor,
-                             FrameStore(data_dir, processor.image_size, blind=cfg.data.blind))
+                             FrameStore(records, processor.image_size, blind=cfg.data.blind))
     o = cfg.optim
     args = TrainingArguments(
         output_dir=str(work_dir),
@@ -264,6 +267,7 @@ def train(cfg: RunConfig, resume: bool | str = False, config_path: str | None = 
         dataloader_num_workers=o.dataloader_workers,
         remove_unused_columns=False,
         report_to=[],
+        dataloader_pin_memory=torch.cuda.is_available(),
         seed=o.seed,
         bf16=o.bf16,
         deepspeed=str(resolve(o.deepspeed)) if o.deepspeed else None,

@@ -1,0 +1,274 @@
+"""Export generated episodes as an AerialVLN-style dataset, and load such datasets back.
+
+Layout of DIR (AerialVLN's episode JSON + AeroAct's frame and segment files):
+  DIR/<split>.json            {"episodes": [{episode_id, scene_id, instruction: {instruction_text},
+                               start_position, start_rotation [w,x,y,z], goals: [{position}],
+                               reference_path, actions (AirVLN int ids), ...}]}
+  DIR/<episode_id>/rgb/frame_000.jpg ...   frame i = the observation before primitive i
+                               (the last frame, before "stop", is the final view)
+  DIR/labeled_segments.json   {episode_id: [{seg_id, keyimstep, sub_instruction}]}
+  DIR/spatial_qa.json         [{episode_id, frame, kind, question, answer}]
+Positions are ENU metres of the simulated city.
+"""
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import multiprocessing as mp
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any, Sequence
+
+import numpy as np
+from PIL import Image
+from tqdm import tqdm
+
+from aeroact_ros.actions import AIRVLN_ACTION_IDS, merge_actions, names_from_airvln_ids
+from sim_bridge.episodes import Episode, SubInstruction, generate_episode, scene_for
+from sim_bridge.render import Camera, Renderer
+from sim_bridge.world import SPLITS
+
+FRAME_DIR = "rgb"
+SEGMENTS_FILE = "labeled_segments.json"
+QA_FILE = "spatial_qa.json"
+
+
+class DatasetError(ValueError):
+    """A dataset directory that does not have the expected layout."""
+
+
+def yaw_to_quaternion(yaw: float) -> list[float]:
+    """[w, x, y, z] of a rotation by `yaw` about +z."""
+    return [math.cos(yaw / 2), 0.0, 0.0, math.sin(yaw / 2)]
+
+
+def quaternion_to_yaw(q: Sequence[float]) -> float:
+    """Yaw (about +z) of a [w, x, y, z] quaternion."""
+    w, x, y, z = (float(v) for v in q)
+    return math.atan2(2 * (w * z + x * y), 1 - 2 * (y * y + z * z))
+
+
+def frame_name(i: int) -> str:
+    return f"frame_{i:03d}.jpg"
+
+
+def episode_record(ep: Episode) -> dict[str, Any]:
+    """The AerialVLN JSON entry of an episode (plus split, reference_yaw and waypoints)."""
+    return {
+        "episode_id": ep.episode_id,
+        "scene_id": ep.scene_seed,
+        "split": ep.split,
+        "instruction": {"instruction_text": ep.instruction},
+        "start_position": list(ep.start_position),
+        "start_rotation": yaw_to_quaternion(ep.start_yaw),
+        "goals": [{"position": list(ep.goal)}],
+        "reference_path": [list(p) for p in ep.reference_path],
+        "reference_yaw": list(ep.reference_yaw),
+        "actions": [AIRVLN_ACTION_IDS[name] for name in ep.actions],
+        "waypoints": [list(w) for w in ep.waypoints],
+        "action_space": ep.space,
+    }
+
+
+def labeled_segments(ep: Episode) -> list[dict[str, Any]]:
+    """AeroAct's segments: keyimstep = merged-action start frames within the segment, plus its end
+    frame (which is the next segment's first keyframe, as in AeroAct's own files)."""
+    last = len(ep.actions) - 1
+    out = []
+    for k, sub in enumerate(ep.sub_instructions, start=1):
+        merged = merge_actions(ep.actions[sub.start:sub.end], space=ep.space)
+        keys = sorted({sub.start + m.start for m in merged} | {min(sub.end, last)})
+        out.append({"seg_id": k, "keyimstep": keys, "sub_instruction": sub.text})
+    return out
+
+
+_RENDERERS: dict[tuple[int, int], Renderer] = {}
+
+
+def _renderer(seed: int, size: int) -> Renderer:
+    """Per-process cache (pool workers keep theirs across episodes)."""
+    if (seed, size) not in _RENDERERS:
+        _RENDERERS[(seed, size)] = Renderer(scene_for(seed), Camera(width=size, height=size))
+    return _RENDERERS[(seed, size)]
+
+
+def write_frames(ep: Episode, out: Path, image_size: int) -> None:
+    frames = out / ep.episode_id / FRAME_DIR
+    frames.mkdir(parents=True, exist_ok=True)
+    renderer = _renderer(ep.scene_seed, image_size)
+    for i, (pos, yaw) in enumerate(zip(ep.reference_path, ep.reference_yaw)):
+        Image.fromarray(renderer.render(pos, yaw)).save(frames / frame_name(i), quality=90)
+
+
+@dataclass(frozen=True)
+class _Job:
+    split: str
+    seed: int
+    index: int
+    out: Path
+    image_size: int
+    space: str
+
+
+def _export_one(job: _Job) -> tuple[dict, list[dict], list[dict]]:
+    ep = generate_episode(job.split, job.seed, job.index, job.space)
+    write_frames(ep, job.out, job.image_size)
+    qa = [{"episode_id": ep.episode_id, **q} for q in ep.qa]
+    return episode_record(ep), labeled_segments(ep), qa
+
+
+def export(split: str, n: int, out: str | Path, seed: int = 0, workers: int = 1,
+           image_size: int = 224, space: str = "aerialvln", progress: bool = True) -> Path:
+    """Generate and write `n` episodes; returns the path of DIR/<split>.json."""
+    if split not in SPLITS:
+        raise DatasetError(f"unknown split {split!r}; expected one of {sorted(SPLITS)}")
+    out = Path(out)
+    out.mkdir(parents=True, exist_ok=True)
+    jobs = [_Job(split, seed, i, out, image_size, space) for i in range(n)]
+    bar = dict(total=n, desc=f"export {split}", unit="ep", disable=not progress)
+    if workers > 1:
+        with mp.get_context("spawn").Pool(workers) as pool:
+            results = list(tqdm(pool.imap(_export_one, jobs), **bar))
+    else:
+        results = [_export_one(j) for j in tqdm(jobs, **bar)]
+    episodes = [r[0] for r in results]
+    segments = {r[0]["episode_id"]: r[1] for r in results}
+    qa = [q for r in results for q in r[2]]
+    path = out / f"{split}.json"
+    path.write_text(json.dumps({"episodes": episodes}))
+    _merge_json(out / SEGMENTS_FILE, segments)
+    (out / QA_FILE).write_text(json.dumps(qa))
+    return path
+
+
+def _merge_json(path: Path, new: dict) -> None:
+    """Several splits may be exported into one DIR: keep the other splits' segments."""
+    old = json.loads(path.read_text()) if path.exists() else {}
+    path.write_text(json.dumps({**old, **new}))
+
+
+# ---------------------------------------------------------------- loading
+
+
+@dataclass
+class DatasetRecord:
+    """One episode of an AerialVLN-layout dataset; fields the files lack are empty."""
+
+    episode_id: str
+    instruction: str
+    frames: list[Path]
+    actions: list[str] = field(default_factory=list)
+    reference_path: list[tuple[float, float, float]] = field(default_factory=list)
+    goal: tuple[float, float, float] | None = None
+    start_position: tuple[float, float, float] | None = None
+    start_yaw: float | None = None
+    scene_id: Any = None
+    sub_instructions: list[SubInstruction] = field(default_factory=list)
+    keyframes: list[list[int]] = field(default_factory=list)  # keyimstep per segment
+    qa: list[dict[str, Any]] = field(default_factory=list)
+
+
+def _read_json(path: Path) -> Any:
+    try:
+        return json.loads(path.read_text())
+    except json.JSONDecodeError as exc:
+        raise DatasetError(f"{path}: not valid JSON: {exc}") from exc
+
+
+def _frames_of(root: Path, episode_id: str, single: bool) -> list[Path]:
+    """DIR/<id>/rgb/*.jpg, or DIR/rgb/*.jpg for a single-episode folder such as AeroAct's demo."""
+    for d in (root / episode_id / FRAME_DIR, root / FRAME_DIR if single else None):
+        if d is not None and d.is_dir():
+            return sorted(d.glob("frame_*.jpg"))
+    return []
+
+
+def _segments(entries: list[dict], n_actions: int) -> tuple[list[SubInstruction], list[list[int]]]:
+    """Sub-instructions from keyimstep lists: a segment spans its first keyframe up to the next
+    segment's; the last one runs to the end of the actions (or past its last keyframe)."""
+    ordered = sorted(entries, key=lambda s: int(s["seg_id"]))
+    keys = [[int(k) for k in seg["keyimstep"]] for seg in ordered]
+    subs = []
+    for i, (seg, steps) in enumerate(zip(ordered, keys)):
+        end = keys[i + 1][0] if i + 1 < len(keys) else max(n_actions, steps[-1] + 1)
+        subs.append(SubInstruction(str(seg["sub_instruction"]), steps[0], end))
+    return subs, keys
+
+
+def load_dataset(root: str | Path, split: str) -> list[DatasetRecord]:
+    """Episodes of DIR/<split>.json with their frames, segments and QA.
+
+    Without a split JSON (e.g. AeroAct's released demo folder: frames + labeled_segments.json)
+    the episodes come from labeled_segments.json alone: instruction = the joined sub-instructions,
+    no actions or poses.
+    """
+    root = Path(root)
+    if not root.is_dir():
+        raise DatasetError(f"{root} is not a directory")
+    seg_path, qa_path, split_path = root / SEGMENTS_FILE, root / QA_FILE, root / f"{split}.json"
+    segments = _read_json(seg_path) if seg_path.exists() else {}
+    qa: dict[str, list] = {}
+    for q in _read_json(qa_path) if qa_path.exists() else []:
+        qa.setdefault(q["episode_id"], []).append(q)
+    if split_path.exists():
+        entries = _read_json(split_path).get("episodes")
+        if not isinstance(entries, list):
+            raise DatasetError(f"{split_path} has no 'episodes' list")
+    elif segments:
+        entries = [{"episode_id": k} for k in segments]
+    else:
+        raise DatasetError(f"{root} has neither {split_path.name} nor {SEGMENTS_FILE}")
+    single = len(entries) == 1
+    records = []
+    for e in entries:
+        try:
+            records.append(_record(root, e, segments, qa, single))
+        except (KeyError, TypeError, ValueError) as exc:
+            raise DatasetError(f"{root}: bad episode {e.get('episode_id', '?')}: {exc!r}") from exc
+    return records
+
+
+def _record(root: Path, e: dict, segments: dict, qa: dict, single: bool) -> DatasetRecord:
+    eid = str(e["episode_id"])
+    actions = names_from_airvln_ids(e.get("actions", []))
+    subs, keys = _segments(segments.get(eid, []), len(actions))
+    text = e.get("instruction", {}).get("instruction_text") or " ".join(s.text for s in subs)
+    goals = e.get("goals") or [{}]
+    rot = e.get("start_rotation")
+
+    def point(v: Any) -> tuple[float, float, float] | None:
+        return None if v is None else tuple(float(c) for c in list(v)[:3])
+
+    return DatasetRecord(
+        episode_id=eid, instruction=text, frames=_frames_of(root, eid, single), actions=actions,
+        reference_path=[point(p) for p in e.get("reference_path", [])], goal=point(goals[0].get("position")),
+        start_position=point(e.get("start_position")), start_yaw=None if rot is None else quaternion_to_yaw(rot),
+        scene_id=e.get("scene_id"), sub_instructions=subs, keyframes=keys, qa=qa.get(eid, []),
+    )
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    parser = argparse.ArgumentParser(
+        prog="aeroact-sim-export",
+        description="Generate simulator episodes and write them as an AerialVLN-layout dataset "
+                    "(episode JSON, per-step RGB frames, AeroAct labeled_segments.json, spatial QA).")
+    parser.add_argument("--split", default="train", choices=sorted(SPLITS), help="scene split (default train)")
+    parser.add_argument("--episodes", type=int, required=True, help="number of episodes")
+    parser.add_argument("--out", required=True, help="output directory")
+    parser.add_argument("--seed", type=int, default=0, help="episode seed (default 0)")
+    parser.add_argument("--workers", type=int, default=max(1, min(4, mp.cpu_count())),
+                        help="parallel worker processes (default min(4, CPUs))")
+    parser.add_argument("--image-size", type=int, default=224, help="square frame size in pixels (default 224)")
+    parser.add_argument("--space", default="aerialvln", choices=("aerialvln", "openfly"),
+                        help="action space of the reference actions (default aerialvln)")
+    args = parser.parse_args(argv)
+    if args.episodes < 1 or args.workers < 1 or args.image_size < 8:
+        parser.error("--episodes and --workers must be >= 1 and --image-size >= 8")
+    path = export(args.split, args.episodes, args.out, args.seed, args.workers, args.image_size, args.space)
+    print(f"wrote {args.episodes} episodes to {path}")
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

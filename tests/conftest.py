@@ -1,0 +1,104 @@
+"""Shared ROS fixtures: a private DDS domain per test, an rclpy context, node subprocesses.
+
+Every test that touches DDS gets its own ROS_DOMAIN_ID (this suite's range is 120-169) and
+ROS_AUTOMATIC_DISCOVERY_RANGE=LOCALHOST, in this process and in every subprocess it starts, so
+parallel sessions never hear each other and nothing leaves loopback.
+"""
+from __future__ import annotations
+
+import itertools
+import json
+import os
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+from typing import Any, Callable, Iterator
+
+import pytest
+
+DOMAIN_FIRST, DOMAIN_LAST = 120, 169
+_domains = itertools.cycle(range(DOMAIN_FIRST, DOMAIN_LAST + 1))
+REPO = Path(__file__).resolve().parents[1]
+
+
+@pytest.fixture
+def ros_env(monkeypatch: pytest.MonkeyPatch) -> dict[str, str]:
+    """This test's DDS environment (also applied to os.environ for in-process nodes)."""
+    monkeypatch.setenv("ROS_DOMAIN_ID", str(next(_domains)))
+    monkeypatch.setenv("ROS_AUTOMATIC_DISCOVERY_RANGE", "LOCALHOST")
+    monkeypatch.setenv("OMP_NUM_THREADS", "1")
+    return dict(os.environ)
+
+
+@pytest.fixture
+def ros_context(ros_env: dict[str, str]) -> Iterator[Any]:
+    import rclpy
+
+    context = rclpy.Context()
+    rclpy.init(context=context, domain_id=int(ros_env["ROS_DOMAIN_ID"]))
+    try:
+        yield context
+    finally:
+        rclpy.try_shutdown(context=context)
+
+
+def spin_until(executor: Any, done: Callable[[], bool], timeout: float, what: str = "condition") -> None:
+    """Spin `executor` until `done()` or fail after `timeout` wall seconds."""
+    deadline = time.monotonic() + timeout
+    while not done():
+        if time.monotonic() > deadline:
+            raise AssertionError(f"timed out after {timeout:.0f} s waiting for {what}")
+        executor.spin_once(timeout_sec=0.05)
+
+
+def ros_args(params: dict[str, Any]) -> list[str]:
+    args = ["--ros-args"]
+    for name, value in params.items():
+        text = json.dumps(value) if isinstance(value, (bool, str)) else repr(value)
+        args += ["-p", f"{name}:={text}"]
+    return args
+
+
+class NodeProcess:
+    """A node (`python -m module`) in its own process, logging to a file shown on failure."""
+
+    def __init__(self, module: str, params: dict[str, Any], env: dict[str, str], log: Path) -> None:
+        self.log = log
+        self._file = open(log, "w")
+        self.proc = subprocess.Popen([sys.executable, "-m", module, *ros_args(params)], cwd=REPO, env=env,
+                                     stdout=self._file, stderr=subprocess.STDOUT)
+
+    def alive(self) -> bool:
+        return self.proc.poll() is None
+
+    def output(self) -> str:
+        self._file.flush()
+        return self.log.read_text()
+
+    def stop(self) -> int:
+        if self.alive():
+            self.proc.send_signal(signal.SIGINT)
+            try:
+                self.proc.wait(timeout=10)
+            except subprocess.TimeoutExpired:
+                self.proc.kill()
+                self.proc.wait()
+        self._file.close()
+        return self.proc.returncode
+
+
+@pytest.fixture
+def launch(ros_env: dict[str, str], tmp_path: Path) -> Iterator[Callable[..., NodeProcess]]:
+    """launch(module, params) starts a node process in this test's domain; all are stopped after."""
+    started: list[NodeProcess] = []
+
+    def start(module: str, params: dict[str, Any]) -> NodeProcess:
+        node = NodeProcess(module, params, ros_env, tmp_path / f"{module}.{len(started)}.log")
+        started.append(node)
+        return node
+
+    yield start
+    for node in started:
+        node.stop()

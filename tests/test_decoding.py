@@ -1,0 +1,103 @@
+"""Greedy and constrained decoding, and the load_policy entry points for our model."""
+from __future__ import annotations
+
+import numpy as np
+import pytest
+import torch
+
+import aeroact_ros.policy as policy_pkg
+from aeroact_ros.actions import action_text, parse_action
+from aeroact_ros.policy import AeroActPolicy, Policy, load_policy, register_policy
+from aeroact_ros.policy.configuration import config_for_tokenizer
+from aeroact_ros.policy.decoding import (
+    action_candidates,
+    candidate_logprobs,
+    generate,
+    token_trie,
+    trie_allowed,
+)
+from aeroact_ros.policy.modeling import AeroActForCausalLM
+from aeroact_ros.policy.processing import IGNORE_INDEX, AeroActProcessor, FrameError
+from aeroact_ros.policy.tokenizer import build_tokenizer
+from aeroact_ros.prompts import navigation_prompt
+
+torch.set_num_threads(1)
+INSTRUCTION = "turn left at the blue building and land on the roof"
+
+
+@pytest.fixture(scope="module")
+def tiny():
+    torch.manual_seed(1)
+    tok = build_tokenizer([navigation_prompt(INSTRUCTION, 8), *action_candidates()] * 3, vocab_size=400)
+    config = config_for_tokenizer(tok, "tiny")
+    return AeroActForCausalLM(config).eval(), AeroActProcessor.for_config(tok, config)
+
+
+def frames(k: int) -> list[np.ndarray]:
+    rng = np.random.default_rng(k)
+    return [rng.integers(0, 256, (40, 56, 3), dtype=np.uint8) for _ in range(k)]
+
+
+def test_candidates_cover_grammar_and_parse():
+    cands = action_candidates("aerialvln")
+    assert len(cands) == 7 * 3 + 1 and len(set(cands)) == len(cands)
+    assert action_text("turn_left", 3) in cands and action_text("stop") in cands
+    for text in cands:
+        assert parse_action(text)
+    assert len(action_candidates("openfly")) == 5 * 3 + 1
+
+
+def test_trie_masks_to_valid_continuations():
+    trie = token_trie([[1, 2, 9], [1, 3, 9]])
+    assert trie_allowed(trie, [], 9) == [1]
+    assert sorted(trie_allowed(trie, [1], 9)) == [2, 3]
+    assert trie_allowed(trie, [1, 2, 9], 9) == [9]  # complete: only eos
+    assert trie_allowed(trie, [7], 9) == [9]  # off the trie: end now
+
+
+def test_cached_candidate_scores_equal_full_forward(tiny):
+    model, proc = tiny
+    fr, cands = frames(3), action_candidates()
+    scores = candidate_logprobs(model, proc, fr, INSTRUCTION, cands)
+    prompt = navigation_prompt(INSTRUCTION, 3)
+    with torch.no_grad():
+        for text, score in zip(cands, scores):
+            s = proc(prompt, fr, answer=text)
+            logits = model(input_ids=s["input_ids"][None], pixel_values=s["pixel_values"][None]).logits[0]
+            logp = torch.log_softmax(logits[:-1], -1).gather(-1, s["input_ids"][1:, None])[:, 0]
+            assert float(score) == pytest.approx(float(logp[s["labels"][1:] != IGNORE_INDEX].sum()), abs=1e-4)
+
+
+def test_generate_greedy_is_deterministic_and_constrained_is_valid(tiny):
+    model, proc = tiny
+    fr = frames(4)
+    free = generate(model, proc, fr, INSTRUCTION, max_new_tokens=8)
+    assert isinstance(free, str) and free == generate(model, proc, fr, INSTRUCTION, max_new_tokens=8)
+    text = generate(model, proc, fr, INSTRUCTION, constrained=True)
+    scores = candidate_logprobs(model, proc, fr, INSTRUCTION, action_candidates())
+    assert text == action_candidates()[int(scores.argmax())]
+    assert parse_action(text)
+    assert parse_action(generate(model, proc, fr, INSTRUCTION, constrained=True, space="openfly"), "openfly")
+    with pytest.raises(FrameError):
+        generate(model, proc, [], INSTRUCTION)
+
+
+def test_load_policy_local_dir_and_registry(tiny, tmp_path, monkeypatch):
+    model, proc = tiny
+    model.save_pretrained(tmp_path)
+    proc.save_pretrained(tmp_path)
+    pol = load_policy(str(tmp_path))
+    assert isinstance(pol, AeroActPolicy)
+    assert parse_action(pol.decide(frames(2), INSTRUCTION))
+
+    class Fixed(Policy):
+        def decide(self, frames, instruction):
+            return action_text("stop")
+
+    register_policy("fixed-test", Fixed)
+    assert load_policy("fixed-test").decide([], "") == action_text("stop")
+    with pytest.raises(FileNotFoundError):
+        load_policy(str(tmp_path / "nope"))
+    monkeypatch.setattr(policy_pkg, "EMBEDDED_DIR", tmp_path / "empty")
+    with pytest.raises(FileNotFoundError, match="aeroact-train --config config/train_embedded.yaml"):
+        load_policy("embedded")

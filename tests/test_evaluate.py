@@ -1,0 +1,77 @@
+"""Closed-loop evaluation: the expert succeeds, baselines run in workers, bad output is handled."""
+from __future__ import annotations
+
+import json
+
+import pytest
+
+from aeroact_ros.training.baselines import ActionSamplingPolicy, BaselineError, RandomPolicy
+from aeroact_ros.training.evaluate import EvalConfig, EvalError, evaluate, main, run_episode
+
+
+def test_expert_policy_succeeds_and_writes_metrics(tmp_path):
+    out = tmp_path / "expert"
+    assert main(["--policy", "expert", "--split", "val_unseen", "--episodes", "2", "--seed", "0",
+                 "--out", str(out)]) == 0
+    metrics = json.loads((out / "metrics.json").read_text())
+    assert metrics["episodes"] == 2 and metrics["sr"] >= 50.0 and metrics["parse_failures"] == 0
+    for key in ("sr", "osr", "ne", "ndtw", "sdtw", "spl", "collision_rate"):
+        assert key in metrics
+    assert "| expert | val_unseen | 2 |" in (out / "metrics.md").read_text()
+    episodes = sorted((out / "episodes").glob("*.json"))
+    assert len(episodes) == 2
+    record = json.loads(episodes[0].read_text())
+    assert record["actions"][-1]["primitives"] == ["stop"] and len(record["path"]) >= 2
+
+
+def test_baselines_in_spawned_workers(tmp_path):
+    counts = tmp_path / "counts.json"
+    counts.write_text(json.dumps({"label_counts": {"The next action is move forward 15 units.": 3,
+                                                   "The next action is turn left 45 degrees.": 1}}))
+    cfg = EvalConfig(split="val_seen", episodes=2, seed=3, image_size=32, max_steps=40,
+                     label_counts=str(counts))
+    sampled = evaluate("action-sampling", cfg, tmp_path / "as", workers=2)
+    assert sampled["episodes"] == 2 and sampled["sr"] <= 50.0
+    # Never stopping, action sampling spends the whole budget unless it collides first.
+    for path in (tmp_path / "as" / "episodes").glob("*.json"):
+        ep = json.loads(path.read_text())
+        assert ep["steps"] == 40 or ep["collision"]
+    rnd = evaluate("random", cfg, tmp_path / "rnd", workers=1)
+    assert rnd["episodes"] == 2 and (tmp_path / "rnd" / "metrics.md").is_file()
+
+
+class Babbler:
+    """A policy whose output never names an action."""
+
+    def decide(self, frames, instruction):
+        assert 1 <= len(frames) <= 8
+        return "I am not sure."
+
+    def reset(self):
+        pass
+
+
+@pytest.mark.parametrize("fallback", ["turn_right", "hold"])
+def test_unparseable_output_counted_and_bounded(fallback):
+    from sim_bridge.env import NavEnv
+    from sim_bridge.episodes import generate_episodes
+
+    cfg = EvalConfig(split="val_seen", episodes=1, max_steps=12, image_size=16, fallback=fallback)
+    episode = generate_episodes("val_seen", 1, 0)[0]
+    env = NavEnv(split="val_seen", max_steps=cfg.max_steps, image_size=cfg.image_size)
+    result = run_episode(episode, Babbler(), env, cfg)
+    assert result["parse_failures"] == result["decisions"] == 12
+    # turn_right flies the budget as turns in place; hold never moves the UAV at all.
+    assert result["steps"] == (12 if fallback == "turn_right" else 0)
+    assert all(point == pytest.approx(episode.start_position) for point in result["path"])
+
+
+def test_bad_configuration_is_rejected(tmp_path):
+    with pytest.raises(EvalError):
+        EvalConfig(fallback="panic")
+    with pytest.raises(BaselineError):
+        ActionSamplingPolicy({})
+    with pytest.raises(SystemExit, match="label counts"):
+        main(["--policy", "action-sampling", "--label-counts", str(tmp_path / "none.json"),
+              "--episodes", "1", "--out", str(tmp_path / "x")])
+    assert RandomPolicy(0).decide([], "x").startswith("The next action is")

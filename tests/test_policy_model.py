@@ -1,0 +1,138 @@
+"""AeroAct model pieces: STC (Eq. 2), tokenizer, processor, model forward and checkpoint round trip."""
+from __future__ import annotations
+
+import numpy as np
+import pytest
+import torch
+from transformers import AutoModelForCausalLM
+
+from aeroact_ros.actions import action_text
+from aeroact_ros.policy.configuration import config_for_tokenizer, make_config
+from aeroact_ros.policy.modeling import (
+    AeroActForCausalLM,
+    ImageTokenMismatch,
+    count_parameters,
+    spatial_token_compression,
+)
+from aeroact_ros.policy.processing import IGNORE_INDEX, AeroActProcessor, FrameError, PromptError
+from aeroact_ros.policy.tokenizer import build_tokenizer
+from aeroact_ros.prompts import IMAGE_TOKEN, navigation_prompt
+
+torch.set_num_threads(1)
+INSTRUCTION = "fly past the tall red tower and stop above the park"
+
+
+def corpus() -> list[str]:
+    answers = [action_text(n, c) for n in ("forward", "turn_left", "turn_right", "ascend") for c in (1, 2, 3)]
+    return [navigation_prompt(INSTRUCTION, k) for k in (1, 3, 8)] + answers * 4
+
+
+@pytest.fixture(scope="module")
+def tiny():
+    torch.manual_seed(0)
+    tok = build_tokenizer(corpus(), vocab_size=400)
+    config = config_for_tokenizer(tok, "tiny")
+    return AeroActForCausalLM(config).eval(), AeroActProcessor.for_config(tok, config)
+
+
+def frames(k: int, seed: int = 0, size: int = 64) -> list[np.ndarray]:
+    rng = np.random.default_rng(seed)
+    return [rng.integers(0, 256, (size, size, 3), dtype=np.uint8) for _ in range(k)]
+
+
+def test_stc_concatenates_grid_cells_row_major():
+    # 2x2 map of 1-channel tokens [0,1;2,3] with g=2 -> one token [0,1,2,3].
+    out = spatial_token_compression(torch.arange(4.0).reshape(1, 4, 1), (2, 2), 2)
+    assert out.tolist() == [[[0.0, 1.0, 2.0, 3.0]]]
+
+
+def test_stc_zero_pads_indivisible_maps():
+    x = torch.randn(2, 9, 5)  # 3x3 map
+    out = spatial_token_compression(x, (3, 3), 2)
+    assert out.shape == (2, 4, 20)
+    # bottom-right cell holds token (2,2) then three padding tokens.
+    assert torch.equal(out[:, 3, :5], x[:, 8])
+    assert torch.count_nonzero(out[:, 3, 5:]) == 0
+    with pytest.raises(ValueError):
+        spatial_token_compression(x, (2, 4), 2)
+
+
+def test_tokenizer_numbers_and_image_token(tmp_path):
+    tok = build_tokenizer(corpus(), vocab_size=400)
+    text = "The next action is move forward 15 units."
+    tokens = tok.convert_ids_to_tokens(tok(text, add_special_tokens=False)["input_ids"])
+    assert "Ġ15" in tokens  # the number is one token, not glued to a word
+    assert tok.decode(tok(text)["input_ids"]) == text
+    assert tok(IMAGE_TOKEN * 3, add_special_tokens=False)["input_ids"] == [tok.convert_tokens_to_ids(IMAGE_TOKEN)] * 3
+    assert tok.decode(tok("move 123 units")["input_ids"]) == "move 123 units"  # unseen numbers still round-trip
+    tok.save_pretrained(tmp_path)
+    assert (tmp_path / "tokenizer.json").is_file()
+
+
+def test_processor_expands_images_and_masks_prompt(tiny):
+    _, proc = tiny
+    prompt = navigation_prompt(INSTRUCTION, 3)
+    answer = action_text("forward", 3)
+    sample = proc(prompt, frames(3), answer=answer)
+    ids, labels = sample["input_ids"], sample["labels"]
+    assert proc.tokens_per_image == 4
+    assert int((ids == proc.image_token_id).sum()) == 3 * 4
+    assert sample["pixel_values"].shape == (3, 3, 48, 48)
+    supervised = labels[labels != IGNORE_INDEX].tolist()
+    assert supervised == proc.encode_answer(answer) and supervised[-1] == proc.tokenizer.eos_token_id
+    assert proc.tokenizer.decode(supervised, skip_special_tokens=True) == answer
+    with pytest.raises(PromptError):
+        proc(prompt, frames(2))
+    with pytest.raises(FrameError):
+        proc(prompt, [np.zeros((8, 8), np.uint8)] * 3)
+    with pytest.raises(FrameError):
+        proc(prompt, [np.zeros((8, 8, 3), np.float32)] * 3)
+
+
+def test_batched_forward_with_image_mask_matches_single(tiny):
+    model, proc = tiny
+    samples = [proc(navigation_prompt(INSTRUCTION, k), frames(k, seed=k), action_text("ascend", 2)) for k in (1, 3)]
+    batch = proc.collate(samples)
+    assert batch["pixel_values"].shape == (2, 3, 3, 48, 48) and batch["image_mask"].tolist()[0] == [True, False, False]
+    with torch.no_grad():
+        out = model(**batch)
+        assert torch.isfinite(out.loss)
+        for i, s in enumerate(samples):
+            single = model(input_ids=s["input_ids"][None], pixel_values=s["pixel_values"][None]).logits[0]
+            n = s["input_ids"].shape[0]
+            torch.testing.assert_close(out.logits[i, :n], single, atol=1e-5, rtol=1e-4)
+
+
+def test_forward_rejects_placeholder_mismatch(tiny):
+    model, proc = tiny
+    s = proc(navigation_prompt(INSTRUCTION, 2), frames(2))
+    with pytest.raises(ImageTokenMismatch):
+        model(input_ids=s["input_ids"][None], pixel_values=s["pixel_values"][None, :1])
+    with pytest.raises(ImageTokenMismatch):
+        model(input_ids=s["input_ids"][None])
+
+
+def test_save_load_round_trip_identical_logits(tiny, tmp_path):
+    model, proc = tiny
+    s = proc(navigation_prompt(INSTRUCTION, 2), frames(2))
+    model.save_pretrained(tmp_path)
+    proc.save_pretrained(tmp_path)
+    assert (tmp_path / "model.safetensors").is_file() and (tmp_path / "tokenizer.json").is_file()
+    loaded = AutoModelForCausalLM.from_pretrained(tmp_path).eval()
+    proc2 = AeroActProcessor.from_pretrained(tmp_path)
+    assert isinstance(loaded, AeroActForCausalLM) and proc2.tokens_per_image == proc.tokens_per_image
+    s2 = proc2(navigation_prompt(INSTRUCTION, 2), frames(2))
+    assert torch.equal(s2["input_ids"], s["input_ids"])
+    with torch.no_grad():
+        a = model(input_ids=s["input_ids"][None], pixel_values=s["pixel_values"][None]).logits
+        b = loaded(input_ids=s2["input_ids"][None], pixel_values=s2["pixel_values"][None]).logits
+    assert torch.equal(a, b)
+
+
+def test_preset_sizes():
+    embedded = make_config("embedded")
+    assert embedded.tokens_per_image == 9  # 96 px / patch 16 = 6x6 -> STC g=2 -> 3x3
+    assert 5e6 < count_parameters(embedded) < 20e6
+    assert 1.5e9 < count_parameters(make_config("paper-2b")) < 2.5e9  # NVILA-lite-2B scale, on meta
+    with pytest.raises(KeyError):
+        make_config("huge")
