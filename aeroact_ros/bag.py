@@ -70,7 +70,10 @@ def _publisher_qos(node: Node, topic: str) -> tuple[bool, bool]:
 
 def _resolve_types(node: Node, executor: Any, topics: Sequence[str], timeout: float) -> dict[str, str]:
     """topic -> type for 'topic' (discovered) or 'topic:pkg/msg/Type' (given) specs."""
-    given = dict(spec.split(":", 1) if ":" in spec else (spec, "") for spec in topics)
+    given = {}
+    for spec in topics:
+        topic, _, kind = spec.partition(":")
+        given[node.resolve_topic_name(topic)] = kind  # "camera/x" -> "/camera/x", as discovery reports it
     deadline = time.monotonic() + timeout
     while True:
         known = dict((name, types[0]) for name, types in node.get_topic_names_and_types())

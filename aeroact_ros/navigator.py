@@ -223,7 +223,8 @@ class Navigator(Node):
         self._diag_pub = self.create_publisher(DiagnosticArray, "/diagnostics", 10)
         self.create_timer(self.period, self._control_tick)
         self.create_timer(1.0 / p["state_rate"], self._report)
-        self.get_logger().info(f"navigator ready: policy={p['policy']!r} space={self.space} output={p['output']}")
+        shown = p["policy"] if policy is None else type(policy).__name__
+        self.get_logger().info(f"navigator ready: policy={shown!r} space={self.space} output={p['output']}")
 
     # ---------------------------------------------------------------- construction helpers
 

@@ -31,7 +31,7 @@ CRUISE_MIN = 10.0
 CLEARANCE = 4.0  # metres above the highest obstacle near a leg's corridor
 CORRIDOR = 6.0  # lateral half-width of a leg's corridor: the greedy path stays within ~7.5 deg of the line
 MIN_STEPS, MAX_STEPS = 20, 200
-_PLAN_BUDGET = 130  # aerialvln primitives; leaves room for the finer openfly forward step (3 m)
+_PLAN_BUDGET = 160  # aerialvln primitives; openfly (3 m forward steps) needs ~1.2x as many, within MAX_STEPS
 
 
 class EpisodeError(ValueError):
@@ -40,11 +40,12 @@ class EpisodeError(ValueError):
 
 @dataclass(frozen=True)
 class SubInstruction:
-    """One segment's text and its primitive-index range [start, end)."""
+    """One segment's text, its primitive-index range [start, end) and the landmark it is anchored on."""
 
     text: str
     start: int
     end: int
+    landmark: str = ""
 
 
 @dataclass
@@ -199,8 +200,12 @@ def local_landmarks(scene: Scene, xy: np.ndarray, radius: float = 250.0) -> list
 @dataclass
 class _Leg:
     waypoint: np.ndarray
-    text: str
-    landmark: str
+    lead: list[str]  # climb / turn clauses; the move clause is phrased last (see `text`)
+    kind: str
+    slots: dict[str, object]
+
+    def text(self, rng: np.random.Generator) -> str:
+        return ins.sentence([*self.lead, ins.clause(rng, self.kind, **self.slots)], rng)
 
 
 def _rect_exit(lo: np.ndarray, hi: np.ndarray, u: np.ndarray) -> float:
@@ -290,17 +295,18 @@ def _plan_leg(rng: np.random.Generator, scene: Scene, uav: UAV, final: bool, fir
             continue
         alt, climb = _altitude_clause(rng, scene, pos, yaw, need, first, used)
         heading = math.atan2(w[1] - pos[1], w[0] - pos[0])
-        if not visible(scene, np.array([pos[0], pos[1], alt]), heading, lm):
+        # 10 deg margin: the flown heading is within 9 deg of the planned one.
+        if not visible(scene, np.array([pos[0], pos[1], alt]), heading, lm, margin_deg=10.0):
             continue
         trial = UAV(scene, uav.state, uav.radius)
         steps = fly_leg(trial, (w[0], w[1], alt), space, budget)
         if steps is None:
             continue
-        parts = [climb] if climb else []
-        parts.append(_turn_clause(rng, math.degrees(wrap_angle(heading - yaw)), lm.name))
-        parts.append(ins.clause(rng, kind, y=lm.name, side=side, d=ins.round_metres(dist), gap=ins.round_metres(abs(gap))))
+        lead = [climb] if climb else []
+        lead.append(_turn_clause(rng, math.degrees(wrap_angle(heading - yaw)), lm.name))
+        slots = {"y": lm.name, "side": side, "d": ins.round_metres(dist), "gap": ins.round_metres(abs(gap))}
         uav.state = trial.state
-        return _Leg(np.array([w[0], w[1], alt]), ins.sentence(parts, rng), lm.name), steps
+        return _Leg(np.array([w[0], w[1], alt]), lead, kind, slots), steps
     return None
 
 
@@ -355,13 +361,16 @@ def _try_episode(rng: np.random.Generator, split: str, scene_seed: int) -> tuple
                             budget=(_PLAN_BUDGET - steps) // remaining,
                             route_xy=[start.position[:2], *(leg.waypoint[:2] for leg in legs)])
         if planned is None:
+            if len(legs) >= 2 and legs[-1].kind == "approach":
+                legs[-1].kind = "stop_near"  # same waypoint: "stop N metres before Y"
+                break
             if remaining == 1 or not legs:
                 return None  # the caller retries with a fresh draw
             n_segments = len(legs) + 1  # no room for more: make the next leg the last one
             continue
         leg, leg_steps = planned
         legs.append(leg)
-        used.add(leg.landmark)
+        used.add(str(leg.slots["y"]))
         steps += len(leg_steps)
     return start, legs
 
@@ -393,10 +402,11 @@ def generate_episode(split: str, seed: int, index: int, space: str = "aerialvln"
             continue
         names, path, yaws, starts = rollouts[space]
         ends = [*starts[1:], len(names)]
-        subs = [SubInstruction(leg.text, s, e) for leg, s, e in zip(legs, starts, ends)]
+        texts = [leg.text(rng) for leg in legs]
+        subs = [SubInstruction(t, s, e, str(leg.slots["y"])) for t, leg, s, e in zip(texts, legs, starts, ends)]
         episode = Episode(
             episode_id=f"{split}-{seed}-{index:05d}", scene_seed=scene_seed, split=split,
-            instruction=" ".join(leg.text for leg in legs), actions=names, reference_path=path,
+            instruction=" ".join(texts), actions=names, reference_path=path,
             reference_yaw=yaws, goal=tuple(float(v) for v in waypoints[-1]),
             start_position=tuple(float(v) for v in start.position), start_yaw=start.yaw,
             sub_instructions=subs, waypoints=[tuple(float(v) for v in w) for w in waypoints], space=space,

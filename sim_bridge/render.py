@@ -22,7 +22,7 @@ from typing import Sequence
 import cv2
 import numpy as np
 
-from sim_bridge.world import Patch, Scene
+from sim_bridge.world import Landmark, Patch, Scene
 
 SKY_ZENITH = np.array([84, 136, 206], np.float32)
 SKY_HORIZON = np.array([202, 216, 230], np.float32)
@@ -402,9 +402,27 @@ def render_topdown(scene: Scene, size_px: int = 800, labels: bool = True) -> np.
             top = max((scene.boxes[i].bounds[4] for i in lm.box_ids), default=lm.center[1])
             c, r = tf.world_to_px(lm.center[0], top)
             (tw, th), _ = cv2.getTextSize(text, cv2.FONT_HERSHEY_SIMPLEX, 0.45 * scale, 1)
-            # Boxed landmarks get their label just north of them; patch landmarks in their middle.
-            r = r - 6 * scale if lm.box_ids else tf.world_to_px(*lm.center)[1] + th / 2
+            # Boxed landmarks get their label just north of them; patch landmarks in their middle,
+            # or off-centre along the patch where the middle is under a boxed landmark (the bridge).
+            if lm.box_ids:
+                r = r - 6 * scale
+            else:
+                c, r = tf.world_to_px(*_free_label_point(scene, lm))
+                r = r + th / 2
             org = (int(np.clip(c - tw / 2, 2, size_px - tw - 2)), int(np.clip(r, th + 4, size_px - 4)))
             cv2.rectangle(img, (org[0] - 2, org[1] - th - 3), (org[0] + tw + 2, org[1] + 4), (255, 255, 255), -1)
             cv2.putText(img, text, org, cv2.FONT_HERSHEY_SIMPLEX, 0.45 * scale, (0, 0, 0), max(1, int(scale)), cv2.LINE_AA)
     return img
+
+
+def _free_label_point(scene: Scene, lm: Landmark) -> tuple[float, float]:
+    boxed = [scene.boxes[i].center for other in scene.landmarks if other.box_ids for i in other.box_ids[:1]]
+    p = scene.patches[lm.patch_ids[0]]
+    cx, cy = p.center
+    wide = (p.xmax - p.xmin) >= (p.ymax - p.ymin)
+    span = (p.xmax - p.xmin if wide else p.ymax - p.ymin) / 4
+    for off in (0.0, -span, span):
+        cand = (cx + off, cy) if wide else (cx, cy + off)
+        if all(math.dist(cand, b) > 25.0 for b in boxed):
+            return cand
+    return lm.center

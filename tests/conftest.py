@@ -102,3 +102,83 @@ def launch(ros_env: dict[str, str], tmp_path: Path) -> Iterator[Callable[..., No
     yield start
     for node in started:
         node.stop()
+
+
+class ImagePolicy:
+    """A deterministic test policy that really looks at the current frame: it turns towards the
+    brighter image half (forward when balanced) after taking off, and says stop after `stop_after` decisions.
+
+    Registered by the tests only (the package has no fake policies); same frames in, same text out.
+    """
+
+    def __init__(self, stop_after: int = 8, margin: float = 3.0) -> None:
+        self.stop_after = stop_after
+        self.margin = margin
+        self.calls: list[tuple[int, str]] = []  # (number of frames, text) per decision
+        self.reset()
+
+    def reset(self) -> None:
+        self.decisions = 0
+
+    def decide(self, frames: list, instruction: str) -> str:
+        assert frames and instruction
+        frame = frames[-1].astype(float)
+        half = frame.shape[1] // 2
+        balance = frame[:, :half].mean() - frame[:, half:].mean()
+        self.decisions += 1
+        if self.decisions == 1:
+            text = "The next action is ascend 10 units."  # take off: clear of ground clutter
+        elif self.decisions > self.stop_after:
+            text = "The next action is stop."
+        elif balance > self.margin:
+            text = "The next action is turn left 30 degrees."
+        elif balance < -self.margin:
+            text = "The next action is turn right 15 degrees."
+        else:
+            text = "The next action is move forward 10 units."
+        self.calls.append((len(frames), text))
+        return text
+
+
+class TopicProbe:
+    """A node that collects what the navigator and the sim publish."""
+
+    def __init__(self, context: Any) -> None:
+        from geometry_msgs.msg import TwistStamped
+        from rclpy.node import Node
+        from std_msgs.msg import String
+
+        from aeroact_ros.navigator import LATCHED_QOS
+
+        self.node = Node("probe", context=context)
+        self.actions: list[str] = []
+        self.cmd_vel: list[tuple[float, float, float, float]] = []
+        self.states: list[dict] = []
+        self.result: dict | None = None
+        sub = self.node.create_subscription
+        sub(String, "/aeroact/action", lambda m: self.actions.append(m.data), 100)
+        sub(String, "/aeroact/state", lambda m: self.states.append(json.loads(m.data)), 100)
+        sub(String, "/aeroact/sim/episode", self._on_episode, LATCHED_QOS)
+        sub(TwistStamped, "cmd_vel", lambda m: self.cmd_vel.append(
+            (m.twist.linear.x, m.twist.linear.y, m.twist.linear.z, m.twist.angular.z)), 100)
+
+    def _on_episode(self, msg: Any) -> None:
+        self.result = json.loads(msg.data)
+
+    @property
+    def state(self) -> str:
+        return self.states[-1]["state"] if self.states else ""
+
+
+def make_navigator(context: Any, policy: Any, **params: Any) -> Any:
+    """An in-process Navigator with an injected policy and parameter overrides."""
+    from rclpy.parameter import Parameter
+
+    from aeroact_ros.navigator import Navigator
+
+    return Navigator(policy=policy, context=context,
+                     parameter_overrides=[Parameter(k, value=v) for k, v in params.items()])
+
+
+def bag_command(*args: str) -> list[str]:
+    return [sys.executable, "-m", "aeroact_ros.bag", *args]

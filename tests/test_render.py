@@ -144,3 +144,15 @@ def test_topdown_map():
     c, r = tf.world_to_px(water.xmin + 3, water.center[1])
     assert img[int(r), int(c), 2] > img[int(r), int(c), 0]
     assert not np.array_equal(render_topdown(scene, 400), img)  # labels drawn
+
+
+def test_ground_under_a_downward_camera_is_the_patch_below():
+    from sim_bridge.world import Patch
+    scene = Scene(0, (-100.0, -100.0, 100.0, 100.0), [], [Patch("water", 20, -10, 60, 10), Patch("grass", -60, -10, -20, 10)], [])
+    r = Renderer(scene, CAM)
+    water, grass = r.render((40, 0, 30), 0.0, pitch=math.radians(85)), r.render((-40, 0, 30), 0.0, pitch=math.radians(85))
+    assert water[CENTER][2] > water[CENTER][0] + 40  # blue
+    assert grass[CENTER][1] > grass[CENTER][0] + 20 and grass[CENTER][1] > grass[CENTER][2]  # green
+    # looking east from above the water's west edge: water ahead-below, pavement behind
+    edge = r.render_layers((15, 0, 20), 0.0, pitch=math.radians(45))
+    assert edge.box_index[CENTER] == -1 and edge.rgb[CENTER][2] > edge.rgb[CENTER][0] + 30

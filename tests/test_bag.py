@@ -1,0 +1,132 @@
+"""Bags: the committed AerialVLN bag drives a real navigator; a recorded closed-loop sim
+episode replayed into a fresh navigator gives the same actions (deterministic policy)."""
+from __future__ import annotations
+
+import subprocess
+from pathlib import Path
+from typing import Any
+
+import pytest
+from conftest import REPO, ImagePolicy, TopicProbe, bag_command, make_navigator, spin_until
+from rosbags.rosbag2 import Reader
+from rosbags.typesys import Stores, get_typestore
+
+from aeroact_ros.actions import parse_action
+
+DEMO_BAG = REPO / "tests" / "data" / "aerialvln_demo_bag"
+TYPESTORE = get_typestore(Stores.ROS2_JAZZY)
+
+
+def read_topic(bag: Path, topic: str) -> list[Any]:
+    with Reader(bag) as reader:
+        conns = [c for c in reader.connections if c.topic == topic]
+        return [TYPESTORE.deserialize_cdr(raw, c.msgtype) for c, _, raw in reader.messages(connections=conns)]
+
+
+def executor_for(context: Any, *nodes: Any) -> Any:
+    from rclpy.executors import SingleThreadedExecutor
+
+    executor = SingleThreadedExecutor(context=context)
+    for node in nodes:
+        executor.add_node(node)
+    return executor
+
+
+def test_demo_bag_is_small_and_real() -> None:
+    size = sum(f.stat().st_size for f in DEMO_BAG.rglob("*") if f.is_file())
+    assert size < 3_000_000
+    instruction = read_topic(DEMO_BAG, "/aeroact/instruction")
+    frames = read_topic(DEMO_BAG, "camera/image_raw/compressed")
+    assert len(instruction) == 1 and "bridge" in instruction[0].data
+    assert len(frames) >= 40 and all(f.format == "jpeg" for f in frames)
+
+
+@pytest.mark.timeout(90)
+def test_demo_bag_through_navigator(ros_context: Any, ros_env: dict[str, str]) -> None:
+    """CI replay: real AerialVLN frames + instruction in, valid actions and cmd_vel out."""
+    policy = ImagePolicy(stop_after=5)
+    nav = make_navigator(ros_context, policy, use_sim_time=True, image_transport="compressed", odom_topic="")
+    probe = TopicProbe(ros_context)
+    executor = executor_for(ros_context, nav, probe.node)
+    player = subprocess.Popen(bag_command("play", str(DEMO_BAG), "--rate", "4", "--clock", "100", "--delay", "1"),
+                              env=ros_env, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
+    try:
+        spin_until(executor, lambda: probe.state == "STOPPED" or player.poll() is not None, 60, "the stop")
+    finally:
+        executor.shutdown()
+        player.wait(timeout=30)
+    assert probe.state == "STOPPED", (probe.states[-1:], player.stdout.read() if player.stdout else "")
+    assert len(probe.actions) == 6 and probe.actions[-1] == "The next action is stop."
+    plans = [parse_action(a) for a in probe.actions]
+    assert all(plans)
+    moving = [v for v in probe.cmd_vel if any(v)]
+    flown = {p[0].name for p in plans[:-1]}
+    if "forward" in flown:
+        assert any(v[0] == pytest.approx(2.5) for v in moving)
+    if flown & {"turn_left", "turn_right"}:
+        assert any(v[3] != 0 for v in moving)
+    assert moving and all(abs(v[0]) <= 5.0 and abs(v[3]) <= 1.05 for v in moving)
+    counters = probe.states[-1]["counters"]
+    assert counters["rejected_images"] == 0 and counters["parse_failures"] == 0
+    assert probe.states[-1]["episode_step"] == sum(len(p) for p in plans[:-1])
+    nav.destroy_node()
+    probe.node.destroy_node()
+
+
+@pytest.mark.timeout(120)
+def test_record_closed_loop_then_replay_same_actions(ros_context: Any, ros_env: dict[str, str], launch: Any,
+                                                     tmp_path: Path) -> None:
+    import rclpy
+
+    bag = tmp_path / "episode_bag"
+    nav_params = {"use_sim_time": True, "odom_topic": "", "settle_time": 0.5}
+    sim = launch("sim_bridge.node", {"split": "val_unseen", "seed": 0, "episode_index": 1, "real_time_factor": 10.0,
+                                     "camera_rate": 4.0, "physics_rate": 20.0})
+    probe = TopicProbe(ros_context)
+    executor = executor_for(ros_context, probe.node)
+    spin_until(executor, lambda: probe.node.count_publishers("/aeroact/instruction") > 0, 30, "the sim")
+    recorder = subprocess.Popen(
+        bag_command("record", "-o", str(bag), "--use-sim-time", "camera/image_raw", "/aeroact/instruction",
+                    "/aeroact/action:std_msgs/msg/String", "/aeroact/state:std_msgs/msg/String"),
+        env=ros_env, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
+    spin_until(executor, lambda: probe.node.count_subscribers("camera/image_raw") > 0, 30, "the recorder")
+    original = ImagePolicy(stop_after=6)
+    nav = make_navigator(ros_context, original, **nav_params)
+    executor.add_node(nav)
+    try:
+        spin_until(executor, lambda: probe.state == "STOPPED", 60, "the recorded episode's stop")
+        spin_until(executor, lambda: False if probe.result is None else True, 10, "the sim result")
+    finally:
+        executor.shutdown()
+        nav.destroy_node()
+        probe.node.destroy_node()
+        sim.stop()
+        recorder.send_signal(2)
+        recorder.wait(timeout=20)
+    assert probe.result is not None and probe.result["end_reason"] == "stop"
+    recorded = [m.data for m in read_topic(bag, "/aeroact/action")]
+    assert recorded == probe.actions and recorded[-1] == "The next action is stop."
+
+    # Replay camera + instruction (not the actions) into a fresh navigator in a fresh context.
+    context = rclpy.Context()
+    rclpy.init(context=context, domain_id=int(ros_env["ROS_DOMAIN_ID"]))
+    try:
+        replayed = ImagePolicy(stop_after=6)
+        nav = make_navigator(context, replayed, **nav_params)
+        probe = TopicProbe(context)
+        executor = executor_for(context, nav, probe.node)
+        player = subprocess.Popen(
+            bag_command("play", str(bag), "--rate", "2", "--clock", "200", "--delay", "1",
+                        "--topics", "camera/image_raw", "/aeroact/instruction"),
+            env=ros_env, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
+        try:
+            spin_until(executor, lambda: probe.state == "STOPPED" or player.poll() is not None, 60, "the replay")
+        finally:
+            executor.shutdown()
+            player.wait(timeout=30)
+            nav.destroy_node()
+            probe.node.destroy_node()
+    finally:
+        rclpy.try_shutdown(context=context)
+    assert probe.actions == recorded
+    assert [text for _, text in replayed.calls] == [text for _, text in original.calls]

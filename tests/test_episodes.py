@@ -1,0 +1,120 @@
+"""Episode generation: determinism, route constraints, grounded text, QA geometry."""
+import math
+
+import numpy as np
+import pytest
+
+from aeroact_ros.actions import ACTION_SPACES
+from sim_bridge import instructions as ins
+from sim_bridge.episodes import (RADIUS, Episode, EpisodeError, first_box_ahead, generate_episode,
+                                 generate_episodes, line_of_sight, local_landmarks, relative_bearing,
+                                 scene_for, visible)
+from sim_bridge.uav import UAV, UAVState
+from sim_bridge.world import Box, Landmark, Scene
+
+
+@pytest.fixture(scope="module")
+def episodes() -> list[Episode]:
+    return generate_episodes("train", 12, 3) + generate_episodes("val_unseen", 8, 3)
+
+
+def test_deterministic_and_independent_of_count():
+    a = generate_episodes("val_seen", 2, 11)
+    b = generate_episodes("val_seen", 2, 11)
+    assert [e.to_json() for e in a] == [e.to_json() for e in b]
+    assert generate_episode("val_seen", 11, 1).to_json() == a[1].to_json()
+    assert generate_episodes("val_seen", 1, 12)[0].instruction != a[0].instruction
+
+
+def test_json_round_trip(episodes):
+    e = episodes[0]
+    assert Episode.from_json(e.to_json()) == e
+    with pytest.raises(EpisodeError):
+        Episode.from_json({"episode_id": "x"})
+
+
+def test_route_constraints(episodes):
+    for e in episodes:
+        assert 20 <= len(e.actions) <= 200 and e.actions[-1] == "stop" and "stop" not in e.actions[:-1]
+        assert 2 <= len(e.sub_instructions) <= 5
+        assert len(e.reference_path) == len(e.reference_yaw) == len(e.actions)
+        assert e.start_position[2] <= 2.0  # starts on the street
+        bounds = [(s.start, s.end) for s in e.sub_instructions]
+        assert bounds[0][0] == 0 and bounds[-1][1] == len(e.actions)
+        assert all(a[1] == b[0] and a[0] < a[1] for a, b in zip(bounds, bounds[1:]))
+
+
+def test_reference_replays_collision_free_to_goal(episodes):
+    space = ACTION_SPACES["aerialvln"]
+    for e in episodes:
+        uav = UAV(scene_for(e.scene_seed), UAVState(np.array(e.start_position), e.start_yaw), RADIUS)
+        for name, pos, yaw in zip(e.actions, e.reference_path, e.reference_yaw):
+            np.testing.assert_allclose(uav.state.position, pos, atol=1e-6)
+            assert math.isclose(uav.state.yaw, yaw, abs_tol=1e-9)
+            assert not uav.apply(space.primitive(name))
+        assert np.linalg.norm(uav.state.position - np.array(e.goal)) < 4.0
+
+
+def test_openfly_replans_the_same_waypoints():
+    aerial = generate_episode("train", 5, 0)
+    fly = generate_episode("train", 5, 0, space="openfly")
+    assert fly.waypoints == aerial.waypoints and fly.instruction == aerial.instruction
+    assert set(fly.actions) <= set(ACTION_SPACES["openfly"].names)
+    assert fly.actions != aerial.actions and 20 <= len(fly.actions) <= 200
+    with pytest.raises(EpisodeError):
+        generate_episodes("train", 1, 0, space="airsim")
+
+
+def test_instructions_name_landmarks_and_vary(episodes):
+    assert ins.template_count() >= 30
+    assert len({e.instruction for e in episodes}) == len(episodes)
+    first_words = {s.text.split()[0] for e in episodes for s in e.sub_instructions}
+    assert len(first_words) >= 6
+    for e in episodes:
+        for s in e.sub_instructions:
+            assert s.landmark and s.landmark in s.text
+        assert e.instruction == " ".join(s.text for s in e.sub_instructions)
+
+
+def test_anchor_landmark_is_in_view_when_the_segment_starts_moving(episodes):
+    seen = total = 0
+    for e in episodes:
+        scene = scene_for(e.scene_seed)
+        for s in e.sub_instructions:
+            i = next(k for k in range(s.start, s.end) if e.actions[k] == "forward")
+            pos = np.array(e.reference_path[i])
+            named = {lm.name: lm for lm in local_landmarks(scene, np.array(e.reference_path[s.start][:2]))}
+            seen += visible(scene, pos, e.reference_yaw[i], named[s.landmark], margin_deg=0.0)
+            total += 1
+    assert seen >= 0.95 * total
+
+
+def test_visibility_geometry():
+    wall = Box((50.0, 0.0), (2.0, 40.0), 0.0, 60.0, "grey", "building")
+    tower = Box((100.0, 0.0), (10.0, 10.0), 0.0, 40.0, "red", "tower", "the red tower")
+    scene = Scene(0, (-500, -500, 500, 500), [wall, tower], [], [])
+    lm = Landmark("the red tower", "tower", "red", (100.0, 0.0), 40.0, [1], [])
+    assert not line_of_sight(scene, np.array([0.0, 0, 20]), np.array([100.0, 0, 20]), [1])
+    assert not visible(scene, np.array([0.0, 0, 20]), 0.0, lm)  # behind the wall
+    assert visible(scene, np.array([0.0, 0, 80]), 0.0, lm)  # over it
+    assert not visible(scene, np.array([0.0, 0, 80]), math.pi, lm)  # looking away
+    assert relative_bearing(np.zeros(3), 0.0, np.array([0.0, 10.0])) > 0  # left is positive
+    assert first_box_ahead(scene, np.array([0.0, 0, 20]), 0.0) == 0
+    assert first_box_ahead(scene, np.array([0.0, 0, 20]), math.pi / 2) is None
+
+
+def test_qa_is_consistent_with_geometry(episodes):
+    kinds = set()
+    for e in episodes:
+        scene = scene_for(e.scene_seed)
+        for q in e.qa:
+            kinds.add(q["kind"])
+            assert 0 <= q["frame"] < len(e.actions) and q["question"].endswith("?") and q["answer"]
+            pos, yaw = np.array(e.reference_path[q["frame"]]), e.reference_yaw[q["frame"]]
+            if q["kind"] == "colour":
+                assert scene.boxes[first_box_ahead(scene, pos, yaw)].color in q["answer"]
+            if q["kind"] == "higher":
+                names = {lm.name: lm.height for lm in local_landmarks(scene, pos[:2])}
+                mentioned = sorted((n for n in names if n in q["question"]), key=len)[-2:]
+                assert max(mentioned, key=names.get).lower() in q["answer"].lower()
+    assert {"left", "right", "ahead", "colour", "distance", "higher"} <= kinds
