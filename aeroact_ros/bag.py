@@ -86,6 +86,18 @@ def _resolve_types(node: Node, executor: Any, topics: Sequence[str], timeout: fl
     return {t: kind or known[t] for t, kind in given.items()}
 
 
+def _spin_until_clock(node: Node, executor: Any, timeout: float) -> None:
+    deadline = time.monotonic() + timeout
+    while node.get_clock().now().nanoseconds == 0:
+        if time.monotonic() > deadline:
+            raise BagError(f"--use-sim-time given but no /clock within {timeout:g} s")
+        executor.spin_once(timeout_sec=0.05)
+
+
+def _absolute(topic: str) -> str:
+    return topic if topic.startswith("/") else "/" + topic
+
+
 def record(out: Path, topics: Sequence[str], duration: float | None = None, storage: str = "sqlite3",
            use_sim_time: bool = False, discovery_timeout: float = 5.0, context: Any = None) -> dict[str, int]:
     """Record `topics` into a new bag at `out` until `duration` (node-clock s) or Ctrl-C.
@@ -100,6 +112,8 @@ def record(out: Path, topics: Sequence[str], duration: float | None = None, stor
     counts: dict[str, int] = {}
     try:
         types = _resolve_types(node, executor, topics, discovery_timeout)
+        if use_sim_time:  # stamps must be sim time: wait for /clock before subscribing to anything
+            _spin_until_clock(node, executor, discovery_timeout)
         with Writer(out, version=9, storage_plugin=STORAGES[storage]) as writer:
             for topic, msgtype in types.items():
                 reliable, latched = _publisher_qos(node, topic)
@@ -146,7 +160,8 @@ def play(bag: Path, rate: float = 1.0, clock_hz: float = 0.0, topics: Sequence[s
     published = 0
     try:
         with Reader(bag) as reader:
-            connections = [c for c in reader.connections if not topics or c.topic in topics]
+            wanted = {_absolute(t) for t in topics}
+            connections = [c for c in reader.connections if not wanted or _absolute(c.topic) in wanted]
             if not connections:
                 raise BagError(f"{bag} has none of the topics {list(topics)}")
             publishers = {}

@@ -38,12 +38,16 @@ def reached(position: np.ndarray, waypoint: np.ndarray, space: ActionSpace) -> b
     return bool(np.hypot(*(waypoint[:2] - position[:2])) <= tol_h and abs(waypoint[2] - position[2]) <= tol_v)
 
 
-def greedy_action(position: np.ndarray, yaw: float, waypoint: np.ndarray, space: ActionSpace) -> str | None:
-    """Altitude, then heading, then forward towards `waypoint`; None once it is reached."""
+def greedy_action(position: np.ndarray, yaw: float, waypoint: np.ndarray, space: ActionSpace,
+                  altitude: bool = True) -> str | None:
+    """Altitude (unless `altitude` is False), then heading, then forward towards `waypoint`;
+    None once it is reached."""
     if reached(position, waypoint, space):
         return None
     dz = waypoint[2] - position[2]
-    if abs(dz) > tolerances(space)[1]:
+    if altitude and abs(dz) > tolerances(space)[1]:
+        return "ascend" if dz > 0 else "descend"
+    if np.hypot(*(waypoint[:2] - position[:2])) <= tolerances(space)[0]:
         return "ascend" if dz > 0 else "descend"
     err = wrap_angle(math.atan2(waypoint[1] - position[1], waypoint[0] - position[0]) - yaw)
     # 0.6 (not 0.5) of a turn step: the bands of neighbouring headings overlap, so a target
@@ -103,6 +107,16 @@ def safe_action(scene: CollisionWorld, state: UAVState, name: str, space: Action
     return name
 
 
+def _descent_blocked(scene: CollisionWorld, state: UAVState, waypoint: np.ndarray, space: ActionSpace,
+                     radius: float) -> bool:
+    """Descending here would put a forward step towards the waypoint into an obstacle (the
+    expert has just climbed over something off the reference): hold altitude and move on."""
+    lower = state.position - np.array([0.0, 0.0, space.steps["descend"]])
+    bearing = math.atan2(waypoint[1] - lower[1], waypoint[0] - lower[0])
+    ahead = lower + space.steps["forward"] * np.array([math.cos(bearing), math.sin(bearing), 0.0])
+    return scene.segment_collides(lower, ahead, radius)
+
+
 def expert_action(scene: CollisionWorld, episode: Route, state: UAVState, radius: float = 1.0) -> str:
     """The next primitive name for `state` on `episode`'s route ("stop" at the goal)."""
     space = ACTION_SPACES[episode.space]
@@ -111,6 +125,8 @@ def expert_action(scene: CollisionWorld, episode: Route, state: UAVState, radius
     if k >= len(nodes):
         return "stop"
     name = greedy_action(state.position, state.yaw, nodes[k], space)
+    if name == "descend" and _descent_blocked(scene, state, nodes[k], space, radius):
+        name = greedy_action(state.position, state.yaw, nodes[k], space, altitude=False)
     return safe_action(scene, state, name, space, radius) if name else "stop"
 
 

@@ -9,7 +9,7 @@ from sim_bridge import instructions as ins
 from sim_bridge.episodes import (RADIUS, Episode, EpisodeError, first_box_ahead, generate_episode,
                                  generate_episodes, line_of_sight, local_landmarks, relative_bearing,
                                  scene_for, visible)
-from sim_bridge.uav import UAV, UAVState
+from sim_bridge.uav import UAV, UAVState, wrap_angle
 from sim_bridge.world import Box, Landmark, Scene
 
 
@@ -50,7 +50,7 @@ def test_reference_replays_collision_free_to_goal(episodes):
         uav = UAV(scene_for(e.scene_seed), UAVState(np.array(e.start_position), e.start_yaw), RADIUS)
         for name, pos, yaw in zip(e.actions, e.reference_path, e.reference_yaw):
             np.testing.assert_allclose(uav.state.position, pos, atol=1e-6)
-            assert math.isclose(uav.state.yaw, yaw, abs_tol=1e-9)
+            assert abs(wrap_angle(uav.state.yaw - yaw)) < 1e-9
             assert not uav.apply(space.primitive(name))
         assert np.linalg.norm(uav.state.position - np.array(e.goal)) < 4.0
 
@@ -90,7 +90,7 @@ def test_anchor_landmark_is_in_view_when_the_segment_starts_moving(episodes):
 
 
 def test_visibility_geometry():
-    wall = Box((50.0, 0.0), (2.0, 40.0), 0.0, 60.0, "grey", "building")
+    wall = Box((50.0, 0.0), (2.0, 40.0), 0.0, 40.0, "grey", "building")
     tower = Box((100.0, 0.0), (10.0, 10.0), 0.0, 40.0, "red", "tower", "the red tower")
     scene = Scene(0, (-500, -500, 500, 500), [wall, tower], [], [])
     lm = Landmark("the red tower", "tower", "red", (100.0, 0.0), 40.0, [1], [])
