@@ -34,9 +34,13 @@ from aeroact_ros.keyframes import KeyframeBuffer
 from aeroact_ros.safety import Limits, Pose, RepetitionRule, Watchdog, check_plan, clamp_command, predict
 from aeroact_ros.state import NavigatorStatus, NavState
 from msg_adapters.image import ImageError, compressed_to_rgb, image_to_rgb
+from msg_adapters.mavlink import MavlinkLink, SetpointStreamer, mode_matches
 from msg_adapters.twist import segment_to_twist
 
 Vec3 = tuple[float, float, float]
+LINK_LOST = "vehicle link lost"
+NOT_ARMED = "vehicle not armed in OFFBOARD yet"
+OUTPUT_NOT_READY = (LINK_LOST, NOT_ARMED)
 
 #: Latched: a navigator started after the publisher still gets the current instruction.
 LATCHED_QOS = QoSProfile(depth=1, reliability=ReliabilityPolicy.RELIABLE, durability=DurabilityPolicy.TRANSIENT_LOCAL)
@@ -73,6 +77,7 @@ PARAMETERS: dict[str, tuple[Any, str]] = {
     "num_frames": (8, "K: keyframes sampled per decision (first and current always kept)"),
     "output": ("twist", "Motion output: twist (TwistStamped on cmd_vel) | mavlink (setpoints to mavlink_url)"),
     "mavlink_url": ("udpout:127.0.0.1:14550", "pymavlink connection string of the vehicle when output=mavlink"),
+    "mavlink_rate": (20.0, "Hz (wall) of the MAVLink setpoint stream; >= 2 for PX4"),
     "mavlink_request_offboard": (False, "Ask the vehicle for OFFBOARD/GUIDED mode and arm it (off by default)"),
     "image_topic": ("camera/image_raw", "Camera topic (sensor_msgs/Image, sensor-data QoS)"),
     "image_transport": ("raw", "raw | compressed (subscribes to <image_topic>/compressed)"),
@@ -82,6 +87,9 @@ PARAMETERS: dict[str, tuple[Any, str]] = {
     "vertical_speed": (1.0, "m/s for ascend/descend primitives"),
     "yaw_rate_deg": (30.0, "deg/s for turn primitives"),
     "settle_time": (0.0, "s to wait after a motion ends before the next frame counts as the observation"),
+    "fixed_decision_latency": (0.0, "If > 0: motion starts this many s after the observed frame's stamp (at once if "
+                                    "the decision took longer), so timing does not depend on inference jitter and "
+                                    "replays are reproducible"),
     "camera_timeout": (2.0, "s without a valid frame before holding in WAITING_FOR_CAMERA"),
     "decision_timeout": (60.0, "s (node clock) a decision may take before it is abandoned and retried"),
     "max_decision_retries": (3, "Re-decisions after unparseable output / policy errors / refusals before ABORTED"),
@@ -154,11 +162,38 @@ class TwistOutput:
     def send(self, linear: Vec3, yaw_rate: float, stamp: Any) -> None:
         self._pub.publish(segment_to_twist(linear, yaw_rate, stamp))
 
-    def link_ok(self, t_now: float) -> bool:
-        return True
+    def not_ready(self) -> str:
+        return ""
 
     def close(self) -> None:
         """Publisher is destroyed with the node."""
+
+
+class MavlinkOutput:
+    """Velocity setpoints to a MAVLink vehicle, streamed by msg_adapters' own thread."""
+
+    def __init__(self, url: str, rate_hz: float, request_offboard: bool) -> None:
+        self._request_offboard = request_offboard
+        self._link = MavlinkLink(url)
+        self._streamer = SetpointStreamer(self._link, rate_hz=rate_hz,
+                                          request_mode="px4_offboard" if request_offboard else None,
+                                          arm=request_offboard).start()
+
+    def send(self, linear: Vec3, yaw_rate: float, stamp: Any) -> None:
+        self._streamer.set_velocity(linear, yaw_rate)
+
+    def not_ready(self) -> str:
+        if self._streamer.link_lost:
+            return LINK_LOST
+        vehicle = self._link.vehicle
+        if self._request_offboard and vehicle is not None and not (
+                vehicle.armed and mode_matches("px4_offboard", vehicle.base_mode, vehicle.custom_mode)):
+            return NOT_ARMED
+        return ""
+
+    def close(self) -> None:
+        self._streamer.stop()
+        self._link.close()
 
 
 class Navigator(Node):
@@ -176,6 +211,7 @@ class Navigator(Node):
                              p["max_episode_steps"])
         self.period = 1.0 / p["control_rate"]
         self.settle_time = p["settle_time"]
+        self.fixed_latency = p["fixed_decision_latency"]
         self.decision_timeout = p["decision_timeout"]
         self.max_retries = p["max_decision_retries"]
         self.fallback = get_space(self.space).primitive(p["parse_failure_fallback"]) if p["parse_failure_fallback"] else None
@@ -198,8 +234,11 @@ class Navigator(Node):
         self._future: Future | None = None
         self._frames: list[np.ndarray] = []  # the sample the pending decision (and its retries) uses
         self._decision_started = 0.0
+        self._observed_at = 0.0  # stamp of the frame the pending decision observes
+        self._motion_start = 0.0
         self._invalid_streak = 0
         self._last_state_json = ""
+        self._output_was_ready = False
 
         self._worker = ThreadPoolExecutor(max_workers=1, thread_name_prefix="aeroact-policy")
         self.policy = policy if policy is not None else self._load_policy(p)
@@ -240,9 +279,7 @@ class Navigator(Node):
         if p["output"] == "twist":
             return TwistOutput(self)
         if p["output"] == "mavlink":
-            from aeroact_ros.navigator_mavlink import MavlinkOutput
-
-            return MavlinkOutput(self, p["mavlink_url"], p["mavlink_request_offboard"])
+            return MavlinkOutput(p["mavlink_url"], p["mavlink_rate"], p["mavlink_request_offboard"])
         raise ValueError(f"output must be twist or mavlink, got {p['output']!r}")
 
     def now(self) -> float:
@@ -332,7 +369,13 @@ class Navigator(Node):
     def _control_tick(self) -> None:
         now = self.now()
         command: tuple[Vec3, float] | None = None
-        if self._phase is Phase.MOVING:
+        not_ready = self.output.not_ready()
+        if not_ready:
+            self._output_not_ready(not_ready)
+        elif self.status.reason in OUTPUT_NOT_READY:
+            self._output_was_ready = True
+            self.status.set(NavState.NAVIGATING if self._phase is not Phase.IDLE else NavState.IDLE)
+        elif self._phase is Phase.MOVING:
             command = self._fly(now)
         elif self._phase is Phase.WAIT_FRAME:
             self._await_frame(now)
@@ -343,8 +386,26 @@ class Navigator(Node):
         if self.status.to_json() != self._last_state_json:
             self._report()
 
+    def _output_not_ready(self, reason: str) -> None:
+        """No vehicle heartbeat (or not armed/OFFBOARD): command nothing; an interrupted plan is
+        dropped and re-decided from a fresh frame once the vehicle is back (open-loop timing no
+        longer holds)."""
+        if self.status.reason == reason:
+            return
+        if reason == LINK_LOST and self._output_was_ready:  # not counted before the vehicle was first heard
+            self.status.counters.link_losses += 1
+        self.get_logger().warning(f"{reason}: holding")
+        if self._phase is Phase.MOVING:
+            self._motion = None
+            self._frame_after = self.now()
+            self._phase = Phase.WAIT_FRAME
+        if not self.status.terminal:
+            self.status.set(NavState.HOLDING, reason)
+
     def _fly(self, now: float) -> tuple[Vec3, float] | None:
         assert self._motion is not None
+        if now < self._motion_start:
+            return None  # holding until the fixed decision latency has passed
         command = self._motion.command(now, self.period)
         if command is None:
             self._motion_done(now)
@@ -369,6 +430,7 @@ class Navigator(Node):
             self._frame_after = now
             return
         self._frames = self._buffer.sample()
+        self._observed_at = frame.stamp
         self._submit(now)
 
     def _submit(self, now: float) -> None:
@@ -421,7 +483,8 @@ class Navigator(Node):
         self._plan = plan
         self._pose = pose
         self._motion = PrimitiveExecutor(primitives_to_segments(plan, self.speeds))
-        self._motion.start(now)
+        self._motion_start = max(now, self._observed_at + self.fixed_latency) if self.fixed_latency > 0 else now
+        self._motion.start(self._motion_start)
         self._phase = Phase.MOVING
         if self._motion.done:  # a bare "stop" has no motion
             self._motion_done(now)

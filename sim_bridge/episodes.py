@@ -151,24 +151,25 @@ def corridor_height(scene: Scene, a_xy: np.ndarray, b_xy: np.ndarray, half_width
 
 
 def _points_to_segments(pts: np.ndarray, a: np.ndarray, b: np.ndarray) -> np.ndarray:
-    """(P, S) distances from points (P, 2) to segments a[s]->b[s] (S, 2)."""
+    """(P, S) distances from points (P, D) to segments a[s]->b[s] (S, D)."""
     ab = b - a
     denom = np.maximum(np.einsum("sj,sj->s", ab, ab), 1e-12)
     t = np.clip(np.einsum("psj,sj->ps", pts[:, None] - a[None], ab) / denom, 0.0, 1.0)
     return np.linalg.norm(pts[:, None] - (a[None] + t[..., None] * ab[None]), axis=2)
 
 
-def revisits(route_xy: Sequence[np.ndarray], w: np.ndarray, gap: float = 20.0) -> bool:
-    """The leg from route_xy[-1] to w comes within `gap` of the earlier route (past its first
-    `gap` metres): the closed-loop expert, which locates itself by the nearest leg, would then be
-    ambiguous there."""
-    a = route_xy[-1]
+def revisits(route: Sequence[np.ndarray], w: np.ndarray, gap: float = 15.0) -> bool:
+    """The cruise of a new leg from route[-1] to waypoint w (3-D, flown at w's altitude) comes
+    within `gap` metres of an earlier leg's cruise (past its own first `gap` metres): the
+    closed-loop expert, which locates itself by the nearest leg, would be ambiguous there."""
+    nodes = np.asarray(route, dtype=float)
+    a = np.array([nodes[-1][0], nodes[-1][1], w[2]])
     length = float(np.linalg.norm(w - a))
-    if len(route_xy) < 2 or length <= gap:
+    if len(nodes) < 2 or length <= gap:
         return False
     pts = a + np.linspace(gap / length, 1.0, max(2, int(length / 4)))[:, None] * (w - a)
-    nodes = np.array(route_xy)
-    return bool(_points_to_segments(pts, nodes[:-1], nodes[1:]).min() < gap)
+    corners = np.column_stack([nodes[:-1, :2], nodes[1:, 2]])
+    return bool(_points_to_segments(pts, corners, nodes[1:]).min() < gap)
 
 
 def first_box_ahead(scene: Scene, position: np.ndarray, yaw: float, max_range: float = 150.0) -> int | None:
@@ -271,29 +272,42 @@ def _turn_clause(rng: np.random.Generator, relative_deg: float, name: str) -> st
 
 
 def _plan_leg(rng: np.random.Generator, scene: Scene, uav: UAV, final: bool, first: bool,
-              used: set[str], budget: int, route_xy: list[np.ndarray]) -> tuple[_Leg, list] | None:
+              used: set[str], budget: int, route: list[np.ndarray]) -> tuple[_Leg, list] | None:
     """Pick a visible landmark and a leg towards it that the expert flies collision-free."""
     pos, yaw = uav.state.position, uav.state.yaw
     space = ACTION_SPACES["aerialvln"]
     candidates = [lm for lm in local_landmarks(scene, pos[:2]) if lm.name not in used]
-    for idx in rng.permutation(len(candidates)):
+    if not candidates:
+        return None
+    # The river is visible from almost everywhere: without a lower weight it anchors most legs.
+    weights = np.array([0.1 if lm.kind == "river" else 1.0 for lm in candidates])
+    for idx in rng.choice(len(candidates), len(candidates), replace=False, p=weights / weights.sum()):
         lm = candidates[int(idx)]
-        kinds = ["above", "stop_near"] if final else (["along"] if lm.kind == "river" else ["approach", "past"])
-        kind = kinds[int(rng.integers(len(kinds)))]
+        if final:
+            kind = "above" if rng.random() < 0.5 else "stop_near"
+        elif lm.kind == "river":
+            kind = "along"
+        else:  # "approach" legs can become the last one ("stop before Y") if no further leg fits
+            kind = "approach" if rng.random() < 0.6 else "past"
         if kind == "along" and abs(pos[1] - anchor_point(scene, lm, pos[:2])[1]) > 30:
             kind = "approach"
         side = "left" if rng.random() < 0.5 else "right"
-        gap = float(rng.uniform(60, 150) * (1 if math.cos(yaw) >= 0 else -1)) if kind == "along" else float(rng.uniform(10, 30))
+        if kind == "along":  # signed run along the (east-west) river, in the direction faced
+            gap = float(rng.uniform(60, 150)) * (1.0 if math.cos(yaw) >= 0 else -1.0)
+        else:  # stand-off in front of / beyond the landmark
+            gap = float(rng.uniform(10, 30))
         w = _leg_waypoint(scene, lm, pos, kind, side, gap)
         if w is None:
             continue
         dist = float(np.hypot(*(w - pos[:2])))
-        if not 30.0 <= dist <= min(220.0, 4.0 * budget) or not scene.in_extent(*w) or revisits(route_xy, w):
+        if not 30.0 <= dist <= min(220.0, 4.0 * budget) or not scene.in_extent(*w):
             continue
         need = max(corridor_height(scene, pos[:2], w) + CLEARANCE, CRUISE_MIN)
         if need > MAX_ALT:
             continue
         alt, climb = _altitude_clause(rng, scene, pos, yaw, need, first, used)
+        if revisits(route, np.array([w[0], w[1], alt])):
+            continue
         heading = math.atan2(w[1] - pos[1], w[0] - pos[0])
         # 10 deg margin: the flown heading is within 9 deg of the planned one.
         if not visible(scene, np.array([pos[0], pos[1], alt]), heading, lm, margin_deg=10.0):
@@ -345,7 +359,7 @@ def _episode_rng(split: str, seed: int, index: int, attempt: int) -> np.random.G
     return np.random.default_rng([zlib.crc32(split.encode()), seed, index, attempt])
 
 
-def _try_episode(rng: np.random.Generator, split: str, scene_seed: int) -> tuple[UAVState, list[_Leg]] | None:
+def _try_episode(rng: np.random.Generator, scene_seed: int) -> tuple[UAVState, list[_Leg]] | None:
     scene = scene_for(scene_seed)
     start = _start_state(rng, scene)
     if start is None:
@@ -359,7 +373,7 @@ def _try_episode(rng: np.random.Generator, split: str, scene_seed: int) -> tuple
         remaining = n_segments - len(legs)
         planned = _plan_leg(rng, scene, uav, final=remaining == 1, first=not legs, used=used,
                             budget=(_PLAN_BUDGET - steps) // remaining,
-                            route_xy=[start.position[:2], *(leg.waypoint[:2] for leg in legs)])
+                            route=[start.position, *(leg.waypoint for leg in legs)])
         if planned is None:
             if len(legs) >= 2 and legs[-1].kind == "approach":
                 legs[-1].kind = "stop_near"  # same waypoint: "stop N metres before Y"
@@ -376,9 +390,7 @@ def _try_episode(rng: np.random.Generator, split: str, scene_seed: int) -> tuple
 
 
 def generate_episodes(split: str, n: int, seed: int, space: str = "aerialvln") -> list[Episode]:
-    """`n` episodes on `split`'s scenes, fully determined by (split, n-independent index, seed)."""
-    if space not in ACTION_SPACES:
-        raise EpisodeError(f"unknown action space {space!r}; expected one of {sorted(ACTION_SPACES)}")
+    """`n` episodes on `split`'s scenes; episode i depends only on (split, seed, i, space)."""
     if n < 0:
         raise EpisodeError(f"episode count must be >= 0, got {n}")
     return [generate_episode(split, seed, i, space) for i in range(n)]
@@ -387,11 +399,13 @@ def generate_episodes(split: str, n: int, seed: int, space: str = "aerialvln") -
 def generate_episode(split: str, seed: int, index: int, space: str = "aerialvln") -> Episode:
     """Episode `index` of (split, seed): independent of how many are generated, so workers can
     generate disjoint indices in parallel."""
+    if space not in ACTION_SPACES:
+        raise EpisodeError(f"unknown action space {space!r}; expected one of {sorted(ACTION_SPACES)}")
     seeds = scene_seeds(split)
     for attempt in range(200):
         rng = _episode_rng(split, seed, index, attempt)
         scene_seed = seeds[int(rng.integers(len(seeds)))]
-        planned = _try_episode(rng, split, scene_seed)
+        planned = _try_episode(rng, scene_seed)
         if planned is None:
             continue
         start, legs = planned
@@ -418,6 +432,10 @@ def generate_episode(split: str, seed: int, index: int, space: str = "aerialvln"
 
 # ---------------------------------------------------------------- spatial-perception QA
 
+def _cap(text: str) -> str:
+    return text[:1].upper() + text[1:]
+
+
 def qa_at(scene: Scene, position: np.ndarray, yaw: float, rng: np.random.Generator) -> list[dict[str, str]]:
     """Ground-truth QA about what the camera sees at a pose (geometry, not pixels)."""
     seen = []
@@ -430,14 +448,14 @@ def qa_at(scene: Scene, position: np.ndarray, yaw: float, rng: np.random.Generat
     for kind, lo, hi in (("left", 15.0, 45.0), ("ahead", -15.0, 15.0), ("right", -45.0, -15.0)):
         inside = sorted((s for s in seen if lo <= s[1] <= hi), key=lambda s: s[2])
         if inside:
-            out.append({"kind": kind, "question": ins.qa_question(rng, kind), "answer": inside[0][0].name[:1].upper() + inside[0][0].name[1:] + "."})
+            out.append({"kind": kind, "question": ins.qa_question(rng, kind), "answer": _cap(inside[0][0].name) + "."})
     tall = [s for s in seen if s[0].box_ids and s[0].height > 0]
     if len(tall) >= 2:
         a, b = (tall[int(i)][0] for i in rng.choice(len(tall), 2, replace=False))
         if abs(a.height - b.height) > 5.0:
             higher = a if a.height > b.height else b
             out.append({"kind": "higher", "question": ins.qa_question(rng, "higher", a=a.name, b=b.name),
-                        "answer": f"{higher.name[:1].upper() + higher.name[1:]} is higher."})
+                        "answer": f"{_cap(higher.name)} is higher."})
     box = first_box_ahead(scene, position, yaw)
     if box is not None and scene.boxes[box].kind in ("building", "tower", "stadium"):
         b = scene.boxes[box]

@@ -20,7 +20,6 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, Sequence
 
-import numpy as np
 from PIL import Image
 from tqdm import tqdm
 
@@ -137,15 +136,13 @@ def export(split: str, n: int, out: str | Path, seed: int = 0, workers: int = 1,
     qa = [q for r in results for q in r[2]]
     path = out / f"{split}.json"
     path.write_text(json.dumps({"episodes": episodes}))
-    _merge_json(out / SEGMENTS_FILE, segments)
-    (out / QA_FILE).write_text(json.dumps(qa))
+    # Several splits may be exported into one DIR: keep the other episodes' segments and QA.
+    seg_path, qa_path = out / SEGMENTS_FILE, out / QA_FILE
+    old_segments = _read_json(seg_path) if seg_path.exists() else {}
+    seg_path.write_text(json.dumps({**old_segments, **segments}))
+    old_qa = [q for q in (_read_json(qa_path) if qa_path.exists() else []) if q["episode_id"] not in segments]
+    qa_path.write_text(json.dumps(old_qa + qa))
     return path
-
-
-def _merge_json(path: Path, new: dict) -> None:
-    """Several splits may be exported into one DIR: keep the other splits' segments."""
-    old = json.loads(path.read_text()) if path.exists() else {}
-    path.write_text(json.dumps({**old, **new}))
 
 
 # ---------------------------------------------------------------- loading

@@ -99,7 +99,8 @@ QA_TEMPLATES: dict[str, tuple[str, ...]] = {
     "right": ("What is on your right?", "Which landmark can you see to your right?"),
     "ahead": ("What is straight ahead of you?", "Which landmark is in front of you?"),
     "higher": ("Which is higher, {a} or {b}?", "Which one is taller: {a} or {b}?"),
-    "colour": ("What colour is the {thing} ahead of you?", "What colour is the nearest {thing} in front of you?"),
+    "colour": ("What colour is the {thing} straight ahead at your altitude?",
+               "What colour is the {thing} you would hit flying straight ahead?"),
     "distance": ("Roughly how far away is {a}?", "About how many metres is it to {a}?"),
 }
 

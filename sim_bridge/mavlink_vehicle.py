@@ -27,7 +27,7 @@ from msg_adapters.mavlink import (
     yaw_enu_to_ned,
     yaw_rate_frd_to_flu,
 )
-from sim_bridge.uav import UAVState
+from sim_bridge.uav import UAVState, body_to_world
 
 mavlink = mavutil.mavlink
 Vec3 = tuple[float, float, float]
@@ -71,13 +71,13 @@ class MavlinkVehicle:
 
     # ---------------------------------------------------------------- driven by the sim tick
 
-    def command(self, sim_t: float) -> tuple[Vec3, float]:
+    def command(self) -> tuple[Vec3, float]:
         """Body FLU velocity + yaw rate to integrate now (zero = hold)."""
         fresh = self._setpoint_at is not None and time.monotonic() - self._setpoint_at <= self.setpoint_timeout
         allowed = not self.require_offboard or (self.armed and self.offboard)
         return self._setpoint if fresh and allowed else _ZERO
 
-    def update(self, sim_t: float, state: UAVState) -> None:
+    def update(self, state: UAVState) -> None:
         """Handle what arrived and send due telemetry; never blocks."""
         for _ in range(200):  # bounded: a flood cannot stall the sim
             msg = self.connection.recv_msg()
@@ -146,7 +146,8 @@ class MavlinkVehicle:
 
     def _send_telemetry(self, state: UAVState) -> None:
         x, y, z = enu_to_ned(tuple(state.position - self._origin))
-        (vx, vy, vz), _ = self._setpoint if self._setpoint_at is not None else _ZERO
+        linear, _ = self.command()
+        vx, vy, vz = enu_to_ned(tuple(body_to_world(linear, state.yaw)))
         self.connection.mav.local_position_ned_send(self._boot_ms(), x, y, z, vx, vy, vz)
         self.connection.mav.attitude_send(self._boot_ms(), 0.0, 0.0, yaw_enu_to_ned(state.yaw), 0.0, 0.0, 0.0)
 

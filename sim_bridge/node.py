@@ -47,6 +47,7 @@ PARAMETERS: dict[str, tuple[Any, str]] = {
     "episode_index": (0, "Index of the episode in (split, seed); setting it at runtime loads that episode"),
     "publish_instruction": (True, "Publish the episode instruction on /aeroact/instruction (latched)"),
     "mavlink_url": ("", "MAVLink vehicle endpoint, e.g. udpin:127.0.0.1:14550 ('' = off, fly cmd_vel)"),
+    "mavlink_require_offboard": (False, "The MAVLink vehicle follows setpoints only when armed and in OFFBOARD"),
     "real_time_factor": (1.0, "Sim seconds per wall second (the sim runs slower if the CPU cannot keep up)"),
     "physics_rate": (20.0, "Sim Hz of integration and /clock"),
     "camera_rate": (5.0, "Sim Hz of camera/image_raw"),
@@ -167,17 +168,17 @@ class SimBridge(Node):
         self._instruction_pub = self.create_publisher(String, "/aeroact/instruction", LATCHED_QOS)
         self.create_subscription(TwistStamped, "cmd_vel", self._on_cmd_vel, 10)
         self.create_subscription(String, "/aeroact/state", self._on_navigator_state, 10)
-        self.vehicle = self._make_vehicle(p["mavlink_url"])
+        self.vehicle = self._make_vehicle(p["mavlink_url"], p["mavlink_require_offboard"])
         self.add_on_set_parameters_callback(self._on_set_parameters)
         # Wall-clock timer: this node is the clock source, so it must not follow /clock itself.
         self.create_timer(self.dt / p["real_time_factor"], self._tick)
 
-    def _make_vehicle(self, url: str) -> Any:
+    def _make_vehicle(self, url: str, require_offboard: bool) -> Any:
         if not url:
             return None
         from sim_bridge.mavlink_vehicle import MavlinkVehicle
 
-        return MavlinkVehicle(url, self.get_logger())
+        return MavlinkVehicle(url, self.get_logger(), require_offboard=require_offboard)
 
     # ---------------------------------------------------------------- inputs
 
@@ -229,7 +230,7 @@ class SimBridge(Node):
 
     def _current_command(self) -> tuple[Vec3, float]:
         if self.vehicle is not None:
-            return self.vehicle.command(self.sim_t)
+            return self.vehicle.command()
         command = self._command
         if command is None or self.sim_t - command.t > self.p["cmd_timeout"]:
             return _ZERO
@@ -251,7 +252,7 @@ class SimBridge(Node):
             elif self.sim_t - run.t0 > self.p["max_duration"]:
                 self._finish("timeout", f"after {self.p['max_duration']:g} s")
         if self.vehicle is not None:
-            self.vehicle.update(self.sim_t, run.uav.state)
+            self.vehicle.update(run.uav.state)
         if self.sim_t >= self._next_odom:
             self._next_odom += 1.0 / self.p["odom_rate"]
             self._publish_odom(stamp, linear, yaw_rate)

@@ -79,7 +79,8 @@ def test_record_closed_loop_then_replay_same_actions(ros_context: Any, ros_env: 
     import rclpy
 
     bag = tmp_path / "episode_bag"
-    nav_params = {"use_sim_time": True, "odom_topic": "", "settle_time": 0.5}
+    # A fixed decision latency makes frame selection independent of how fast each run decides.
+    nav_params = {"use_sim_time": True, "odom_topic": "", "settle_time": 0.5, "fixed_decision_latency": 2.0}
     sim = launch("sim_bridge.node", {"split": "val_unseen", "seed": 0, "episode_index": 1, "real_time_factor": 10.0,
                                      "camera_rate": 4.0, "physics_rate": 20.0})
     probe = TopicProbe(ros_context)

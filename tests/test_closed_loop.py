@@ -42,3 +42,30 @@ def test_expert_reaches_goal_through_ros(ros_context: Any, launch: Any) -> None:
     assert parse_action(probe.actions[-1])[0].name == "stop"
     assert probe.state == "STOPPED"
     assert any(v[0] > 0 for v in probe.cmd_vel) and any(v[3] != 0 for v in probe.cmd_vel)
+
+
+@pytest.mark.timeout(120)
+def test_expert_reaches_goal_through_mavlink(ros_context: Any, ros_env: dict[str, str], launch: Any) -> None:
+    """Same loop with the navigator's MAVLink output flying the sim's MAVLink vehicle (armed into
+    OFFBOARD by the navigator, as on PX4); setpoints are wall-clock streamed, so a lower RTF."""
+    from rclpy.executors import SingleThreadedExecutor
+
+    port = 14600 + int(ros_env["ROS_DOMAIN_ID"])
+    probe = TopicProbe(ros_context)
+    executor = SingleThreadedExecutor(context=ros_context)
+    executor.add_node(probe.node)
+    sim = launch("sim_bridge.node", {**SIM, "episode_index": 1, "real_time_factor": 4.0,
+                                     "mavlink_url": f"udpin:127.0.0.1:{port}", "mavlink_require_offboard": True})
+    nav = launch("aeroact_ros.navigator", expert_navigator(1, output="mavlink", mavlink_url=f"udpout:127.0.0.1:{port}",
+                                                          mavlink_rate=100.0, mavlink_request_offboard=True))
+    try:
+        spin_until(executor, lambda: probe.result is not None or not (sim.alive() and nav.alive()), 100,
+                   "the episode result")
+    finally:
+        executor.shutdown()
+    assert sim.alive() and nav.alive(), sim.output() + nav.output()
+    result = probe.result
+    assert result is not None and result["end_reason"] == "stop", (result, nav.output()[-2000:])
+    assert result["metrics"]["success"] == 1.0, (result["metrics"], nav.output()[-2000:])
+    assert not probe.cmd_vel  # motion went over MAVLink only
+    assert "armed=True main_mode=6" in sim.output()

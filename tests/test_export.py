@@ -94,3 +94,14 @@ def test_bad_dataset_dirs(tmp_path):
 def test_cli_rejects_bad_arguments(tmp_path):
     with pytest.raises(SystemExit):
         main(["--episodes", "0", "--out", str(tmp_path)])
+
+
+def test_second_split_keeps_the_first(exported):
+    before = json.loads((exported / "labeled_segments.json").read_text())
+    qa_before = json.loads((exported / "spatial_qa.json").read_text())
+    main(["--split", "val_seen", "--episodes", "1", "--out", str(exported), "--workers", "1", "--image-size", "16"])
+    after = json.loads((exported / "labeled_segments.json").read_text())
+    assert set(before) < set(after)
+    qa_after = json.loads((exported / "spatial_qa.json").read_text())
+    assert [q for q in qa_after if q["episode_id"] in before] == qa_before
+    assert len(load_dataset(exported, "val_seen")) == 1 and len(load_dataset(exported, "val_unseen")) == 2

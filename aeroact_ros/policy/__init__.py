@@ -34,23 +34,51 @@ class AeroActPolicy(Policy):
     """Our AeroAct checkpoint: processor + model + (optionally constrained) greedy decoding."""
 
     def __init__(self, path: str | Path, constrained: bool = True, space: str = "aerialvln",
-                 max_new_tokens: int = 16, num_threads: int | None = None, device: str = "cpu") -> None:
+                 max_new_tokens: int = 16, num_threads: int | None = None, device: str = "cpu",
+                 cache: bool = True, prefix_cache: bool = True, cache_frames: int = 2048,
+                 quantize: str | None = None) -> None:
+        """cache: reuse each keyframe's visual tokens (LRU of `cache_frames` frames); prefix_cache:
+        reuse the prompt's KV up to the first frame (only with cache). Both leave outputs unchanged.
+        quantize="int8": int8 dynamic quantization of the Linear layers (CPU only)."""
         from aeroact_ros.policy.modeling import AeroActForCausalLM
         from aeroact_ros.policy.processing import AeroActProcessor
+        from aeroact_ros.policy.quantize import check_quantize_mode, quantize_model
 
         if num_threads is not None:
             torch.set_num_threads(num_threads)
+        check_quantize_mode(quantize)
         self.processor = AeroActProcessor.from_pretrained(path)
         self.model = AeroActForCausalLM.from_pretrained(path).to(device).eval()
+        if quantize is not None:
+            self.model = quantize_model(self.model, quantize)
         self.constrained = constrained
         self.space = space
         self.max_new_tokens = max_new_tokens
+        self.caches = make_caches(self.model, self.processor, cache, prefix_cache, cache_frames)
 
     def decide(self, frames: Sequence[np.ndarray], instruction: str) -> str:
         from aeroact_ros.policy.decoding import generate
 
         return generate(self.model, self.processor, frames, instruction, self.max_new_tokens,
-                        constrained=self.constrained, space=self.space)
+                        constrained=self.constrained, space=self.space, caches=self.caches)
+
+    def reset(self) -> None:
+        """Drop cached visual tokens and prefix KV (a new episode shares no frames with the last)."""
+        if self.caches is not None:
+            self.caches.clear()
+
+
+def make_caches(model: Any, processor: Any, cache: bool = True, prefix_cache: bool = True,
+                cache_frames: int = 2048) -> Any:
+    """The `DecodeCaches` for `model`: None when `cache` is off (the prefix cache then is too,
+    as it is keyed by the visual cache's frame keys)."""
+    from aeroact_ros.policy.cache import PrefixKVCache, VisualTokenCache
+    from aeroact_ros.policy.decoding import DecodeCaches
+
+    if not cache:
+        return None
+    visual = VisualTokenCache(model, processor.image_size, cache_frames)
+    return DecodeCaches(visual, PrefixKVCache() if prefix_cache else None)
 
 
 _REGISTRY: dict[str, Callable[..., Policy]] = {}
@@ -74,7 +102,8 @@ def _model_type(directory: Path) -> str | None:
 def load_policy(spec: str, **kw: Any) -> Policy:
     """Build the policy `spec` names; keyword arguments go to its constructor.
 
-    AeroAct kwargs: constrained (default True), space, max_new_tokens, num_threads, device.
+    AeroAct kwargs: constrained (default True), space, max_new_tokens, num_threads, device,
+    cache / prefix_cache (default True), cache_frames, quantize (None or "int8").
     HF kwargs: constrained (default False), space, max_new_tokens, plus `from_pretrained`
     kwargs such as dtype, device_map, quantization_config.
     """
@@ -100,4 +129,4 @@ def load_policy(spec: str, **kw: Any) -> Policy:
     return HFVisionLanguagePolicy(directory, **kw)
 
 
-__all__ = ["AeroActPolicy", "EMBEDDED_DIR", "Policy", "load_policy", "register_policy"]
+__all__ = ["AeroActPolicy", "EMBEDDED_DIR", "Policy", "load_policy", "make_caches", "register_policy"]

@@ -3,17 +3,19 @@
 Constrained decoding scores every label text of the action space (`action_candidates`: each
 primitive at 1..max_merge merged steps, plus stop) by its exact log-likelihood under the model and
 returns the best, so the output always parses. The prompt is encoded once; the tokens every
-candidate shares ("The next action is") extend that KV cache once; then the differing suffixes
-run as one batch on top of the repeated cache.
+candidate shares ("The next action is") extend that KV cache once; then the differing suffixes,
+packed as a token trie, run as one sequence with a tree attention mask over that cache.
 """
 from __future__ import annotations
 
 from collections.abc import Sequence
+from dataclasses import dataclass
 
 import numpy as np
 import torch
 
 from aeroact_ros.actions import action_text, get_space
+from aeroact_ros.policy.cache import PrefixKVCache, VisualTokenCache
 from aeroact_ros.policy.modeling import AeroActForCausalLM
 from aeroact_ros.policy.processing import AeroActProcessor, FrameError
 from aeroact_ros.prompts import navigation_prompt
@@ -27,6 +29,26 @@ def action_candidates(space: str = "aerialvln", max_merge: int = 3) -> list[str]
         counts = [1] if name == "stop" else range(1, max_merge + 1)
         texts.extend(action_text(name, count, spec) for count in counts)
     return texts
+
+
+@dataclass
+class DecodeCaches:
+    """Optional caches for `generate` (see `aeroact_ros.policy.cache`); None fields are off.
+
+    The prefix KV cache needs the visual cache (it is keyed by the first frame's content key).
+    """
+
+    visual: VisualTokenCache | None = None
+    prefix: PrefixKVCache | None = None
+
+    def __post_init__(self) -> None:
+        if self.prefix is not None and self.visual is None:
+            raise ValueError("the prefix KV cache is keyed by visual-cache frame keys: give a visual cache too")
+
+    def clear(self) -> None:
+        for cache in (self.visual, self.prefix):
+            if cache is not None:
+                cache.clear()
 
 
 def token_trie(sequences: Sequence[Sequence[int]]) -> dict[int, dict]:
@@ -50,24 +72,47 @@ def trie_allowed(trie: dict[int, dict], generated: Sequence[int], fallback: int)
 
 
 def _prefill(model: AeroActForCausalLM, processor: AeroActProcessor, frames: Sequence[np.ndarray],
-             instruction: str, extra_ids: Sequence[int] = ()):
+             instruction: str, extra_ids: Sequence[int] = (), caches: DecodeCaches | None = None):
     """Run prompt (+ `extra_ids`) through the model once; return the logits of the last
-    len(extra_ids) + 1 positions (all a paper-scale vocabulary can afford) and the KV cache."""
+    len(extra_ids) + 1 positions (all a paper-scale vocabulary can afford) and the KV cache.
+
+    With `caches`, visual tokens come from the visual-token cache and the KV of the prompt up to
+    the end of the first frame from the prefix cache; the values are those of the plain path up
+    to float rounding (tests/test_policy_cache.py)."""
     if not frames:
         raise FrameError("decoding needs at least one frame (the current view)")
-    sample = processor(navigation_prompt(instruction, len(frames)), frames)
-    ids = torch.cat([sample["input_ids"], torch.tensor(list(extra_ids), dtype=torch.long)])
-    out = model(input_ids=ids[None].to(model.device), pixel_values=sample["pixel_values"][None].to(model.device),
-                use_cache=True, logits_to_keep=len(extra_ids) + 1)
+    prompt = navigation_prompt(instruction, len(frames))
+    keep = len(extra_ids) + 1
+    if caches is None or caches.visual is None:
+        sample = processor(prompt, frames)
+        ids = torch.cat([sample["input_ids"], torch.tensor(list(extra_ids), dtype=torch.long)])
+        out = model(input_ids=ids[None].to(model.device), pixel_values=sample["pixel_values"][None].to(model.device),
+                    use_cache=True, logits_to_keep=keep)
+        return out.logits[0], out.cache
+    keys = caches.visual.keys_for(frames)
+    ids = torch.tensor([*processor.encode_prompt(prompt, len(frames)), *extra_ids], device=model.device)
+    embeds = model.embed_inputs(ids[None], image_features=caches.visual.tokens(frames, keys))
+    if caches.prefix is None:
+        out = model(inputs_embeds=embeds, use_cache=True, logits_to_keep=keep)
+        return out.logits[0], out.cache
+    # The prefix ends after the first frame's placeholders; it is never empty and the prompt
+    # text after it always outlasts `keep`.
+    split = int((ids == processor.image_token_id).nonzero()[0]) + processor.tokens_per_image
+    prefix_key = (tuple(ids[:split].tolist()), keys[0])
+    cache = caches.prefix.get(prefix_key)
+    if cache is None:
+        cache = model(inputs_embeds=embeds[:, :split], use_cache=True, logits_to_keep=1).cache
+        caches.prefix.put(prefix_key, cache)
+    out = model(inputs_embeds=embeds[:, split:], cache=cache, use_cache=True, logits_to_keep=keep)
     return out.logits[0], out.cache
 
 
 @torch.inference_mode()
 def greedy_generate(model: AeroActForCausalLM, processor: AeroActProcessor, frames: Sequence[np.ndarray],
-                    instruction: str, max_new_tokens: int = 16) -> str:
+                    instruction: str, max_new_tokens: int = 16, caches: DecodeCaches | None = None) -> str:
     """Free-form greedy (temperature 0) decoding up to eos or `max_new_tokens`."""
     model.eval()
-    logits, cache = _prefill(model, processor, frames, instruction)
+    logits, cache = _prefill(model, processor, frames, instruction, caches=caches)
     eos = processor.tokenizer.eos_token_id
     next_logits, generated = logits[-1], []
     for _ in range(max_new_tokens):
@@ -90,7 +135,8 @@ def _common_prefix(seqs: Sequence[Sequence[int]]) -> int:
 
 @torch.inference_mode()
 def candidate_logprobs(model: AeroActForCausalLM, processor: AeroActProcessor, frames: Sequence[np.ndarray],
-                       instruction: str, candidates: Sequence[str]) -> torch.Tensor:
+                       instruction: str, candidates: Sequence[str],
+                       caches: DecodeCaches | None = None) -> torch.Tensor:
     """log p(candidate + eos | frames, prompt) for each candidate text, shape (len(candidates),).
 
     The shared token prefix's log-probability is included, so values are full sequence scores.
@@ -101,36 +147,64 @@ def candidate_logprobs(model: AeroActForCausalLM, processor: AeroActProcessor, f
     seqs = [processor.encode_answer(text) for text in candidates]
     # Keep >= 1 token per candidate out of the shared part so each has a suffix to score.
     shared = min(_common_prefix(seqs), min(len(s) for s in seqs) - 1)
-    logits, cache = _prefill(model, processor, frames, instruction, seqs[0][:shared])
+    logits, cache = _prefill(model, processor, frames, instruction, seqs[0][:shared], caches)
     logp = torch.log_softmax(logits.float(), dim=-1)
     shared_score = sum(float(logp[i, tok]) for i, tok in enumerate(seqs[0][:shared]))
     suffixes = [s[shared:] for s in seqs]
     first = torch.tensor([s[0] for s in suffixes], device=logp.device)
     scores = logp[-1, first] + shared_score
-    width = max(len(s) for s in suffixes)
-    if width == 1:
+    if max(len(s) for s in suffixes) == 1:
         return scores.cpu()
-    pad = processor.tokenizer.pad_token_id
-    batch = torch.tensor([s + [pad] * (width - len(s)) for s in suffixes], device=model.device)
-    valid = torch.tensor([[1] * len(s) + [0] * (width - len(s)) for s in suffixes], device=model.device)
-    cache.batch_repeat_interleave(len(suffixes))
-    past = torch.ones((len(suffixes), cache.get_seq_length()), dtype=torch.long, device=model.device)
-    out = model(input_ids=batch[:, :-1], attention_mask=torch.cat([past, valid[:, :-1]], dim=1),
-                cache=cache, use_cache=True)
-    step_logp = torch.log_softmax(out.logits.float(), dim=-1).gather(-1, batch[:, 1:, None])[..., 0]
-    return (scores + (step_logp * valid[:, 1:]).sum(dim=1)).cpu()
+    return (scores + _suffix_logprobs(model, cache, suffixes)).cpu()
+
+
+def _suffix_logprobs(model: AeroActForCausalLM, cache, suffixes: Sequence[Sequence[int]]) -> torch.Tensor:
+    """log p(s[1:] | prompt, s[0]) for each suffix, all in one forward pass over `cache`.
+
+    The suffixes' input tokens are packed as a trie (a token shared by several candidates, e.g.
+    "move forward" of its 1..3-step labels, is fed once), each seeing the prompt cache and its trie
+    ancestors through a 4D attention mask and sitting at its true position (tree attention). That
+    avoids repeating the prompt cache per candidate and feeds fewer tokens than a padded batch.
+    """
+    node_of: dict[tuple[int, ...], int] = {}
+    tokens, parents, depths = [], [], []
+    for seq in suffixes:
+        for j in range(len(seq) - 1):
+            key = tuple(seq[: j + 1])
+            if key not in node_of:
+                node_of[key] = len(tokens)
+                tokens.append(seq[j])
+                parents.append(node_of.get(key[:-1], -1))
+                depths.append(j)
+    past, n = cache.get_seq_length(), len(tokens)
+    visible = torch.zeros((n, past + n), dtype=torch.bool)
+    visible[:, :past] = True
+    for i, parent in enumerate(parents):  # parents precede children, so their rows are complete
+        if parent >= 0:
+            visible[i, past:] = visible[parent, past:]
+        visible[i, past + i] = True
+    device = model.device
+    out = model(input_ids=torch.tensor([tokens], device=device), attention_mask=visible[None, None].to(device),
+                position_ids=torch.tensor([depths], device=device) + past, cache=cache, use_cache=True)
+    logp = torch.log_softmax(out.logits[0].float(), dim=-1)
+    rows = [node_of[tuple(seq[:j])] for seq in suffixes for j in range(1, len(seq))]
+    targets = [seq[j] for seq in suffixes for j in range(1, len(seq))]
+    owner = torch.tensor([c for c, seq in enumerate(suffixes) for _ in range(1, len(seq))], device=logp.device)
+    picked = logp[torch.tensor(rows, device=logp.device), torch.tensor(targets, device=logp.device)]
+    return torch.zeros(len(suffixes), device=logp.device).index_add_(0, owner, picked)
 
 
 def generate(model: AeroActForCausalLM, processor: AeroActProcessor, frames: Sequence[np.ndarray],
              instruction: str, max_new_tokens: int = 16, constrained: bool = False,
-             space: str = "aerialvln", max_merge: int = 3) -> str:
+             space: str = "aerialvln", max_merge: int = 3, caches: DecodeCaches | None = None) -> str:
     """The model's action text for the navigation prompt over `frames` (deterministic).
 
     constrained=False: greedy free decoding (may produce text `parse_action` rejects).
     constrained=True: the most likely text of `action_candidates(space, max_merge)`.
+    caches: reuse visual tokens / prompt-prefix KV across calls (same output, less work).
     """
     if not constrained:
-        return greedy_generate(model, processor, frames, instruction, max_new_tokens)
+        return greedy_generate(model, processor, frames, instruction, max_new_tokens, caches)
     candidates = action_candidates(space, max_merge)
-    scores = candidate_logprobs(model, processor, frames, instruction, candidates)
+    scores = candidate_logprobs(model, processor, frames, instruction, candidates, caches)
     return candidates[int(scores.argmax())]

@@ -116,15 +116,24 @@ class AeroActForCausalLM(AeroActPreTrainedModel):
         input_ids: torch.LongTensor,
         pixel_values: torch.Tensor | None = None,
         image_mask: torch.Tensor | None = None,
+        image_features: torch.Tensor | None = None,
     ) -> torch.Tensor:
         """Token embeddings with each frame's visual tokens written over its placeholders.
 
         pixel_values is (B, K, 3, H, W); image_mask (B, K) marks real frames when samples in a
         batch have different K. Frames fill the placeholders in prompt order, sample by sample.
+        image_features (M, tokens_per_image, D), the `encode_images` output of the M real frames,
+        replaces pixel_values when the caller already has them (the visual-token cache).
         """
         embeds = self.get_input_embeddings()(input_ids)
         placeholders = input_ids == self.config.image_token_id
         n_slots = int(placeholders.sum())
+        if image_features is not None:
+            if image_features.ndim != 3 or image_features.shape[0] * image_features.shape[1] != n_slots:
+                raise ImageTokenMismatch(
+                    f"image_features of shape {tuple(image_features.shape)} for {n_slots} image placeholders"
+                )
+            return embeds.masked_scatter(placeholders.unsqueeze(-1), image_features.to(embeds.dtype))
         if pixel_values is None:
             if n_slots:
                 raise ImageTokenMismatch(f"{n_slots} image placeholders but no pixel_values")
@@ -158,17 +167,19 @@ class AeroActForCausalLM(AeroActPreTrainedModel):
         cache: Any = None,
         use_cache: bool | None = None,
         logits_to_keep: int | torch.Tensor = 0,
+        image_features: torch.Tensor | None = None,
         **kwargs: Any,
     ) -> CausalLMOutputWithPast:
         """Logits over the vocabulary; `loss` (mean token CE, labels -100 ignored) when labels given.
 
         `cache` is the language model's KV cache: the prompt is encoded once and candidate or
-        generated tokens are fed on top of it (see `decoding`).
+        generated tokens are fed on top of it (see `decoding`). `image_features` stands in for
+        pixel_values as in `embed_inputs`.
         """
         if (input_ids is None) == (inputs_embeds is None):
             raise ValueError("pass exactly one of input_ids or inputs_embeds")
         if inputs_embeds is None:
-            inputs_embeds = self.embed_inputs(input_ids, pixel_values, image_mask)
+            inputs_embeds = self.embed_inputs(input_ids, pixel_values, image_mask, image_features)
         return self.language_model(
             inputs_embeds=inputs_embeds,
             attention_mask=attention_mask,

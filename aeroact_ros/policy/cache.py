@@ -1,0 +1,118 @@
+"""Per-policy caches that make a decision cost one new frame, not K.
+
+AeroAct's sampler keeps the first and the current keyframe and moves the others by at most one
+index per decision, so most of the K frames of a decision were already in the previous one.
+`VisualTokenCache` keeps each frame's visual tokens (vision tower -> STC -> projector) keyed by a
+content hash, so only frames not seen before are encoded. `PrefixKVCache` keeps the language
+model's KV cache of the prompt up to the end of the first frame (constant preamble + the
+episode's first keyframe, which the sampler always keeps): causal attention makes that prefix's
+keys and values independent of everything after it, so they are computed once per episode.
+"""
+from __future__ import annotations
+
+import copy
+import hashlib
+from collections import OrderedDict
+from collections.abc import Hashable, Sequence
+from typing import Any
+
+import numpy as np
+import torch
+
+from aeroact_ros.policy.processing import check_frame, preprocess_frames
+
+DEFAULT_MAX_FRAMES = 2048
+
+
+def frame_key(frame: np.ndarray) -> bytes:
+    """Content hash of a frame (shape, dtype and pixels): equal keys mean equal frames.
+
+    blake2b reads ~1 GB/s, i.e. ~0.15 ms for a 224x224 RGB frame (see bench/decision_latency.py).
+    """
+    digest = hashlib.blake2b(digest_size=16)
+    digest.update(repr((frame.shape, frame.dtype.str)).encode())
+    digest.update(np.ascontiguousarray(frame).data)
+    return digest.digest()
+
+
+class _LRU:
+    """A bounded mapping that forgets the least recently used entry first."""
+
+    def __init__(self, max_entries: int) -> None:
+        if isinstance(max_entries, bool) or not isinstance(max_entries, int) or max_entries < 1:
+            raise ValueError(f"max_entries must be a positive int, got {max_entries!r}")
+        self.max_entries = max_entries
+        self._items: OrderedDict[Hashable, Any] = OrderedDict()
+        self.hits = 0
+        self.misses = 0
+
+    def __len__(self) -> int:
+        return len(self._items)
+
+    def clear(self) -> None:
+        self._items.clear()
+
+    def get(self, key: Hashable) -> Any:
+        value = self._items.get(key)
+        if value is None:
+            self.misses += 1
+        else:
+            self.hits += 1
+            self._items.move_to_end(key)
+        return value
+
+    def put(self, key: Hashable, value: Any) -> None:
+        self._items[key] = value
+        self._items.move_to_end(key)
+        while len(self._items) > self.max_entries:
+            self._items.popitem(last=False)
+
+
+class VisualTokenCache(_LRU):
+    """Visual tokens of the frames `model` has seen, at most `max_entries` frames (LRU).
+
+    Bound to one model: its tokens are only valid for those weights (build a new cache after
+    changing or quantizing the model).
+    """
+
+    def __init__(self, model: Any, image_size: int, max_entries: int = DEFAULT_MAX_FRAMES) -> None:
+        super().__init__(max_entries)
+        self.model = model
+        self.image_size = image_size
+
+    def keys_for(self, frames: Sequence[np.ndarray]) -> list[bytes]:
+        """Validated content keys of `frames` (raises FrameError on a bad frame)."""
+        return [frame_key(check_frame(frame)) for frame in frames]
+
+    def tokens(self, frames: Sequence[np.ndarray], keys: Sequence[bytes] | None = None) -> torch.Tensor:
+        """(K, tokens_per_image, D) visual tokens of `frames`, encoding only the unseen ones (in one batch)."""
+        keys = self.keys_for(frames) if keys is None else keys
+        found = {key: self.get(key) for key in dict.fromkeys(keys)}
+        missing = [key for key, value in found.items() if value is None]
+        if missing:
+            by_key = dict(zip(keys, frames))
+            pixels = preprocess_frames([by_key[key] for key in missing], self.image_size)
+            param = next(self.model.parameters())
+            with torch.inference_mode():
+                encoded = self.model.encode_images(pixels.to(param.device, param.dtype))
+            for key, value in zip(missing, encoded):
+                found[key] = value
+                self.put(key, value)
+        return torch.stack([found[key] for key in keys])
+
+
+class PrefixKVCache(_LRU):
+    """Language-model KV caches of prompt prefixes, keyed by (prefix token ids, first frame key).
+
+    `get` hands out a deep copy because decoding extends (and batch-repeats) the cache in place.
+    """
+
+    def __init__(self, max_entries: int = 8) -> None:
+        super().__init__(max_entries)
+
+    def get(self, key: Hashable) -> Any:
+        value = super().get(key)
+        return None if value is None else copy.deepcopy(value)
+
+    def put(self, key: Hashable, value: Any) -> None:
+        super().put(key, copy.deepcopy(value))

@@ -1,0 +1,126 @@
+"""The visual-token and prompt-prefix KV caches change no decision, only the work per decision."""
+from __future__ import annotations
+
+import numpy as np
+import pytest
+import torch
+
+from aeroact_ros.keyframes import KeyframeBuffer
+from aeroact_ros.policy import AeroActPolicy, make_caches
+from aeroact_ros.policy.cache import PrefixKVCache, VisualTokenCache, frame_key
+from aeroact_ros.policy.configuration import config_for_tokenizer
+from aeroact_ros.policy.decoding import DecodeCaches, _prefill, action_candidates, candidate_logprobs, generate
+from aeroact_ros.policy.modeling import AeroActForCausalLM, ImageTokenMismatch
+from aeroact_ros.policy.processing import AeroActProcessor, FrameError
+from aeroact_ros.policy.tokenizer import build_tokenizer
+from aeroact_ros.prompts import navigation_prompt
+
+torch.set_num_threads(1)
+INSTRUCTION = "fly over the red tower then descend next to the water tank"
+
+
+@pytest.fixture(scope="module")
+def tiny():
+    torch.manual_seed(3)
+    tok = build_tokenizer([navigation_prompt(INSTRUCTION, 8), *action_candidates()] * 3, vocab_size=400)
+    config = config_for_tokenizer(tok, "tiny")
+    return AeroActForCausalLM(config).eval(), AeroActProcessor.for_config(tok, config)
+
+
+def episode_samples(n: int, k: int = 8, seed: int = 0) -> list[list[np.ndarray]]:
+    """The keyframe samples of n decisions in one episode (frames shared across decisions)."""
+    rng = np.random.default_rng(seed)
+    buffer, samples = KeyframeBuffer(k), []
+    for t in range(n):
+        buffer.add(rng.integers(0, 256, (40, 56, 3), dtype=np.uint8), float(t))
+        samples.append(buffer.sample())
+    return samples
+
+
+def caches_for(model, proc, prefix: bool) -> DecodeCaches:
+    return DecodeCaches(VisualTokenCache(model, proc.image_size), PrefixKVCache() if prefix else None)
+
+
+@pytest.mark.parametrize("prefix", [False, True])
+def test_cached_logits_match_plain_over_an_episode(tiny, prefix):
+    model, proc = tiny
+    caches = caches_for(model, proc, prefix)
+    extra = proc.encode_answer(action_candidates()[0])[:3]
+    with torch.inference_mode():
+        for frames in episode_samples(12):
+            plain, _ = _prefill(model, proc, frames, INSTRUCTION, extra)
+            cached, _ = _prefill(model, proc, frames, INSTRUCTION, extra, caches)
+            torch.testing.assert_close(cached, plain, rtol=0, atol=1e-6)
+    # 12 distinct frames each encoded once; the rest were hits.
+    assert caches.visual.misses == 12 and caches.visual.hits > 12
+    if prefix:
+        # Prefix changes only when the prompt switches from one frame to history + current.
+        assert caches.prefix.misses == 2 and caches.prefix.hits == 10
+
+
+def test_cached_decisions_equal_plain_decisions(tiny):
+    model, proc = tiny
+    caches = caches_for(model, proc, prefix=True)
+    cands = action_candidates()
+    for frames in episode_samples(10, seed=1):
+        plain = candidate_logprobs(model, proc, frames, INSTRUCTION, cands)
+        cached = candidate_logprobs(model, proc, frames, INSTRUCTION, cands, caches)
+        torch.testing.assert_close(cached, plain, rtol=0, atol=1e-4)
+        assert generate(model, proc, frames, INSTRUCTION, constrained=True, caches=caches) == \
+            cands[int(plain.argmax())]
+        assert generate(model, proc, frames, INSTRUCTION, max_new_tokens=6, caches=caches) == \
+            generate(model, proc, frames, INSTRUCTION, max_new_tokens=6)
+
+
+def test_visual_cache_is_bounded_lru(tiny):
+    model, proc = tiny
+    cache = VisualTokenCache(model, proc.image_size, max_entries=3)
+    frames = [np.full((48, 48, 3), v, np.uint8) for v in range(5)]
+    tokens = cache.tokens(frames[:3])
+    assert tokens.shape == (3, proc.tokens_per_image, model.config.text_config.hidden_size)
+    cache.tokens(frames[:1])  # frame 0 is now the most recently used
+    cache.tokens(frames[3:5])  # evicts frames 1 and 2
+    assert len(cache) == 3
+    before = cache.misses
+    cache.tokens([frames[0], frames[4]])
+    assert cache.misses == before
+    cache.tokens([frames[1]])
+    assert cache.misses == before + 1
+
+
+def test_frame_key_is_content_not_identity():
+    a = np.zeros((4, 4, 3), np.uint8)
+    b = a.copy()
+    assert frame_key(a) == frame_key(b)
+    b[0, 0, 0] = 1
+    assert frame_key(a) != frame_key(b)
+    assert frame_key(a) != frame_key(np.zeros((4, 3, 4), np.uint8))  # same bytes, other shape
+    assert frame_key(a[:, ::2]) == frame_key(np.ascontiguousarray(a[:, ::2]))
+
+
+def test_bad_input_raises_typed_errors(tiny):
+    model, proc = tiny
+    cache = VisualTokenCache(model, proc.image_size)
+    with pytest.raises(FrameError):
+        cache.tokens([np.zeros((8, 8), np.uint8)])
+    with pytest.raises(ValueError):
+        VisualTokenCache(model, proc.image_size, max_entries=0)
+    with pytest.raises(ValueError):
+        DecodeCaches(None, PrefixKVCache())
+    ids = torch.tensor([[proc.image_token_id] * proc.tokens_per_image])
+    with pytest.raises(ImageTokenMismatch):
+        model.embed_inputs(ids, image_features=torch.zeros(2, proc.tokens_per_image, 32))
+
+
+def test_policy_cache_options_and_reset(tiny, tmp_path):
+    model, proc = tiny
+    model.save_pretrained(tmp_path)
+    proc.save_pretrained(tmp_path)
+    cached, plain = AeroActPolicy(tmp_path), AeroActPolicy(tmp_path, cache=False)
+    assert plain.caches is None and cached.caches.prefix is not None
+    assert make_caches(model, proc, prefix_cache=False).prefix is None
+    for frames in episode_samples(6, seed=2):
+        assert cached.decide(frames, INSTRUCTION) == plain.decide(frames, INSTRUCTION)
+    assert len(cached.caches.visual) == 6
+    cached.reset()
+    assert len(cached.caches.visual) == 0 and len(cached.caches.prefix) == 0

@@ -1,0 +1,59 @@
+"""int8 dynamic quantization: every Linear is replaced, decisions stay valid and close to fp32."""
+from __future__ import annotations
+
+import copy
+
+import numpy as np
+import pytest
+import torch
+
+from aeroact_ros.actions import parse_action
+from aeroact_ros.policy import AeroActPolicy, load_policy
+from aeroact_ros.policy.configuration import config_for_tokenizer
+from aeroact_ros.policy.decoding import action_candidates, candidate_logprobs
+from aeroact_ros.policy.modeling import AeroActForCausalLM
+from aeroact_ros.policy.processing import AeroActProcessor
+from aeroact_ros.policy.quantize import QuantizeError, count_quantized_linears, quantize_model
+from aeroact_ros.policy.tokenizer import build_tokenizer
+from aeroact_ros.prompts import navigation_prompt
+
+torch.set_num_threads(1)
+INSTRUCTION = "climb above the grey stadium and stop over the park"
+
+
+@pytest.fixture(scope="module")
+def tiny():
+    torch.manual_seed(5)
+    tok = build_tokenizer([navigation_prompt(INSTRUCTION, 8), *action_candidates()] * 3, vocab_size=400)
+    config = config_for_tokenizer(tok, "tiny")
+    return AeroActForCausalLM(config).eval(), AeroActProcessor.for_config(tok, config)
+
+
+def frames(k: int) -> list[np.ndarray]:
+    rng = np.random.default_rng(k)
+    return [rng.integers(0, 256, (48, 48, 3), dtype=np.uint8) for _ in range(k)]
+
+
+def test_every_linear_is_quantized_and_scores_stay_close(tiny):
+    model, proc = tiny
+    n_linear = sum(isinstance(m, torch.nn.Linear) for m in model.modules())
+    quantized = quantize_model(copy.deepcopy(model))
+    assert count_quantized_linears(quantized) == n_linear > 0
+    assert not any(isinstance(m, torch.nn.Linear) and type(m) is torch.nn.Linear for m in quantized.modules())
+    cands = action_candidates()
+    ref = candidate_logprobs(model, proc, frames(4), INSTRUCTION, cands)
+    got = candidate_logprobs(quantized, proc, frames(4), INSTRUCTION, cands)
+    assert torch.isfinite(got).all()
+    # int8 rounding moves sequence log-likelihoods a little, not arbitrarily.
+    assert float((got - ref).abs().max()) < 0.05 * float(ref.abs().max())
+
+
+def test_policy_option_and_errors(tiny, tmp_path):
+    model, proc = tiny
+    model.save_pretrained(tmp_path)
+    proc.save_pretrained(tmp_path)
+    policy = load_policy(str(tmp_path), quantize="int8")
+    assert isinstance(policy, AeroActPolicy) and count_quantized_linears(policy.model) > 0
+    assert parse_action(policy.decide(frames(8), INSTRUCTION))
+    with pytest.raises(QuantizeError):
+        AeroActPolicy(tmp_path, quantize="int4")
