@@ -57,6 +57,16 @@ def is_valid(text: str) -> bool:
     return True
 
 
+def hash_cost_ms(frame: np.ndarray, n: int = 50) -> float:
+    """Median ms of one `frame_key` (the visual cache's per-frame overhead)."""
+    times = []
+    for _ in range(n):
+        start = time.perf_counter()
+        frame_key(frame)
+        times.append(time.perf_counter() - start)
+    return float(np.median(times)) * 1e3
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--policy", default=default_policy_spec(),
@@ -75,10 +85,7 @@ def main() -> None:
     policies = {name: AeroActPolicy(directory, **VARIANTS[name]) for name in args.variants}
     frames = flight_frames(args.k - 1 + args.decisions, tuple(args.frame_size))
 
-    t0 = time.perf_counter()
-    for frame in frames[:50]:
-        frame_key(frame)
-    hash_ms = (time.perf_counter() - t0) / min(50, len(frames)) * 1e3
+    hash_ms = {f"{w}x{h}": hash_cost_ms(np.zeros((h, w, 3), np.uint8)) for w, h in ((224, 224), (640, 480))}
 
     buffer = KeyframeBuffer(args.k)
     for t, frame in enumerate(frames[: args.k - 1]):
@@ -109,7 +116,8 @@ def main() -> None:
             line += f"   x fp32 {res.pct(50) / results[FP32_OF[name]].pct(50):.2f}"
         print(line)
     peak = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024
-    print(f"frame content hash (blake2b): {hash_ms:.3f} ms/frame; peak RSS {peak:.0f} MiB "
+    hashes = ", ".join(f"{ms:.3f} ms at {size}" for size, ms in hash_ms.items())
+    print(f"frame content hash (blake2b, per frame not memoised): {hashes}; peak RSS {peak:.0f} MiB "
           f"({rss_before:.0f} MiB before loading {len(policies)} model copies)")
 
 

@@ -8,6 +8,7 @@ export:                 # simulator episodes in the AerialVLN layout; reused whe
   episodes: 300
   seed: 2026            # the data seed recorded in PROVENANCE.json
   image_size: 96        # = the model's frame size, so frames are never resized twice
+  workers: 2
 data:
   max_merge: 3          # action merging (AM)
   keyframe_selection: true   # keyframes at merged boundaries (KS)
@@ -28,7 +29,7 @@ train:
   output_dir: aeroact_ros/policy/embedded
   work_dir: runs/embedded
   learning_rate: 1.0e-3 # from scratch; fine-tuning a pretrained VLM wants 2e-5 (the paper's)
-  epochs: 2
+  epochs: 1.0
   batch_size: 8
   grad_accum: 2
   warmup_ratio: 0.03

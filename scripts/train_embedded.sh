@@ -13,7 +13,7 @@ cd "$(dirname "$0")/.."
 PY=${PY:-.venv/bin/python}
 LOG=${LOG:-runs/train_embedded.log}
 CONFIG=${CONFIG:-config/train_embedded.yaml}
-mkdir -p "$(dirname "$LOG")"
+mkdir -p runs "$(dirname "$LOG")"
 export OMP_NUM_THREADS=${OMP_NUM_THREADS:-2} TOKENIZERS_PARALLELISM=false
 nohup "$PY" -m aeroact_ros.training.train --config "$CONFIG" "$@" >"$LOG" 2>&1 &
 echo $! >runs/train_embedded.pid

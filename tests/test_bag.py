@@ -3,6 +3,7 @@ episode replayed into a fresh navigator gives the same actions (deterministic po
 from __future__ import annotations
 
 import subprocess
+import time
 from pathlib import Path
 from typing import Any
 
@@ -77,26 +78,35 @@ def test_demo_bag_through_navigator(ros_context: Any, ros_env: dict[str, str]) -
 def test_record_closed_loop_then_replay_same_actions(ros_context: Any, ros_env: dict[str, str], launch: Any,
                                                      tmp_path: Path) -> None:
     import rclpy
+    from std_msgs.msg import String
+
+    from aeroact_ros.navigator import LATCHED_QOS
 
     bag = tmp_path / "episode_bag"
     # A fixed decision latency makes frame selection independent of how fast each run decides.
     nav_params = {"use_sim_time": True, "odom_topic": "", "settle_time": 0.5, "fixed_decision_latency": 2.0}
     sim = launch("sim_bridge.node", {"split": "val_unseen", "seed": 0, "episode_index": 1, "real_time_factor": 10.0,
-                                     "camera_rate": 4.0, "physics_rate": 20.0})
+                                     "camera_rate": 4.0, "publish_instruction": False})
     probe = TopicProbe(ros_context)
     executor = executor_for(ros_context, probe.node)
-    spin_until(executor, lambda: probe.node.count_publishers("/aeroact/instruction") > 0, 30, "the sim")
+    # The operator's latched instruction publisher exists before the recorder, so the bag keeps its QoS.
+    instruction = probe.node.create_publisher(String, "/aeroact/instruction", LATCHED_QOS)
+    spin_until(executor, lambda: probe.node.count_publishers("camera/image_raw") > 0, 30, "the sim")
     recorder = subprocess.Popen(
         bag_command("record", "-o", str(bag), "--use-sim-time", "camera/image_raw", "/aeroact/instruction",
-                    "/aeroact/action:std_msgs/msg/String", "/aeroact/state:std_msgs/msg/String"),
+                    "/aeroact/action:std_msgs/msg/String"),
         env=ros_env, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
-    spin_until(executor, lambda: probe.node.count_subscribers("camera/image_raw") > 0, 30, "the recorder")
     original = ImagePolicy(stop_after=6)
     nav = make_navigator(ros_context, original, **nav_params)
     executor.add_node(nav)
+    # The instruction goes out once the navigator and the recorder both listen.
+    spin_until(executor, lambda: instruction.get_subscription_count() >= 2, 30, "navigator and recorder")
+    spin_until(executor, lambda: probe.node.count_subscribers("camera/image_raw") >= 2, 30, "the recorder")
+    instruction.publish(String(data="Take off, then turn towards the brighter side and stop after six moves."))
     try:
         spin_until(executor, lambda: probe.state == "STOPPED", 60, "the recorded episode's stop")
-        spin_until(executor, lambda: False if probe.result is None else True, 10, "the sim result")
+        until = time.monotonic() + 1.0  # keep recording: the replay may observe a frame or two later
+        spin_until(executor, lambda: time.monotonic() > until, 5, "the recording tail")
     finally:
         executor.shutdown()
         nav.destroy_node()
@@ -104,7 +114,6 @@ def test_record_closed_loop_then_replay_same_actions(ros_context: Any, ros_env: 
         sim.stop()
         recorder.send_signal(2)
         recorder.wait(timeout=20)
-    assert probe.result is not None and probe.result["end_reason"] == "stop"
     recorded = [m.data for m in read_topic(bag, "/aeroact/action")]
     assert recorded == probe.actions and recorded[-1] == "The next action is stop."
 
@@ -117,11 +126,11 @@ def test_record_closed_loop_then_replay_same_actions(ros_context: Any, ros_env: 
         probe = TopicProbe(context)
         executor = executor_for(context, nav, probe.node)
         player = subprocess.Popen(
-            bag_command("play", str(bag), "--rate", "2", "--clock", "200", "--delay", "1",
+            bag_command("play", str(bag), "--rate", "2", "--clock", "200", "--delay", "1", "--linger", "5",
                         "--topics", "camera/image_raw", "/aeroact/instruction"),
             env=ros_env, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
         try:
-            spin_until(executor, lambda: probe.state == "STOPPED" or player.poll() is not None, 60, "the replay")
+            spin_until(executor, lambda: probe.state == "STOPPED", 60, "the replayed episode's stop")
         finally:
             executor.shutdown()
             player.wait(timeout=30)

@@ -17,6 +17,7 @@ from aeroact_ros.training.dataset import (
     DatasetError,
     FrameStore,
     build_samples,
+    config_from_dict,
     navigation_samples,
     select_history,
 )
@@ -87,7 +88,7 @@ def test_select_history_rejects_bad_input():
     with pytest.raises(DatasetError):
         DataConfig(history="lifo")
     with pytest.raises(DatasetError):
-        DataConfig.from_dict({"max_merge": 3, "typo": 1})
+        config_from_dict(DataConfig, {"max_merge": 3, "typo": 1}, "data", DatasetError)
 
 
 def test_real_aerialvln_demo_gives_trajectory_samples():

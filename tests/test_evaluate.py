@@ -12,7 +12,7 @@ from aeroact_ros.training.evaluate import EvalConfig, EvalError, evaluate, main,
 def test_expert_policy_succeeds_and_writes_metrics(tmp_path):
     out = tmp_path / "expert"
     assert main(["--policy", "expert", "--split", "val_unseen", "--episodes", "2", "--seed", "0",
-                 "--out", str(out)]) == 0
+                 "--out", str(out), "--plots"]) == 0
     metrics = json.loads((out / "metrics.json").read_text())
     assert metrics["episodes"] == 2 and metrics["sr"] >= 50.0 and metrics["parse_failures"] == 0
     for key in ("sr", "osr", "ne", "ndtw", "sdtw", "spl", "collision_rate"):
@@ -22,6 +22,7 @@ def test_expert_policy_succeeds_and_writes_metrics(tmp_path):
     assert len(episodes) == 2
     record = json.loads(episodes[0].read_text())
     assert record["actions"][-1]["primitives"] == ["stop"] and len(record["path"]) >= 2
+    assert len(list((out / "plots").glob("*.png"))) == 2
 
 
 def test_baselines_in_spawned_workers(tmp_path):
@@ -75,3 +76,29 @@ def test_bad_configuration_is_rejected(tmp_path):
         main(["--policy", "action-sampling", "--label-counts", str(tmp_path / "none.json"),
               "--episodes", "1", "--out", str(tmp_path / "x")])
     assert RandomPolicy(0).decide([], "x").startswith("The next action is")
+
+
+def test_ablation_sweep_writes_table(tmp_path):
+    import yaml
+
+    from aeroact_ros.training import ablations
+    from test_train import TINY_MODEL
+
+    config = tmp_path / "train.yaml"
+    config.write_text(yaml.safe_dump({
+        "export": {"dir": str(tmp_path / "data"), "episodes": 2, "seed": 1, "image_size": 32, "workers": 1},
+        "data": {"num_frames": 4}, "tokenizer": {"vocab_size": 400}, "model": TINY_MODEL,
+        "train": {"learning_rate": 3e-3, "max_steps": 4, "batch_size": 4, "num_threads": 1}}))
+    eval_config = tmp_path / "eval.yaml"
+    eval_config.write_text(yaml.safe_dump({"max_steps": 15}))
+    argv = ["--config", str(config), "--out", str(tmp_path / "abl"), "--variants", "full", "deaf",
+            "--episodes", "1", "--eval-config", str(eval_config)]
+    assert ablations.main(argv) == 0
+    table = (tmp_path / "abl" / "ablations.md").read_text()
+    assert "### val_unseen" in table and "| deaf | val_unseen | 1 |" in table
+    provenance = json.loads((tmp_path / "abl" / "deaf" / "model" / "PROVENANCE.json").read_text())
+    assert provenance["config"]["data"]["deaf"] is True
+    # A rerun reuses the finished variants instead of training them again.
+    stamp = (tmp_path / "abl" / "deaf" / "model" / "model.safetensors").stat().st_mtime_ns
+    assert ablations.main(argv) == 0
+    assert (tmp_path / "abl" / "deaf" / "model" / "model.safetensors").stat().st_mtime_ns == stamp

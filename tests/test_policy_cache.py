@@ -124,3 +124,20 @@ def test_policy_cache_options_and_reset(tiny, tmp_path):
     assert len(cached.caches.visual) == 6
     cached.reset()
     assert len(cached.caches.visual) == 0 and len(cached.caches.prefix) == 0
+
+
+def test_read_only_frames_are_hashed_once(tiny, monkeypatch):
+    model, proc = tiny
+    import aeroact_ros.policy.cache as cache_mod
+
+    calls = []
+    monkeypatch.setattr(cache_mod, "frame_key", lambda f: calls.append(1) or frame_key(f))
+    cache = VisualTokenCache(model, proc.image_size)
+    frozen = np.full((48, 48, 3), 7, np.uint8)
+    frozen.flags.writeable = False
+    writable = np.full((48, 48, 3), 9, np.uint8)
+    for _ in range(3):
+        cache.tokens([frozen, writable])
+    assert len(calls) == 1 + 3  # the read-only frame once, the writable one every time
+    writable[:] = 7  # in-place change: its key follows the content
+    assert cache.keys_for([writable]) == cache.keys_for([frozen])

@@ -16,6 +16,7 @@ from aeroact_ros.policy.processing import AeroActProcessor
 from aeroact_ros.policy.quantize import QuantizeError, count_quantized_linears, quantize_model
 from aeroact_ros.policy.tokenizer import build_tokenizer
 from aeroact_ros.prompts import navigation_prompt
+from test_policy_hf import qwen_dir  # noqa: F401  (fixture: a tiny random Qwen2-VL checkpoint)
 
 torch.set_num_threads(1)
 INSTRUCTION = "climb above the grey stadium and stop over the park"
@@ -36,10 +37,11 @@ def frames(k: int) -> list[np.ndarray]:
 
 def test_every_linear_is_quantized_and_scores_stay_close(tiny):
     model, proc = tiny
-    n_linear = sum(isinstance(m, torch.nn.Linear) for m in model.modules())
+    # Exact nn.Linear only: torch never quantizes MultiheadAttention's out_proj (SigLIP's unused pooling head).
+    n_linear = sum(type(m) is torch.nn.Linear for m in model.modules())
     quantized = quantize_model(copy.deepcopy(model))
     assert count_quantized_linears(quantized) == n_linear > 0
-    assert not any(isinstance(m, torch.nn.Linear) and type(m) is torch.nn.Linear for m in quantized.modules())
+    assert not any(type(m) is torch.nn.Linear for m in quantized.modules())
     cands = action_candidates()
     ref = candidate_logprobs(model, proc, frames(4), INSTRUCTION, cands)
     got = candidate_logprobs(quantized, proc, frames(4), INSTRUCTION, cands)
@@ -57,3 +59,13 @@ def test_policy_option_and_errors(tiny, tmp_path):
     assert parse_action(policy.decide(frames(8), INSTRUCTION))
     with pytest.raises(QuantizeError):
         AeroActPolicy(tmp_path, quantize="int4")
+    with torch.device("meta"):
+        off_cpu = AeroActForCausalLM(model.config)
+    with pytest.raises(QuantizeError, match="CPU"):
+        quantize_model(off_cpu)
+
+
+def test_hf_backend_int8_option(qwen_dir):  # noqa: F811
+    policy = load_policy(str(qwen_dir), constrained=True, quantize="int8")
+    assert count_quantized_linears(policy.model) > 0
+    assert policy.decide(frames(2), INSTRUCTION) in action_candidates()

@@ -67,7 +67,7 @@ def test_tiny_training_run_learns_saves_and_loads(tmp_path):
     from aeroact_ros.policy.processing import AeroActProcessor
 
     cfg = RunConfig.from_dict({
-        "export": {"dir": str(tmp_path / "data"), "episodes": 3, "seed": 1, "image_size": 32},
+        "export": {"dir": str(tmp_path / "data"), "episodes": 3, "seed": 1, "image_size": 32, "workers": 1},
         "data": {"num_frames": 4},
         "tokenizer": {"vocab_size": 400},
         "model": TINY_MODEL,
@@ -88,3 +88,14 @@ def test_tiny_training_run_learns_saves_and_loads(tmp_path):
     longer = RunConfig.from_dict({**yaml.safe_load(yaml.safe_dump(cfg.to_dict())),
                                   "train": {**cfg.to_dict()["train"], "max_steps": 32}})
     assert train(longer, resume=True)["steps"] == 32
+
+
+def test_export_is_reused_only_with_matching_settings(tmp_path):
+    from aeroact_ros.training.train import ExportConfig, ensure_export
+
+    cfg = ExportConfig(dir=str(tmp_path), episodes=1, seed=4, image_size=16, workers=1)
+    out = ensure_export(cfg)
+    stamp = (out / "train.json").stat().st_mtime_ns
+    assert ensure_export(cfg) == out and (out / "train.json").stat().st_mtime_ns == stamp
+    with pytest.raises(TrainConfigError, match="exported with"):
+        ensure_export(ExportConfig(dir=str(tmp_path), episodes=1, seed=5, image_size=16))

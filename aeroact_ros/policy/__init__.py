@@ -104,8 +104,8 @@ def load_policy(spec: str, **kw: Any) -> Policy:
 
     AeroAct kwargs: constrained (default True), space, max_new_tokens, num_threads, device,
     cache / prefix_cache (default True), cache_frames, quantize (None or "int8").
-    HF kwargs: constrained (default False), space, max_new_tokens, plus `from_pretrained`
-    kwargs such as dtype, device_map, quantization_config.
+    HF kwargs: constrained (default False), space, max_new_tokens, quantize (None or "int8", CPU),
+    plus `from_pretrained` kwargs such as dtype, device_map, quantization_config (AWQ/GPTQ/bitsandbytes).
     """
     if spec in _REGISTRY:
         return _REGISTRY[spec](**kw)
@@ -125,8 +125,14 @@ def load_policy(spec: str, **kw: Any) -> Policy:
     if model_type == "aeroact":
         return AeroActPolicy(directory, **kw)
     from aeroact_ros.policy.hf_backend import HFVisionLanguagePolicy
+    from aeroact_ros.policy.quantize import check_quantize_mode, quantize_model
 
-    return HFVisionLanguagePolicy(directory, **kw)
+    # quantize= is our CPU int8 option, not a from_pretrained kwarg (GPU: quantization_config=...).
+    quantize = check_quantize_mode(kw.pop("quantize", None))
+    policy = HFVisionLanguagePolicy(directory, **kw)
+    if quantize is not None:
+        policy.model = quantize_model(policy.model, quantize)
+    return policy
 
 
 __all__ = ["AeroActPolicy", "EMBEDDED_DIR", "Policy", "load_policy", "make_caches", "register_policy"]

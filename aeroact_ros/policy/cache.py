@@ -12,6 +12,7 @@ from __future__ import annotations
 
 import copy
 import hashlib
+import weakref
 from collections import OrderedDict
 from collections.abc import Hashable, Sequence
 from typing import Any
@@ -27,7 +28,8 @@ DEFAULT_MAX_FRAMES = 2048
 def frame_key(frame: np.ndarray) -> bytes:
     """Content hash of a frame (shape, dtype and pixels): equal keys mean equal frames.
 
-    blake2b reads ~1 GB/s, i.e. ~0.15 ms for a 224x224 RGB frame (see bench/decision_latency.py).
+    blake2b reads ~1 GB/s: ~0.2 ms for a 224x224 RGB frame, ~1 ms for 640x480
+    (bench/decision_latency.py prints it).
     """
     digest = hashlib.blake2b(digest_size=16)
     digest.update(repr((frame.shape, frame.dtype.str)).encode())
@@ -79,10 +81,23 @@ class VisualTokenCache(_LRU):
         super().__init__(max_entries)
         self.model = model
         self.image_size = image_size
+        self._memo: dict[int, tuple[weakref.ref, bytes]] = {}
 
     def keys_for(self, frames: Sequence[np.ndarray]) -> list[bytes]:
         """Validated content keys of `frames` (raises FrameError on a bad frame)."""
-        return [frame_key(check_frame(frame)) for frame in frames]
+        return [self._key(check_frame(frame)) for frame in frames]
+
+    def _key(self, frame: np.ndarray) -> bytes:
+        # A read-only array that owns its pixels cannot change, so its key is remembered by
+        # identity while it lives (a keyframe is hashed once, not once per decision it is in).
+        if frame.flags.writeable or frame.base is not None:
+            return frame_key(frame)
+        memo = self._memo.get(id(frame))
+        if memo is not None and memo[0]() is frame:
+            return memo[1]
+        key = frame_key(frame)
+        self._memo[id(frame)] = (weakref.ref(frame, lambda _, i=id(frame): self._memo.pop(i, None)), key)
+        return key
 
     def tokens(self, frames: Sequence[np.ndarray], keys: Sequence[bytes] | None = None) -> torch.Tensor:
         """(K, tokens_per_image, D) visual tokens of `frames`, encoding only the unseen ones (in one batch)."""

@@ -36,15 +36,14 @@ def quantize_model(model: nn.Module, mode: str = "int8") -> nn.Module:
     devices = {p.device.type for p in model.parameters()}
     if devices != {"cpu"}:
         raise QuantizeError(f"int8 dynamic quantization runs on CPU; the model is on {sorted(devices)}")
-    from torch.ao.quantization import per_channel_dynamic_qconfig, quantize_dynamic
-
     model.eval()
     with warnings.catch_warnings():
         # The deprecation notices of torch.ao (see the module docstring) say nothing actionable here.
-        warnings.filterwarnings("ignore", category=DeprecationWarning, module=r"torch\.ao")
+        warnings.filterwarnings("ignore", message=r"torch\.ao\.quantization is deprecated")
         warnings.filterwarnings("ignore", message=r".*quantize_per_(tensor|channel).*deprecated")
-        return quantize_dynamic(model, {nn.Linear: per_channel_dynamic_qconfig}, dtype=torch.qint8, inplace=True)
+        from torch.ao.quantization import per_channel_dynamic_qconfig, quantize_dynamic
 
+        return quantize_dynamic(model, {nn.Linear: per_channel_dynamic_qconfig}, dtype=torch.qint8, inplace=True)
 
 def count_quantized_linears(model: nn.Module) -> int:
     """Number of int8 dynamic Linear modules in `model`."""

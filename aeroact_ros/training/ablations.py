@@ -97,7 +97,7 @@ def build_parser() -> argparse.ArgumentParser:
 def main(argv: Sequence[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
     out = Path(args.out)
-    eval_base = replace(EvalConfig(**load_eval_config(args.eval_config)), episodes=args.episodes, seed=args.seed)
+    eval_base = replace(load_eval_config(args.eval_config), episodes=args.episodes, seed=args.seed)
     rows: list[dict[str, Any]] = []
     for name in args.variants:
         rows += run_variant(name, args.config, args.overrides, out, eval_base, args.workers)

@@ -38,6 +38,16 @@ class DatasetError(ValueError):
     """The export is missing a file, or a sample refers to data that is not there."""
 
 
+def config_from_dict(cls: type, d: dict[str, Any] | None, where: str, error: type[Exception]) -> Any:
+    """Build the config dataclass `cls` from a YAML mapping, naming unknown keys (typos) in `error`."""
+    d = d or {}
+    known = {f.name for f in fields(cls)}
+    unknown = set(d) - known
+    if unknown:
+        raise error(f"unknown keys {sorted(unknown)} in {where}; known: {sorted(known)}")
+    return cls(**d)
+
+
 class EpisodeRecord(Protocol):
     """What the builder reads from `sim_bridge.export.load_dataset` records."""
 
@@ -76,14 +86,6 @@ class DataConfig:
             raise DatasetError(f"history must be one of {HISTORY_STRATEGIES}, got {self.history!r}")
         if self.max_compose < 1:
             raise DatasetError(f"max_compose must be >= 1, got {self.max_compose}")
-
-    @classmethod
-    def from_dict(cls, d: dict[str, Any]) -> DataConfig:
-        known = {f.name for f in fields(cls)}
-        unknown = set(d) - known
-        if unknown:
-            raise DatasetError(f"unknown data config keys {sorted(unknown)}; known: {sorted(known)}")
-        return cls(**d)
 
 
 @dataclass(frozen=True)

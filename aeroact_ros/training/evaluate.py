@@ -15,7 +15,7 @@ import argparse
 import json
 import multiprocessing as mp
 from collections.abc import Callable, Sequence
-from dataclasses import asdict, dataclass, fields, replace
+from dataclasses import asdict, dataclass, replace
 from pathlib import Path
 from typing import Any
 
@@ -26,7 +26,7 @@ from tqdm import tqdm
 from aeroact_ros.actions import ACTION_SPACES, ActionParseError, action_text, parse_action
 from aeroact_ros.metrics import aggregate
 from aeroact_ros.training.baselines import ActionSamplingPolicy, RandomPolicy
-from aeroact_ros.training.dataset import DEAF_INSTRUCTION, select_history
+from aeroact_ros.training.dataset import DEAF_INSTRUCTION, config_from_dict, select_history
 
 FALLBACKS = ("turn_right", "hold")
 PROVENANCE = "PROVENANCE.json"
@@ -147,10 +147,6 @@ def policy_factory(spec: str, cfg: EvalConfig) -> PolicyFactory:
     return reuse
 
 
-def _black(frame: np.ndarray) -> np.ndarray:
-    return np.zeros_like(frame)
-
-
 def run_episode(episode: Any, policy: Any, env: Any, cfg: EvalConfig) -> dict[str, Any]:
     """Fly one episode closed loop; returns env metrics plus decision and parse statistics."""
     obs = env.reset(episode)
@@ -162,7 +158,7 @@ def run_episode(episode: Any, policy: Any, env: Any, cfg: EvalConfig) -> dict[st
     fallback = ACTION_SPACES[cfg.space].primitive("turn_right")
     while not obs.done and budget > 0:
         chosen = select_history(range(len(keyframes)), cfg.history, cfg.num_frames)
-        frames = [_black(keyframes[i]) if cfg.blind else keyframes[i] for i in chosen]
+        frames = [np.zeros_like(keyframes[i]) if cfg.blind else keyframes[i] for i in chosen]
         text = policy.decide(frames, instruction)
         try:
             primitives = parse_action(text, cfg.space, cfg.max_primitives)
@@ -197,9 +193,9 @@ _WORKER: dict[str, Any] = {}
 def _init_worker(spec: str, cfg: EvalConfig, threads: int) -> None:
     import torch
 
-    torch.set_num_threads(threads)
     from sim_bridge.env import NavEnv
 
+    torch.set_num_threads(threads)
     _WORKER["factory"] = policy_factory(spec, cfg)
     _WORKER["cfg"] = cfg
     # One env per worker: it caches a renderer per scene, the slow part of a reset.
@@ -286,24 +282,18 @@ def metrics_markdown(rows: Sequence[dict[str, Any]], label_key: str = "policy") 
 
 
 def _plot_episodes(episodes: Sequence[Any], results: Sequence[dict[str, Any]], out: Path) -> None:
-    from sim_bridge.plot import plot_episode
+    from sim_bridge.plot import plot_episode_record
 
-    out.mkdir(parents=True, exist_ok=True)
     by_id = {e.episode_id: e for e in episodes}
     for r in tqdm(results, desc="plots", unit="ep"):
-        plot_episode(by_id[r["episode_id"]], r["path"], out / f"{r['episode_id']}.png")
+        plot_episode_record(by_id[r["episode_id"]], r["path"], out / f"{r['episode_id']}.png")
 
 
-def load_eval_config(path: str | Path | None) -> dict[str, Any]:
+def load_eval_config(path: str | Path | None) -> EvalConfig:
     path = Path(path) if path else DEFAULT_CONFIG
     if not path.is_file():
         raise EvalError(f"eval config {path} not found")
-    data = yaml.safe_load(path.read_text()) or {}
-    known = {f.name for f in fields(EvalConfig)}
-    unknown = set(data) - known
-    if unknown:
-        raise EvalError(f"unknown eval config keys {sorted(unknown)} in {path}")
-    return data
+    return config_from_dict(EvalConfig, yaml.safe_load(path.read_text()), str(path), EvalError)
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -330,7 +320,7 @@ def build_parser() -> argparse.ArgumentParser:
 def main(argv: Sequence[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
     try:
-        base = EvalConfig(**load_eval_config(args.config))
+        base = load_eval_config(args.config)
         cfg = config_from_training(base, read_provenance(args.policy))
         cli = {"split": args.split, "episodes": args.episodes, "seed": args.seed,
                "fallback": args.fallback, "label_counts": args.label_counts, "max_steps": args.max_steps}
@@ -338,7 +328,7 @@ def main(argv: Sequence[str] | None = None) -> int:
         if args.policy == "action-sampling" and not cfg.label_counts:
             cfg = replace(cfg, label_counts=str(policy_dir("embedded") / PROVENANCE))
         summary = evaluate(args.policy, cfg, args.out, args.workers, args.plots, args.threads)
-    except EvalError as exc:
+    except (EvalError, FileNotFoundError) as exc:
         raise SystemExit(f"aeroact-eval: {exc}") from exc
     print(metrics_markdown([summary]), end="")
     return 0

@@ -19,7 +19,7 @@ import platform
 import subprocess
 import time
 from collections.abc import Sequence
-from dataclasses import asdict, dataclass, fields
+from dataclasses import asdict, dataclass
 from pathlib import Path
 from typing import Any
 
@@ -27,7 +27,15 @@ import torch
 import torch.nn.functional as F
 import yaml
 
-from aeroact_ros.training.dataset import AeroActDataset, BuiltDataset, DataConfig, FrameStore, build_samples
+from aeroact_ros.training.dataset import (
+    AeroActDataset,
+    BuiltDataset,
+    DataConfig,
+    FrameStore,
+    DatasetError,
+    build_samples,
+    config_from_dict,
+)
 
 REPO_ROOT = Path(__file__).resolve().parents[2]
 PROVENANCE = "PROVENANCE.json"
@@ -74,15 +82,6 @@ class OptimConfig:
     seed: int = 0
 
 
-def _section(cls: type, d: dict[str, Any] | None, name: str) -> Any:
-    d = d or {}
-    known = {f.name for f in fields(cls)}
-    unknown = set(d) - known
-    if unknown:
-        raise TrainConfigError(f"unknown keys {sorted(unknown)} in `{name}:`; known: {sorted(known)}")
-    return cls(**d)
-
-
 @dataclass(frozen=True)
 class RunConfig:
     export: ExportConfig
@@ -97,9 +96,9 @@ class RunConfig:
         if unknown:
             raise TrainConfigError(f"unknown top-level config keys {sorted(unknown)}")
         return cls(
-            export=_section(ExportConfig, d.get("export"), "export"),
-            data=DataConfig.from_dict(d.get("data") or {}),
-            optim=_section(OptimConfig, d.get("train"), "train"),
+            export=config_from_dict(ExportConfig, d.get("export"), "export:", TrainConfigError),
+            data=config_from_dict(DataConfig, d.get("data"), "data:", TrainConfigError),
+            optim=config_from_dict(OptimConfig, d.get("train"), "train:", TrainConfigError),
             model=dict(d.get("model") or {}),
             tokenizer=dict(d.get("tokenizer") or {}),
         )
@@ -164,13 +163,29 @@ def _trainer_class() -> type:
     return WeightedTrainer
 
 
-def ensure_export(cfg: ExportConfig) -> Path:
-    """Export simulator episodes with a fixed seed unless `cfg.dir` already holds that split."""
-    out = resolve(cfg.dir)
-    if not (out / f"{cfg.split}.json").is_file():
-        from sim_bridge.export import export
+EXPORT_MARKER = "EXPORT.json"
 
-        export(cfg.split, cfg.episodes, out, seed=cfg.seed, workers=cfg.workers, image_size=cfg.image_size)
+
+def ensure_export(cfg: ExportConfig) -> Path:
+    """Export simulator episodes with a fixed seed unless `cfg.dir` already holds that split.
+
+    Our exports leave EXPORT.json with their settings: reusing one made with other settings is
+    refused rather than silently training on the wrong data. A directory without the marker
+    (real AerialVLN data, a hand-made set) is used as it is.
+    """
+    out = resolve(cfg.dir)
+    marker = out / EXPORT_MARKER
+    settings = {k: v for k, v in asdict(cfg).items() if k not in ("dir", "workers")}
+    if (out / f"{cfg.split}.json").is_file():
+        if marker.is_file() and json.loads(marker.read_text()).get(cfg.split) != settings:
+            raise TrainConfigError(f"{out} was exported with {marker.read_text().strip()}, not {settings}; "
+                                   "delete it or point export.dir elsewhere")
+        return out
+    from sim_bridge.export import export
+
+    export(cfg.split, cfg.episodes, out, seed=cfg.seed, workers=cfg.workers, image_size=cfg.image_size)
+    previous = json.loads(marker.read_text()) if marker.is_file() else {}
+    marker.write_text(json.dumps({**previous, cfg.split: settings}, indent=2) + "\n")
     return out
 
 
@@ -196,14 +211,16 @@ def corpus(built: BuiltDataset) -> list[str]:
     return sorted({s.prompt for s in built.samples} | {s.answer for s in built.samples})
 
 
-def _tokenizer(cfg: RunConfig, built: BuiltDataset, work_dir: Path) -> Any:
+def _tokenizer(cfg: RunConfig, built: BuiltDataset, work_dir: Path, resume: bool) -> Any:
     """Train the tokenizer, or reuse the run's saved one so a resumed run keeps its vocabulary."""
     from transformers import AutoTokenizer
 
     from aeroact_ros.policy.tokenizer import build_tokenizer
 
     saved = work_dir / TOKENIZER_DIR
-    if (saved / "tokenizer.json").is_file():
+    if resume:
+        if not (saved / "tokenizer.json").is_file():
+            raise TrainConfigError(f"cannot resume: {saved} holds no tokenizer of an earlier run")
         return AutoTokenizer.from_pretrained(saved)
     tokenizer = build_tokenizer(corpus(built), **cfg.tokenizer)
     tokenizer.save_pretrained(saved)
@@ -242,7 +259,7 @@ def train(cfg: RunConfig, resume: bool | str = False, config_path: str | None = 
     work_dir, out_dir = resolve(cfg.optim.work_dir), resolve(cfg.optim.output_dir)
     work_dir.mkdir(parents=True, exist_ok=True)
     data_dir, records, built = build_training_set(cfg)
-    tokenizer = _tokenizer(cfg, built, work_dir)
+    tokenizer = _tokenizer(cfg, built, work_dir, bool(resume))
     model_cfg = dict(cfg.model)
     model_config = config_for_tokenizer(tokenizer, model_cfg.pop("preset", "embedded"), **model_cfg)
     model = AeroActForCausalLM(model_config)
@@ -277,9 +294,12 @@ def train(cfg: RunConfig, resume: bool | str = False, config_path: str | None = 
     trainer = _trainer_class()(model=model, args=args, train_dataset=dataset, data_collator=dataset.collate)
     result = trainer.train(resume_from_checkpoint=resume or None)
     losses = [h["loss"] for h in trainer.state.log_history if "loss" in h]
+    # Every rank takes part (ZeRO-3 gathers the sharded weights); only rank 0 writes.
+    trainer.save_model(str(out_dir))
     if not trainer.is_world_process_zero():
         return {}
-    trainer.save_model(str(out_dir))
+    # The pickled TrainingArguments are not needed to load the model and should not ship.
+    (out_dir / "training_args.bin").unlink(missing_ok=True)
     processor.save_pretrained(out_dir)
     provenance = {
         "config": cfg.to_dict(),
@@ -296,6 +316,7 @@ def train(cfg: RunConfig, resume: bool | str = False, config_path: str | None = 
         "first_logged_loss": losses[0] if losses else None,
         "final_logged_loss": losses[-1] if losses else None,
         "wall_time_s": round(time.time() - started, 1),
+        "checkpoint_bytes": sum(f.stat().st_size for f in out_dir.iterdir() if f.is_file()),
         "host": {"python": platform.python_version(), "torch": torch.__version__,
                  "cpu_threads": cfg.optim.num_threads, "machine": platform.machine()},
     }
@@ -323,7 +344,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     try:
         cfg = load_config(args.config, args.overrides)
         provenance = train(cfg, resume=args.resume, config_path=args.config)
-    except TrainConfigError as exc:
+    except (TrainConfigError, DatasetError) as exc:
         raise SystemExit(f"aeroact-train: {exc}") from exc
     if provenance:
         print(json.dumps({k: provenance[k] for k in ("samples", "steps", "train_loss", "wall_time_s")}))
