@@ -5,7 +5,7 @@
 export:                 # simulator episodes in the AerialVLN layout; reused when dir/train.json exists
   dir: data/sim_train
   split: train
-  episodes: 300
+  episodes: 400
   seed: 2026            # the data seed recorded in PROVENANCE.json
   image_size: 96        # = the model's frame size, so frames are never resized twice
   workers: 2
