@@ -30,6 +30,7 @@ train:
   work_dir: runs/embedded
   learning_rate: 1.0e-3 # from scratch; fine-tuning a pretrained VLM wants 2e-5 (the paper's)
   epochs: 1.0
+  max_steps: 900        # ~0.7 epoch of 400 episodes: fits ~1 h on 2 shared cores
   batch_size: 8
   grad_accum: 2
   warmup_ratio: 0.03

@@ -126,7 +126,7 @@ def test_record_closed_loop_then_replay_same_actions(ros_context: Any, ros_env: 
         probe = TopicProbe(context)
         executor = executor_for(context, nav, probe.node)
         player = subprocess.Popen(
-            bag_command("play", str(bag), "--rate", "2", "--clock", "200", "--delay", "1", "--linger", "5",
+            bag_command("play", str(bag), "--rate", "5", "--clock", "200", "--delay", "1", "--linger", "5",
                         "--topics", "camera/image_raw", "/aeroact/instruction"),
             env=ros_env, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
         try:

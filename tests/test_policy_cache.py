@@ -1,6 +1,8 @@
 """The visual-token and prompt-prefix KV caches change no decision, only the work per decision."""
 from __future__ import annotations
 
+import copy
+
 import numpy as np
 import pytest
 import torch
@@ -141,3 +143,15 @@ def test_read_only_frames_are_hashed_once(tiny, monkeypatch):
     assert len(calls) == 1 + 3  # the read-only frame once, the writable one every time
     writable[:] = 7  # in-place change: its key follows the content
     assert cache.keys_for([writable]) == cache.keys_for([frozen])
+
+
+def test_packed_label_scoring_agrees_across_attention_implementations(tiny):
+    # The tree-attention mask of the label trie must mean the same to the sdpa and eager kernels.
+    model, proc = tiny
+    frames, cands = episode_samples(5)[-1], action_candidates()
+    eager = AeroActForCausalLM(copy.deepcopy(model.config)).eval()
+    eager.load_state_dict(model.state_dict())
+    eager.set_attn_implementation("eager")
+    assert model.language_model.config._attn_implementation == "sdpa" != eager.language_model.config._attn_implementation
+    torch.testing.assert_close(candidate_logprobs(eager, proc, frames, INSTRUCTION, cands),
+                               candidate_logprobs(model, proc, frames, INSTRUCTION, cands), rtol=0, atol=1e-4)

@@ -183,8 +183,10 @@ def _suffix_logprobs(model: AeroActForCausalLM, cache, suffixes: Sequence[Sequen
         if parent >= 0:
             visible[i, past:] = visible[parent, past:]
         visible[i, past + i] = True
-    device = model.device
-    out = model(input_ids=torch.tensor([tokens], device=device), attention_mask=visible[None, None].to(device),
+    device, dtype = model.device, model.get_input_embeddings().weight.dtype
+    # Additive float mask: what both the sdpa and the eager attention paths apply as given.
+    mask = torch.zeros(visible.shape, dtype=dtype).masked_fill(~visible, torch.finfo(dtype).min)
+    out = model(input_ids=torch.tensor([tokens], device=device), attention_mask=mask[None, None].to(device),
                 position_ids=torch.tensor([depths], device=device) + past, cache=cache, use_cache=True)
     logp = torch.log_softmax(out.logits[0].float(), dim=-1)
     rows = [node_of[tuple(seq[:j])] for seq in suffixes for j in range(1, len(seq))]
