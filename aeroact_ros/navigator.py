@@ -273,7 +273,7 @@ class Navigator(Node):
                                 lambda: self._odom, self.space)
         from aeroact_ros.policy import load_policy
 
-        return load_policy(p["policy"])
+        return load_policy(p["policy"], space=self.space)
 
     def _make_output(self, p: dict[str, Any]) -> Any:
         if p["output"] == "twist":
@@ -546,12 +546,12 @@ class Navigator(Node):
         super().destroy_node()
 
 
-def main(args: Sequence[str] | None = None) -> None:
-    """Entry point `navigator` (ROS arguments, e.g. --ros-args --params-file config/navigator.yaml)."""
+def run_node(make_node: Callable[[], Node], args: Sequence[str] | None) -> None:
+    """The Jazzy init / spin / destroy / try_shutdown pattern shared by this package's nodes."""
     rclpy.init(args=args)
     node = None
     try:
-        node = Navigator()
+        node = make_node()
         rclpy.spin(node)
     except (KeyboardInterrupt, ExternalShutdownException):
         pass
@@ -559,6 +559,11 @@ def main(args: Sequence[str] | None = None) -> None:
         if node is not None:
             node.destroy_node()
         rclpy.try_shutdown()
+
+
+def main(args: Sequence[str] | None = None) -> None:
+    """Entry point `navigator` (ROS arguments, e.g. --ros-args --params-file config/navigator.yaml)."""
+    run_node(Navigator, args)
 
 
 if __name__ == "__main__":

@@ -16,18 +16,17 @@ from dataclasses import dataclass
 from typing import Any, Sequence
 
 import numpy as np
-import rclpy
 from geometry_msgs.msg import PoseStamped, TwistStamped
 from nav_msgs.msg import Odometry, Path
 from rcl_interfaces.msg import ParameterDescriptor, SetParametersResult
-from rclpy.executors import ExternalShutdownException
 from rclpy.node import Node
-from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy, qos_profile_sensor_data
+from rclpy.qos import qos_profile_sensor_data
 from rosgraph_msgs.msg import Clock
 from sensor_msgs.msg import Image
 from std_msgs.msg import String
 
 from aeroact_ros.metrics import episode_metrics
+from aeroact_ros.navigator import LATCHED_QOS, run_node
 from msg_adapters.image import rgb_to_image
 from msg_adapters.twist import twist_to_command
 from sim_bridge.episodes import Episode, generate_episodes, scene_for
@@ -37,7 +36,6 @@ from sim_bridge.world import Scene
 
 Vec3 = tuple[float, float, float]
 _ZERO: tuple[Vec3, float] = ((0.0, 0.0, 0.0), 0.0)
-LATCHED_QOS = QoSProfile(depth=1, reliability=ReliabilityPolicy.RELIABLE, durability=DurabilityPolicy.TRANSIENT_LOCAL)
 #: ROS treats time 0 as "unset": sim time starts here.
 SIM_T0 = 1.0
 
@@ -304,17 +302,7 @@ class SimBridge(Node):
 
 def main(args: Sequence[str] | None = None) -> None:
     """Entry point `sim_bridge` (e.g. --ros-args --params-file config/sim_bridge.yaml)."""
-    rclpy.init(args=args)
-    node = None
-    try:
-        node = SimBridge()
-        rclpy.spin(node)
-    except (KeyboardInterrupt, ExternalShutdownException):
-        pass
-    finally:
-        if node is not None:
-            node.destroy_node()
-        rclpy.try_shutdown()
+    run_node(SimBridge, args)
 
 
 if __name__ == "__main__":

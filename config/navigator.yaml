@@ -1,0 +1,76 @@
+# navigator parameters (defaults). Use: navigator --ros-args --params-file config/navigator.yaml
+# With sim_bridge, also set use_sim_time: true (sim_bridge publishes /clock).
+navigator:
+  ros__parameters:
+    # Policy spec for aeroact_ros.policy.load_policy: 'embedded', a model directory, or 'expert' (privileged sim planner, tests only; needs odom and expert_* parameters)
+    policy: embedded
+    # Action space the model's text is parsed in: aerialvln | openfly
+    action_space: aerialvln
+    # K: keyframes sampled per decision (first and current always kept)
+    num_frames: 8
+    # Motion output: twist (TwistStamped on cmd_vel) | mavlink (setpoints to mavlink_url)
+    output: twist
+    # pymavlink connection string of the vehicle when output=mavlink
+    mavlink_url: udpout:127.0.0.1:14550
+    # Hz (wall) of the MAVLink setpoint stream; >= 2 for PX4
+    mavlink_rate: 20.0
+    # Ask the vehicle for OFFBOARD/GUIDED mode and arm it (off by default)
+    mavlink_request_offboard: false
+    # Camera topic (sensor_msgs/Image, sensor-data QoS)
+    image_topic: camera/image_raw
+    # raw | compressed (subscribes to <image_topic>/compressed)
+    image_transport: raw
+    # nav_msgs/Odometry used for the geofence and the expert; '' = dead reckoning only
+    odom_topic: odom
+    # Hz of the control timer that publishes motion or the zero-velocity hold
+    control_rate: 20.0
+    # m/s for forward/left/right primitives
+    linear_speed: 2.5
+    # m/s for ascend/descend primitives
+    vertical_speed: 1.0
+    # deg/s for turn primitives
+    yaw_rate_deg: 30.0
+    # s to wait after a motion ends before the next frame counts as the observation
+    settle_time: 0.0
+    # If > 0: motion starts this many s after the observed frame's stamp (at once if the decision took longer), so timing does not depend on inference jitter and replays are reproducible
+    fixed_decision_latency: 0.0
+    # s without a valid frame before holding in WAITING_FOR_CAMERA
+    camera_timeout: 2.0
+    # s (node clock) a decision may take before it is abandoned and retried
+    decision_timeout: 60.0
+    # Re-decisions after unparseable output / policy errors / refusals before ABORTED
+    max_decision_retries: 3
+    # Primitive flown on unparseable output instead of re-deciding ('turn_right' reproduces the paper's benchmark rule); '' = re-decide
+    parse_failure_fallback: ''
+    # Longer instructions are rejected
+    max_instruction_chars: 20000
+    # Assumed ENU z (m) at episode start when no odometry has arrived
+    start_altitude: 0.0
+    # Geofence floor, ENU z in m
+    min_altitude: 0.0
+    # Geofence ceiling, ENU z in m
+    max_altitude: 120.0
+    # Geofence radius: horizontal m from the episode start
+    max_distance: 500.0
+    # Clamp on the commanded horizontal speed, m/s
+    max_linear_speed: 5.0
+    # Clamp on the commanded vertical speed, m/s
+    max_vertical_speed: 2.0
+    # Clamp on the commanded yaw rate, deg/s
+    max_yaw_rate_deg: 60.0
+    # Most primitives one decision may fly (longer requests are clipped)
+    max_primitives: 12
+    # Primitive steps after which the episode is force-stopped
+    max_episode_steps: 500
+    # Force stop after this many identical primitives in a row (0 = off)
+    repeat_stop_identical: 40
+    # Force stop after this many turns in a row (0 = off)
+    repeat_stop_turns: 30
+    # Hz of the periodic /aeroact/state and /diagnostics publication
+    state_rate: 2.0
+    # Episode split for policy=expert (must match sim_bridge)
+    expert_split: val_unseen
+    # Episode seed for policy=expert (must match sim_bridge)
+    expert_seed: 0
+    # Episode index for policy=expert (must match sim_bridge)
+    expert_episode_index: 0

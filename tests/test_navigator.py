@@ -1,0 +1,266 @@
+"""The navigator node through real DDS (in-process, wall clock): decisions, holds, counters,
+limits; plus the pure safety and state code it relies on."""
+from __future__ import annotations
+
+import math
+from pathlib import Path
+from typing import Any, Iterator
+
+import numpy as np
+import pytest
+import yaml
+from conftest import ImagePolicy, TopicProbe, make_navigator, spin_until
+
+from aeroact_ros.actions import Primitive
+from aeroact_ros.safety import Limits, Pose, RepetitionRule, SafetyError, Watchdog, check_plan, clamp_command, predict
+from aeroact_ros.state import NavigatorStatus, NavState
+
+FAST = {"control_rate": 50.0, "linear_speed": 25.0, "vertical_speed": 10.0, "yaw_rate_deg": 300.0,
+        "max_linear_speed": 30.0, "max_vertical_speed": 10.0, "max_yaw_rate_deg": 300.0, "odom_topic": "",
+        "camera_timeout": 0.5, "state_rate": 10.0}
+
+
+class TextPolicy:
+    """Replies with the given texts in turn (the last one repeats)."""
+
+    def __init__(self, *texts: str) -> None:
+        self.texts = list(texts)
+        self.calls = 0
+
+    def reset(self) -> None:
+        self.calls = 0
+
+    def decide(self, frames: list, instruction: str) -> str:
+        self.calls += 1
+        return self.texts[min(self.calls, len(self.texts)) - 1]
+
+
+class Harness:
+    """Navigator + probe + a 20 Hz camera and an instruction publisher, on one executor."""
+
+    def __init__(self, context: Any, policy: Any, **params: Any) -> None:
+        from rclpy.executors import SingleThreadedExecutor
+        from sensor_msgs.msg import Image
+        from std_msgs.msg import Empty, String
+
+        from aeroact_ros.navigator import LATCHED_QOS
+        from msg_adapters.image import rgb_to_image
+
+        self.nav = make_navigator(context, policy, **{**FAST, **params})
+        self.probe = TopicProbe(context)
+        node = self.probe.node
+        self.camera_on = True
+        self.bad_images: list[Any] = []
+        self._image_pub = node.create_publisher(Image, "camera/image_raw", 10)
+        self._rng = np.random.default_rng(0)
+
+        def publish_frame() -> None:
+            if self.bad_images:
+                self._image_pub.publish(self.bad_images.pop())
+            if self.camera_on:
+                frame = self._rng.integers(0, 255, (32, 48, 3), dtype=np.uint8)
+                self._image_pub.publish(rgb_to_image(frame, node.get_clock().now().to_msg()))
+
+        node.create_timer(0.05, publish_frame)
+        self._instruction = node.create_publisher(String, "/aeroact/instruction", LATCHED_QOS)
+        self._cancel = node.create_publisher(Empty, "/aeroact/cancel", 10)
+        self._string, self._empty = String, Empty
+        self.executor = SingleThreadedExecutor(context=context)
+        self.executor.add_node(self.nav)
+        self.executor.add_node(node)
+
+    def instruct(self, text: str) -> None:
+        """Publish once the navigator listens (the latched topic keeps only the last message)."""
+        self.until(lambda: self._instruction.get_subscription_count() > 0, "the navigator's subscription")
+        self._instruction.publish(self._string(data=text))
+
+    def cancel(self) -> None:
+        self._cancel.publish(self._empty())
+
+    def until(self, done: Any, what: str, timeout: float = 15.0) -> None:
+        spin_until(self.executor, done, timeout, what)
+
+    def counters(self) -> dict[str, int]:
+        return self.probe.states[-1]["counters"]
+
+    def close(self) -> None:
+        self.executor.shutdown()
+        self.nav.destroy_node()
+        self.probe.node.destroy_node()
+
+
+@pytest.fixture
+def harness(ros_context: Any) -> Iterator[Any]:
+    made: list[Harness] = []
+
+    def make(policy: Any, **params: Any) -> Harness:
+        made.append(Harness(ros_context, policy, **params))
+        return made[-1]
+
+    yield make
+    for h in made:
+        h.close()
+
+
+def moving(probe: TopicProbe) -> list[tuple[float, float, float, float]]:
+    return [v for v in probe.cmd_vel if any(v)]
+
+
+# ---------------------------------------------------------------- through the node
+
+
+def test_decides_flies_and_stops(harness: Any) -> None:
+    policy = ImagePolicy(stop_after=3)
+    h = harness(policy)
+    h.instruct("fly a little and stop")
+    h.until(lambda: h.probe.state == "STOPPED", "the stop")
+    assert len(h.probe.actions) == 4 and h.probe.actions[-1] == "The next action is stop."
+    # the first decision sees one keyframe, then one more per decision
+    assert [n for n, _ in policy.calls] == [1, 2, 3, 4]
+    assert h.probe.states[-1]["episode_step"] > 0 and h.probe.states[-1]["decision_latency_ms"] >= 0
+    assert moving(h.probe)[0][2] == pytest.approx(10.0)  # ascend at vertical_speed
+    h.until(lambda: h.probe.cmd_vel and not any(h.probe.cmd_vel[-1]), "the hold after stop")
+
+
+def test_unparseable_output_holds_then_aborts(harness: Any) -> None:
+    h = harness(TextPolicy("I am not sure where to go."), max_decision_retries=2)
+    h.instruct("go")
+    h.until(lambda: h.probe.state == "ABORTED", "the abort")
+    assert h.counters()["parse_failures"] == 3
+    assert "HOLDING" in [s["state"] for s in h.probe.states]
+    assert "unparseable" in h.probe.states[-1]["reason"]
+    assert not moving(h.probe)  # never a motion the parser did not produce
+
+
+def test_paper_fallback_turns_right_on_garbage(harness: Any) -> None:
+    h = harness(TextPolicy("???", "The next action is stop."), parse_failure_fallback="turn_right")
+    h.instruct("go")
+    h.until(lambda: h.probe.state == "STOPPED", "the stop")
+    assert h.counters()["parse_failures"] == 1
+    assert moving(h.probe) and all(v[3] < 0 for v in moving(h.probe))  # turn right = negative yaw rate
+
+
+def test_policy_exception_is_counted_and_retried(harness: Any) -> None:
+    class Flaky(TextPolicy):
+        def decide(self, frames: list, instruction: str) -> str:
+            if self.calls == 0:
+                self.calls += 1
+                raise RuntimeError("CUDA out of memory")
+            return super().decide(frames, instruction)
+
+    h = harness(Flaky("The next action is stop.", "The next action is stop."))
+    h.instruct("go")
+    h.until(lambda: h.probe.state == "STOPPED", "the stop after a retry")
+    assert h.counters()["policy_errors"] == 1
+
+
+def test_geofence_refuses_and_aborts(harness: Any) -> None:
+    h = harness(TextPolicy("The next action is ascend 20 units."), max_altitude=10.0, max_decision_retries=1)
+    h.instruct("climb")
+    h.until(lambda: h.probe.state == "ABORTED", "the abort")
+    assert h.counters()["geofence_refusals"] == 2
+    assert "ceiling" in h.probe.states[-1]["reason"] and not moving(h.probe)
+
+
+def test_bad_instructions_and_images_are_counted(harness: Any) -> None:
+    from sensor_msgs.msg import Image
+
+    h = harness(ImagePolicy(stop_after=2))
+    h.instruct("   ")
+    h.until(lambda: h.probe.states and h.counters()["rejected_instructions"] == 1, "the blank rejection")
+    h.instruct("x" * 30000)
+    h.bad_images.extend([Image(height=4, width=4, encoding="rgb8", step=12, data=bytes(5)),
+                         Image(height=4, width=4, encoding="yuv422", step=8, data=bytes(32)),
+                         Image(height=100000, width=100000, encoding="mono8", step=100000, data=b"")])
+    h.until(lambda: h.probe.states and h.counters()["rejected_images"] == 3
+            and h.counters()["rejected_instructions"] == 2, "the rejections")
+    assert h.probe.states[-1]["state"] == "IDLE"
+    h.instruct("now a real one")
+    h.until(lambda: h.probe.state == "STOPPED", "the stop")
+
+
+def test_cancel_stops_motion_within_a_control_period(harness: Any) -> None:
+    h = harness(TextPolicy("The next action is move forward 60 units."), linear_speed=2.0)
+    h.instruct("go far")
+    h.until(lambda: len(moving(h.probe)) > 3, "motion")
+    h.cancel()
+    h.until(lambda: h.probe.state == "ABORTED", "the cancel")
+    seen = len(h.probe.cmd_vel)
+    h.until(lambda: len(h.probe.cmd_vel) > seen + 5, "more commands")
+    assert not any(any(v) for v in h.probe.cmd_vel[seen + 1:])
+    assert h.counters()["cancels"] == 1 and h.probe.states[-1]["reason"] == "cancelled"
+
+
+def test_camera_loss_waits_then_resumes(harness: Any) -> None:
+    h = harness(ImagePolicy(stop_after=2))
+    h.camera_on = False
+    h.instruct("go")
+    h.until(lambda: h.probe.state == "WAITING_FOR_CAMERA", "the camera watchdog")
+    assert h.counters()["camera_timeouts"] == 1 and not h.probe.actions
+    h.camera_on = True
+    h.until(lambda: h.probe.state == "STOPPED", "the stop once frames return")
+
+
+def test_new_instruction_mid_flight_restarts(harness: Any) -> None:
+    policy = TextPolicy("The next action is move forward 60 units.", "The next action is stop.")
+    h = harness(policy, linear_speed=2.0)
+    h.instruct("first")
+    h.until(lambda: len(moving(h.probe)) > 3, "motion")
+    h.instruct("second")
+    h.until(lambda: h.probe.states[-1]["episode_id"] == 2, "the new episode")
+    assert h.probe.states[-1]["instruction"] == "second" and h.probe.states[-1]["episode_step"] == 0
+    h.until(lambda: len(h.probe.actions) == 2, "the new episode's first decision")
+    assert policy.calls == 1  # reset() ran: the new episode starts the policy afresh
+
+
+def test_config_yaml_matches_declared_parameters() -> None:
+    from aeroact_ros.navigator import PARAMETERS
+
+    config = yaml.safe_load((Path(__file__).parents[1] / "config" / "navigator.yaml").read_text())
+    params = config["navigator"]["ros__parameters"]
+    assert params == {name: default for name, (default, _) in PARAMETERS.items()}
+
+
+# ---------------------------------------------------------------- pure safety and state
+
+
+def test_predict_and_fence() -> None:
+    start = Pose(0.0, 0.0, 5.0, 0.0)
+    pose = predict(predict(start, Primitive("turn_left", 90.0)), Primitive("forward", 5.0))
+    assert (pose.x, pose.y, pose.z) == pytest.approx((0.0, 5.0, 5.0)) and pose.yaw == pytest.approx(math.pi / 2)
+    limits = Limits(max_altitude=10.0, max_distance=8.0)
+    assert check_plan(start, start, [Primitive("forward", 5.0)], limits, 0) == ""
+    assert "distance" in check_plan(start, start, [Primitive("forward", 5.0)] * 2, limits, 0)
+    assert "ceiling" in check_plan(start, start, [Primitive("ascend", 2.0)] * 3, limits, 0)
+    assert "max_episode_steps" in check_plan(start, start, [Primitive("forward", 5.0)], Limits(max_episode_steps=3), 3)
+    with pytest.raises(SafetyError):
+        Limits(min_altitude=5.0, max_altitude=1.0)
+
+
+def test_clamp_and_watchdog_and_repetition() -> None:
+    limits = Limits(max_linear_speed=2.0, max_vertical_speed=1.0, max_yaw_rate_deg=45.0)
+    (vx, vy, vz), yaw_rate = clamp_command((3.0, 4.0, -5.0), 2.0, limits)
+    assert math.hypot(vx, vy) == pytest.approx(2.0) and vz == -1.0 and yaw_rate == pytest.approx(math.radians(45))
+    assert clamp_command((math.nan, 0.0, 0.0), 0.0, limits) == ((0.0, 0.0, 0.0), 0.0)
+    dog = Watchdog(1.0)
+    assert not dog.expired(100.0)
+    dog.arm(100.0)
+    assert not dog.expired(100.5) and dog.expired(101.5)
+    dog.feed(101.5)
+    assert not dog.expired(102.0)
+    rule = RepetitionRule(max_identical=4, max_turns=3)
+    assert rule.update(["forward"] * 3) == "" and "identical" in rule.update(["forward"])
+    rule.reset()
+    assert "turns" in rule.update(["turn_left", "turn_right", "turn_left"])
+
+
+def test_status_json_round_trip() -> None:
+    status = NavigatorStatus()
+    status.new_episode("go to the red tower")
+    status.counters.rejected_images = 3
+    status.set(NavState.HOLDING, "bad output")
+    back = NavigatorStatus.from_json(status.to_json())
+    assert back == status and back.to_dict()["state"] == "HOLDING"
+    assert set(back.to_dict()) >= {"state", "episode_step", "last_action", "decision_latency_ms", "counters"}
+    with pytest.raises(ValueError):
+        NavigatorStatus.from_json('{"state": "FLYING"}')
