@@ -83,7 +83,11 @@ class KeyframeBuffer:
         if not math.isfinite(stamp) or stamp < self._last_stamp:
             raise ValueError(f"stamp {stamp} is not finite or goes back before {self._last_stamp}")
         index = self._count
-        self._frames[index] = (frame.copy(), stamp)
+        stored = frame.copy()
+        # Read-only: nobody can mutate a held keyframe, and the policy's visual-token cache
+        # may hash it once per object instead of once per decision.
+        stored.flags.writeable = False
+        self._frames[index] = (stored, stamp)
         self._held.append(index)
         self._count += 1
         self._last_stamp = stamp
