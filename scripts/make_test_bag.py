@@ -21,7 +21,7 @@ from tqdm import tqdm
 
 from aeroact_ros.bag import STORAGES, TYPESTORE, bag_qos
 
-DATA = Path("/work/shared/data/aerialvln_demo")
+DATA = Path(__file__).resolve().parents[2] / "shared" / "data" / "aerialvln_demo"
 OUT = Path(__file__).resolve().parents[1] / "tests" / "data" / "aerialvln_demo_bag"
 T0_NS = 1_000_000_000
 

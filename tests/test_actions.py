@@ -3,7 +3,6 @@ from __future__ import annotations
 
 import json
 import math
-from pathlib import Path
 
 import pytest
 from hypothesis import given, settings
@@ -28,7 +27,7 @@ from aeroact_ros.actions import (
     parse_action,
 )
 
-DEMO = Path(__file__).resolve().parents[2] / "shared" / "data" / "aerialvln_demo"
+from demo_data import DEMO
 
 
 def _demo_json(name: str):

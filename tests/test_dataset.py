@@ -22,7 +22,7 @@ from aeroact_ros.training.dataset import (
     select_history,
 )
 
-DEMO = Path("/work/shared/data/aerialvln_demo")
+from demo_data import DEMO
 
 
 @dataclass

@@ -1,7 +1,6 @@
 """Export round-trip in AerialVLN layout, and loading AeroAct's released demo folder."""
 import json
 import math
-from pathlib import Path
 
 import numpy as np
 import pytest
@@ -11,7 +10,7 @@ from aeroact_ros.actions import AIRVLN_ACTION_IDS
 from sim_bridge.episodes import generate_episodes
 from sim_bridge.export import DatasetError, load_dataset, main, quaternion_to_yaw, yaw_to_quaternion
 
-DEMO = Path(__file__).resolve().parents[2] / "shared" / "data" / "aerialvln_demo"
+from demo_data import DEMO
 
 
 @pytest.fixture(scope="module")
