@@ -11,7 +11,6 @@ from __future__ import annotations
 import enum
 import math
 import sys
-from concurrent.futures import Future, ThreadPoolExecutor
 from dataclasses import dataclass
 from typing import Any, Callable, Protocol, Sequence
 
@@ -30,9 +29,22 @@ from std_msgs.msg import Empty, String
 
 from aeroact_ros.actions import ActionParseError, action_text, get_space, parse_action
 from aeroact_ros.executor import PrimitiveExecutor, Speeds, primitives_to_segments
+from aeroact_ros.instruction import InstructionError, decode_instruction
 from aeroact_ros.keyframes import KeyframeBuffer
-from aeroact_ros.safety import Limits, Pose, RepetitionRule, Watchdog, check_plan, clamp_command, predict
+from aeroact_ros.safety import (
+    Limits,
+    Pose,
+    RepetitionRule,
+    Watchdog,
+    check_plan,
+    clamp_command,
+    clamp_speeds,
+    fence_violation,
+    flown_so_far,
+    predict,
+)
 from aeroact_ros.state import NavigatorStatus, NavState
+from aeroact_ros.worker import Call, DecisionWorker
 from msg_adapters.image import ImageError, compressed_to_rgb, image_to_rgb
 from msg_adapters.mavlink import MavlinkLink, SetpointStreamer, mode_matches
 from msg_adapters.twist import segment_to_twist
@@ -79,6 +91,8 @@ PARAMETERS: dict[str, tuple[Any, str]] = {
     "mavlink_url": ("udpout:127.0.0.1:14550", "pymavlink connection string of the vehicle when output=mavlink"),
     "mavlink_rate": (20.0, "Hz (wall) of the MAVLink setpoint stream; >= 2 for PX4"),
     "mavlink_request_offboard": (False, "Ask the vehicle for OFFBOARD/GUIDED mode and arm it (off by default)"),
+    "mavlink_link_timeout": (3.0, "s (wall) without a vehicle heartbeat before the link counts as lost: motion "
+                                  "stops, the plan in flight is dropped and re-decided once the vehicle is back"),
     "image_topic": ("camera/image_raw", "Camera topic (sensor_msgs/Image, sensor-data QoS)"),
     "image_transport": ("raw", "raw | compressed (subscribes to <image_topic>/compressed)"),
     "odom_topic": ("odom", "nav_msgs/Odometry used for the geofence and the expert; '' = dead reckoning only"),
@@ -90,19 +104,24 @@ PARAMETERS: dict[str, tuple[Any, str]] = {
     "fixed_decision_latency": (0.0, "If > 0: motion starts this many s after the observed frame's stamp (at once if "
                                     "the decision took longer), so timing does not depend on inference jitter and "
                                     "replays are reproducible"),
-    "camera_timeout": (2.0, "s without a valid frame before holding in WAITING_FOR_CAMERA"),
-    "decision_timeout": (60.0, "s (node clock) a decision may take before it is abandoned and retried"),
+    "camera_timeout": (2.0, "s without a valid frame before holding in WAITING_FOR_CAMERA (also mid-primitive: "
+                            "motion stops and the rest of the plan is re-decided when frames return)"),
+    "max_image_pixels": (4096 * 4096, "Raw images with more pixels (height x width) are rejected before decoding"),
+    "decision_timeout": (60.0, "s (node clock) a decision may take before it is abandoned (its late result is "
+                               "discarded) and retried"),
     "max_decision_retries": (3, "Re-decisions after unparseable output / policy errors / refusals before ABORTED"),
     "parse_failure_fallback": ("", "Primitive flown on unparseable output instead of re-deciding "
                                    "('turn_right' reproduces the paper's benchmark rule); '' = re-decide"),
-    "max_instruction_chars": (20000, "Longer instructions are rejected"),
+    "max_instruction_chars": (20000, "Longer instructions are rejected, never truncated"),
     "start_altitude": (0.0, "Assumed ENU z (m) at episode start when no odometry has arrived"),
     "min_altitude": (0.0, "Geofence floor, ENU z in m"),
     "max_altitude": (120.0, "Geofence ceiling, ENU z in m"),
     "max_distance": (500.0, "Geofence radius: horizontal m from the episode start"),
-    "max_linear_speed": (5.0, "Clamp on the commanded horizontal speed, m/s"),
-    "max_vertical_speed": (2.0, "Clamp on the commanded vertical speed, m/s"),
-    "max_yaw_rate_deg": (60.0, "Clamp on the commanded yaw rate, deg/s"),
+    "fence_tolerance": (2.0, "m odometry may stray beyond the fence during motion before the motion is stopped "
+                             "and the episode aborted"),
+    "max_linear_speed": (5.0, "Clamp on the horizontal speed, m/s (a faster linear_speed is lowered to it)"),
+    "max_vertical_speed": (2.0, "Clamp on the vertical speed, m/s (a faster vertical_speed is lowered to it)"),
+    "max_yaw_rate_deg": (60.0, "Clamp on the yaw rate, deg/s (a faster yaw_rate_deg is lowered to it)"),
     "max_primitives": (12, "Most primitives one decision may fly (longer requests are clipped)"),
     "max_episode_steps": (500, "Primitive steps after which the episode is force-stopped"),
     "repeat_stop_identical": (40, "Force stop after this many identical primitives in a row (0 = off)"),
@@ -172,15 +191,19 @@ class TwistOutput:
 class MavlinkOutput:
     """Velocity setpoints to a MAVLink vehicle, streamed by msg_adapters' own thread."""
 
-    def __init__(self, url: str, rate_hz: float, request_offboard: bool) -> None:
+    def __init__(self, url: str, rate_hz: float, request_offboard: bool, link_timeout: float) -> None:
         self._request_offboard = request_offboard
-        self._link = MavlinkLink(url)
+        self._link = MavlinkLink(url, link_timeout=link_timeout)
         self._streamer = SetpointStreamer(self._link, rate_hz=rate_hz,
                                           request_mode="px4_offboard" if request_offboard else None,
                                           arm=request_offboard).start()
 
     def send(self, linear: Vec3, yaw_rate: float, stamp: Any) -> None:
         self._streamer.set_velocity(linear, yaw_rate)
+
+    @property
+    def streamer(self) -> SetpointStreamer:
+        return self._streamer
 
     def not_ready(self) -> str:
         if self._streamer.link_lost:
@@ -205,10 +228,13 @@ class Navigator(Node):
             self.declare_parameter(name, default, ParameterDescriptor(description=description))
         p = {name: self.get_parameter(name).value for name in PARAMETERS}
         self.space = get_space(p["action_space"]).name
-        self.speeds = Speeds(p["linear_speed"], p["vertical_speed"], p["yaw_rate_deg"])
         self.limits = Limits(p["min_altitude"], p["max_altitude"], p["max_distance"], p["max_linear_speed"],
                              p["max_vertical_speed"], p["max_yaw_rate_deg"], p["max_primitives"],
                              p["max_episode_steps"])
+        requested = Speeds(p["linear_speed"], p["vertical_speed"], p["yaw_rate_deg"])
+        self.speeds = clamp_speeds(requested, self.limits)
+        if self.speeds != requested:
+            self.get_logger().warning(f"speeds {requested} exceed the clamps; flying {self.speeds}")
         self.period = 1.0 / p["control_rate"]
         self.settle_time = p["settle_time"]
         self.fixed_latency = p["fixed_decision_latency"]
@@ -216,6 +242,8 @@ class Navigator(Node):
         self.max_retries = p["max_decision_retries"]
         self.fallback = get_space(self.space).primitive(p["parse_failure_fallback"]) if p["parse_failure_fallback"] else None
         self.max_instruction_chars = p["max_instruction_chars"]
+        self.max_image_pixels = p["max_image_pixels"]
+        self.fence_tolerance = p["fence_tolerance"]
         self.start_altitude = p["start_altitude"]
 
         self.status = NavigatorStatus()
@@ -229,30 +257,33 @@ class Navigator(Node):
         self._odom: Pose | None = None
         self._pose = Pose(0.0, 0.0, self.start_altitude, 0.0)
         self._origin = self._pose
+        self._origin_from_odom = False  # the fence origin still waits for the first odometry
         self._plan: list = []
         self._motion: PrimitiveExecutor | None = None
-        self._future: Future | None = None
+        self._call: Call | None = None  # the policy call whose result the pending decision waits for
+        self._reset_pending = False  # run policy.reset() before the next decide (on the worker thread)
         self._frames: list[np.ndarray] = []  # the sample the pending decision (and its retries) uses
         self._decision_started = 0.0
         self._observed_at = 0.0  # stamp of the frame the pending decision observes
         self._motion_start = 0.0
         self._invalid_streak = 0
-        self._last_state_json = ""
+        self._last_signature = ""
+        self._output_problem = ""  # what output.not_ready() said last ("" = ready)
         self._output_was_ready = False
 
-        self._worker = ThreadPoolExecutor(max_workers=1, thread_name_prefix="aeroact-policy")
+        self._worker = DecisionWorker()
         self.policy = policy if policy is not None else self._load_policy(p)
         self.output = self._make_output(p)
 
         if p["image_transport"] == "compressed":
             self.create_subscription(CompressedImage, p["image_topic"] + "/compressed",
-                                     lambda m: self._on_image(m, compressed_to_rgb), qos_profile_sensor_data)
+                                     lambda m: self._on_image(m, self._decode_compressed), qos_profile_sensor_data)
         elif p["image_transport"] == "raw":
-            self.create_subscription(Image, p["image_topic"], lambda m: self._on_image(m, image_to_rgb),
+            self.create_subscription(Image, p["image_topic"], lambda m: self._on_image(m, self._decode_raw),
                                      qos_profile_sensor_data)
         else:
             raise ValueError(f"image_transport must be raw or compressed, got {p['image_transport']!r}")
-        # Raw bytes: a non-UTF-8 instruction must be counted, not crash the executor in deserialisation.
+        # Raw bytes: rclpy would turn invalid UTF-8 into U+FFFD silently (aeroact_ros.instruction).
         self.create_subscription(String, "/aeroact/instruction", self._on_instruction, LATCHED_QOS, raw=True)
         self.create_subscription(Empty, "/aeroact/cancel", self._on_cancel, 10)
         if p["odom_topic"]:
@@ -279,7 +310,8 @@ class Navigator(Node):
         if p["output"] == "twist":
             return TwistOutput(self)
         if p["output"] == "mavlink":
-            return MavlinkOutput(p["mavlink_url"], p["mavlink_rate"], p["mavlink_request_offboard"])
+            return MavlinkOutput(p["mavlink_url"], p["mavlink_rate"], p["mavlink_request_offboard"],
+                                 p["mavlink_link_timeout"])
         raise ValueError(f"output must be twist or mavlink, got {p['output']!r}")
 
     def now(self) -> float:
@@ -287,35 +319,51 @@ class Navigator(Node):
 
     # ---------------------------------------------------------------- callbacks (copy only)
 
+    def _decode_raw(self, msg: Image) -> np.ndarray:
+        pixels = int(msg.height) * int(msg.width)
+        if pixels > self.max_image_pixels:  # checked before the adapter touches the data
+            raise ImageError(f"image {msg.width}x{msg.height} exceeds max_image_pixels {self.max_image_pixels}")
+        return image_to_rgb(msg)
+
+    def _decode_compressed(self, msg: CompressedImage) -> np.ndarray:
+        rgb = compressed_to_rgb(msg)  # the adapter refuses headers beyond 8192 x 8192 before decoding
+        if rgb.shape[0] * rgb.shape[1] > self.max_image_pixels:
+            raise ImageError(f"image {rgb.shape[1]}x{rgb.shape[0]} exceeds max_image_pixels {self.max_image_pixels}")
+        return rgb
+
     def _on_image(self, msg: Any, decode: Callable[[Any], np.ndarray]) -> None:
         now = self.now()
         try:
             rgb = decode(msg)
         except ImageError as exc:
-            self.status.counters.rejected_images += 1
-            self.get_logger().warning(f"rejected image: {exc}", throttle_duration_sec=5.0)
+            self._reject("image", str(exc))
+            return
+        except Exception as exc:  # a decoder bug on hostile bytes must not kill the node either
+            self._reject("image", f"decoder failed: {type(exc).__name__}: {exc}")
             return
         stamp = stamp_seconds(msg.header.stamp)
+        if stamp > 0:
+            self.status.camera_age_ms = 1000.0 * (now - stamp)
         self._frame = Frame(rgb, stamp if stamp > 0 else now)
+        self.status.counters.frames += 1
         self._camera_watchdog.feed(now)
 
     def _on_instruction(self, raw: bytes) -> None:
         try:
-            text = deserialize_message(bytes(raw), String).data
-        except Exception as exc:  # rclpy raises UnicodeDecodeError or RuntimeError on bad CDR/UTF-8
-            self._reject_instruction(f"undecodable instruction message ({type(exc).__name__})")
+            text = decode_instruction(bytes(raw), self.max_instruction_chars)
+        except InstructionError as exc:
+            self._reject("instruction", str(exc))
             return
-        text = text.strip()
-        if not text:
-            self._reject_instruction("empty instruction")
-        elif len(text) > self.max_instruction_chars:
-            self._reject_instruction(f"instruction of {len(text)} characters exceeds {self.max_instruction_chars}")
-        else:
-            self._start_episode(text)
+        self._start_episode(text)
 
-    def _reject_instruction(self, reason: str) -> None:
-        self.status.counters.rejected_instructions += 1
-        self.get_logger().warning(f"rejected instruction: {reason}")
+    def _reject(self, kind: str, reason: str) -> None:
+        counters = self.status.counters
+        if kind == "image":
+            counters.rejected_images += 1
+        else:
+            counters.rejected_instructions += 1
+        self.status.last_rejection = f"{kind}: {reason}"[:300]
+        self.get_logger().warning(f"rejected {kind}: {reason}", throttle_duration_sec=5.0 if kind == "image" else 0.0)
 
     def _on_cancel(self, _msg: Empty) -> None:
         if self._phase is not Phase.IDLE:
@@ -324,20 +372,26 @@ class Navigator(Node):
 
     def _on_odom(self, msg: Odometry) -> None:
         self._odom = odom_pose(msg)
+        if not self._origin_from_odom and self._phase is not Phase.IDLE:
+            self._origin = self._odom  # odometry arrived after the episode began: fence around where we are
+            self._origin_from_odom = True
 
     # ---------------------------------------------------------------- episode life cycle
 
     def _start_episode(self, instruction: str) -> None:
-        """A new instruction always starts a clean episode, even mid-flight."""
-        self._abandon_decision()
+        """A new instruction always starts a clean episode, even mid-flight (motion stops at once)."""
+        self._worker.abandon()
+        self._call = None
         self._motion = None
+        self._hold_now()
         self._buffer.clear()
         self._repetition.reset()
-        self._worker.submit(self.policy.reset)  # queued behind any running decide: never concurrent
+        self._reset_pending = True
         self._instruction = instruction
         self._invalid_streak = 0
         self._pose = self._odom or Pose(0.0, 0.0, self.start_altitude, 0.0)
         self._origin = self._pose
+        self._origin_from_odom = self._odom is not None
         now = self.now()
         self._frame_after = now
         self._camera_watchdog.last = None
@@ -348,33 +402,51 @@ class Navigator(Node):
         self._report()
 
     def _end_episode(self, state: NavState, reason: str) -> None:
-        self._abandon_decision()
-        if self._motion is not None:
-            self._motion.cancel()
+        self._worker.abandon()
+        self._call = None
         self._motion = None
+        self._hold_now()
         self._phase = Phase.IDLE
         self.status.set(state, reason)
         log = self.get_logger().info if state is NavState.STOPPED else self.get_logger().warning
         log(f"episode {self.status.episode_id} {state.value}: {reason} after {self.status.episode_step} steps")
         self._report()
 
-    def _abandon_decision(self) -> None:
-        """Forget a running decision; its result is dropped when the worker finishes it."""
-        if self._future is not None:
-            self._future.cancel()
-            self._future = None
+    def _hold_now(self) -> None:
+        """Zero velocity right away, not at the next control tick."""
+        self.output.send((0.0, 0.0, 0.0), 0.0, self.get_clock().now().to_msg())
+
+    def _interrupt(self, now: float) -> None:
+        """Stop whatever the episode is doing (motion, decision) and wait for a fresh frame.
+
+        A plan cut short is accounted as far as it was flown (dead-reckoned pose, whole steps)
+        and the rest is discarded: the next decision is made on a frame taken after this moment.
+        """
+        if self._motion is not None:
+            flown, steps = flown_so_far(self._motion.segments, max(0.0, now - self._motion_start))
+            for primitive in flown:
+                self._pose = predict(self._pose, primitive)
+            self.status.episode_step += len(steps)
+            self._repetition.update(steps)
+            self._motion = None
+            self._hold_now()
+        if self._phase is Phase.DECIDING:
+            self._worker.abandon()
+            self._call = None
+        if self._phase is not Phase.IDLE:
+            self._phase = Phase.WAIT_FRAME
+            self._frame_after = now
 
     # ---------------------------------------------------------------- the control loop
 
     def _control_tick(self) -> None:
         now = self.now()
+        self.status.counters.late_decisions = self._worker.late_results
         command: tuple[Vec3, float] | None = None
-        not_ready = self.output.not_ready()
-        if not_ready:
-            self._output_not_ready(not_ready)
-        elif self.status.reason in OUTPUT_NOT_READY:
-            self._output_was_ready = True
-            self.status.set(NavState.NAVIGATING if self._phase is not Phase.IDLE else NavState.IDLE)
+        if not self._output_ready(now):
+            pass
+        elif self._phase is not Phase.IDLE and self._camera_lost(now):
+            pass
         elif self._phase is Phase.MOVING:
             command = self._fly(now)
         elif self._phase is Phase.WAIT_FRAME:
@@ -383,29 +455,52 @@ class Navigator(Node):
             self._poll_decision(now)
         linear, yaw_rate = clamp_command(*command, self.limits) if command else ((0.0, 0.0, 0.0), 0.0)
         self.output.send(linear, yaw_rate, self.get_clock().now().to_msg())
-        if self.status.to_json() != self._last_state_json:
+        if self.status.signature() != self._last_signature:
             self._report()
 
-    def _output_not_ready(self, reason: str) -> None:
-        """No vehicle heartbeat (or not armed/OFFBOARD): command nothing; an interrupted plan is
-        dropped and re-decided from a fresh frame once the vehicle is back (open-loop timing no
-        longer holds)."""
-        if self.status.reason == reason:
-            return
-        if reason == LINK_LOST and self._output_was_ready:  # not counted before the vehicle was first heard
-            self.status.counters.link_losses += 1
-        self.get_logger().warning(f"{reason}: holding")
-        if self._phase is Phase.MOVING:
-            self._motion = None
-            self._frame_after = self.now()
-            self._phase = Phase.WAIT_FRAME
-        if not self.status.terminal:
-            self.status.set(NavState.HOLDING, reason)
+    def _output_ready(self, now: float) -> bool:
+        """False while the vehicle cannot be commanded (no heartbeat, or not armed in OFFBOARD):
+        nothing moves, and a plan in flight is dropped — open-loop timing no longer holds — and
+        re-decided from a frame taken after the vehicle is back."""
+        problem = self.output.not_ready()
+        if problem == self._output_problem:
+            return not problem
+        previous, self._output_problem = self._output_problem, problem
+        if problem:
+            if problem == LINK_LOST and self._output_was_ready:  # not counted before the vehicle was first heard
+                self.status.counters.link_losses += 1
+            self.get_logger().warning(f"{problem}: holding")
+            self._interrupt(now)
+            if not self.status.terminal:
+                self.status.set(NavState.HOLDING, problem)
+            return False
+        self._output_was_ready = True
+        self.get_logger().info(f"vehicle ready again ({previous} cleared)")
+        if self.status.reason == previous:
+            self.status.set(NavState.NAVIGATING if self._phase is not Phase.IDLE else NavState.IDLE)
+        self._frame_after = now
+        return True
+
+    def _camera_lost(self, now: float) -> bool:
+        if not self._camera_watchdog.expired(now):
+            return False
+        if self.status.state is not NavState.WAITING_FOR_CAMERA:
+            self.status.counters.camera_timeouts += 1
+            self._interrupt(now)
+            self.status.set(NavState.WAITING_FOR_CAMERA,
+                            f"no valid camera frame for {self._camera_watchdog.timeout:g} s")
+            self.get_logger().warning("camera watchdog expired: holding")
+        return True
 
     def _fly(self, now: float) -> tuple[Vec3, float] | None:
         assert self._motion is not None
         if now < self._motion_start:
             return None  # holding until the fixed decision latency has passed
+        breach = fence_violation(self._origin, self._odom, self.limits, self.fence_tolerance) if self._odom else ""
+        if breach:
+            self.status.counters.fence_breaches += 1
+            self._end_episode(NavState.ABORTED, f"geofence breached in flight: {breach}")
+            return None
         command = self._motion.command(now, self.period)
         if command is None:
             self._motion_done(now)
@@ -413,12 +508,6 @@ class Navigator(Node):
 
     def _await_frame(self, now: float) -> None:
         frame = self._frame
-        if self._camera_watchdog.expired(now):
-            if self.status.state is not NavState.WAITING_FOR_CAMERA:
-                self.status.counters.camera_timeouts += 1
-                self.status.set(NavState.WAITING_FOR_CAMERA, "no valid camera frame")
-                self.get_logger().warning("camera watchdog expired: holding")
-            return
         if frame is None or frame.stamp < self._frame_after:
             return
         if self.status.state is NavState.WAITING_FOR_CAMERA:
@@ -435,29 +524,41 @@ class Navigator(Node):
 
     def _submit(self, now: float) -> None:
         self._decision_started = now
-        self._future = self._worker.submit(self.policy.decide, self._frames, self._instruction)
         self._phase = Phase.DECIDING
+        self._start_call()
+
+    def _start_call(self) -> None:
+        """Hand the decision to the worker; it stays pending while an abandoned call still runs."""
+        self._call = self._worker.submit(self._decide, self._frames, self._instruction, self._reset_pending)
+        if self._call is not None:
+            self._reset_pending = False
+
+    def _decide(self, frames: list[np.ndarray], instruction: str, reset: bool) -> Any:
+        """Runs on the worker thread: reset and decide can never overlap."""
+        if reset:
+            self.policy.reset()
+        return self.policy.decide(frames, instruction)
 
     def _poll_decision(self, now: float) -> None:
-        future = self._future
-        if future is None:
-            return
+        if self._call is None:
+            self._start_call()
+        call = self._call
         latency = now - self._decision_started
-        if not future.done():
+        if call is None or not call.done.is_set():
             if latency > self.decision_timeout:
                 self.status.counters.decision_timeouts += 1
-                self._abandon_decision()
+                self._worker.abandon()
+                self._call = None
                 self._retry(f"decision exceeded decision_timeout {self.decision_timeout:g} s", now)
             return
-        self._future = None
+        self._worker.take()
+        self._call = None
         self.status.decision_latency_ms = 1000.0 * latency
-        try:
-            text = future.result()
-        except Exception as exc:  # a policy bug or a model failure must not kill the node
+        if call.error is not None:  # a policy bug or a model failure must not kill the node
             self.status.counters.policy_errors += 1
-            self._retry(f"policy error: {type(exc).__name__}: {exc}", now)
+            self._retry(f"policy error: {type(call.error).__name__}: {call.error}", now)
             return
-        self._handle_text(text, now)
+        self._handle_text(call.value, now)
 
     def _handle_text(self, text: Any, now: float) -> None:
         shown = text if isinstance(text, str) else repr(text)
@@ -524,14 +625,15 @@ class Navigator(Node):
     # ---------------------------------------------------------------- reporting
 
     def _report(self) -> None:
-        text = self.status.to_json()
-        self._last_state_json = text
-        self._state_pub.publish(String(data=text))
+        self.status.stamp = self.now()
+        self._last_signature = self.status.signature()
+        self._state_pub.publish(String(data=self.status.to_json()))
         level = {NavState.ABORTED: DiagnosticStatus.ERROR, NavState.HOLDING: DiagnosticStatus.WARN,
                  NavState.WAITING_FOR_CAMERA: DiagnosticStatus.WARN}.get(self.status.state, DiagnosticStatus.OK)
         values = [KeyValue(key=k, value=str(v)) for k, v in vars(self.status.counters).items()]
         values += [KeyValue(key="episode_step", value=str(self.status.episode_step)),
-                   KeyValue(key="decision_latency_ms", value=f"{self.status.decision_latency_ms:.1f}")]
+                   KeyValue(key="decision_latency_ms", value=f"{self.status.decision_latency_ms:.1f}"),
+                   KeyValue(key="camera_age_ms", value=f"{self.status.camera_age_ms:.1f}")]
         diag = DiagnosticArray()
         diag.header.stamp = self.get_clock().now().to_msg()
         diag.status = [DiagnosticStatus(level=level, name="aeroact_ros: navigator", hardware_id="aeroact",
@@ -540,8 +642,7 @@ class Navigator(Node):
         self._diag_pub.publish(diag)
 
     def destroy_node(self) -> None:
-        self._abandon_decision()
-        self._worker.shutdown(wait=False, cancel_futures=True)
+        self._worker.shutdown()
         self.output.close()
         super().destroy_node()
 

@@ -10,6 +10,7 @@ from dataclasses import dataclass
 from typing import Sequence
 
 from aeroact_ros.actions import Primitive
+from aeroact_ros.executor import MotionSegment, Speeds
 
 Vec3 = tuple[float, float, float]
 
@@ -77,14 +78,14 @@ def predict(pose: Pose, primitive: Primitive) -> Pose:
     return pose  # stop (and zero-motion primitives) leave the pose unchanged
 
 
-def fence_violation(origin: Pose, pose: Pose, limits: Limits) -> str:
-    """Why `pose` is outside the fence around `origin`, or "" when it is inside."""
-    if pose.z < limits.min_altitude:
+def fence_violation(origin: Pose, pose: Pose, limits: Limits, tolerance: float = 0.0) -> str:
+    """Why `pose` is outside the fence around `origin` (widened by `tolerance` m), or "" when inside."""
+    if pose.z < limits.min_altitude - tolerance:
         return f"altitude {pose.z:.1f} m below floor {limits.min_altitude:.1f} m"
-    if pose.z > limits.max_altitude:
+    if pose.z > limits.max_altitude + tolerance:
         return f"altitude {pose.z:.1f} m above ceiling {limits.max_altitude:.1f} m"
     distance = math.hypot(pose.x - origin.x, pose.y - origin.y)
-    if distance > limits.max_distance:
+    if distance > limits.max_distance + tolerance:
         return f"distance {distance:.1f} m from start exceeds {limits.max_distance:.1f} m"
     return ""
 
@@ -106,6 +107,30 @@ def check_plan(origin: Pose, pose: Pose, primitives: Sequence[Primitive], limits
         if reason:
             return f"{primitive.name} {primitive.amount:g} refused: {reason}"
     return ""
+
+
+def clamp_speeds(speeds: Speeds, limits: Limits) -> Speeds:
+    """Cruise speeds capped at the clamps, so primitives are *timed* at what will really be flown
+    (clamping only the command would silently shorten every open-loop primitive)."""
+    return Speeds(min(speeds.linear, limits.max_linear_speed), min(speeds.vertical, limits.max_vertical_speed),
+                  min(speeds.yaw_rate_deg, limits.max_yaw_rate_deg))
+
+
+def flown_so_far(segments: Sequence[MotionSegment], elapsed: float) -> tuple[list[Primitive], list[str]]:
+    """What an interrupted plan flew in `elapsed` s: the primitives with the amounts actually
+    covered (the last one partial, for dead reckoning) and the names of the *whole* primitives
+    completed (AirVLN steps)."""
+    flown: list[Primitive] = []
+    steps: list[str] = []
+    for segment in segments:
+        if elapsed <= 0:
+            break
+        fraction = min(1.0, elapsed / segment.duration)
+        name = segment.primitive.name
+        flown.append(Primitive(name, segment.primitive.amount * fraction))
+        steps += [name] * (segment.count if fraction >= 1.0 else math.floor(fraction * segment.count))
+        elapsed -= segment.duration
+    return flown, steps
 
 
 def clamp_command(linear: Vec3, yaw_rate: float, limits: Limits) -> tuple[Vec3, float]:

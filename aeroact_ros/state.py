@@ -31,16 +31,19 @@ class Counters:
     """Monotonic error/event counters since node start (never reset by a new episode)."""
 
     rejected_images: int = 0  # malformed Image/CompressedImage messages
-    rejected_instructions: int = 0  # empty, whitespace-only or oversized instructions
+    rejected_instructions: int = 0  # empty, whitespace-only, non-UTF-8 or oversized instructions
     parse_failures: int = 0  # model text that parse_action could not read
     policy_errors: int = 0  # exceptions raised by Policy.decide
     decision_timeouts: int = 0  # decisions slower than decision_timeout
+    late_decisions: int = 0  # abandoned (timed-out) policy calls that returned later; result discarded
     geofence_refusals: int = 0  # decisions refused because a primitive would leave the fence
+    fence_breaches: int = 0  # odometry left the fence during motion (motion stopped, episode aborted)
     camera_timeouts: int = 0  # times the camera watchdog expired
     link_losses: int = 0  # times the MAVLink vehicle heartbeat was lost
     cancels: int = 0  # /aeroact/cancel requests that stopped an episode
     forced_stops: int = 0  # stops forced by the repetition rule or the step limit
     decisions: int = 0  # completed (parsed and accepted) decisions
+    frames: int = 0  # valid camera frames received
 
 
 @dataclass
@@ -59,7 +62,13 @@ class NavigatorStatus:
     decision_latency_ms: float = 0.0
     reason: str = ""  # why the node holds, stopped or aborted ("" while all is well)
     instruction: str = ""  # first 200 characters of the current instruction
+    last_rejection: str = ""  # why the last instruction or image was rejected
+    camera_age_ms: float = 0.0  # node clock minus the stamp of the last valid frame, at its receipt
+    stamp: float = 0.0  # node-clock seconds at publication
     counters: Counters = field(default_factory=Counters)
+
+    #: Fields that change without anything happening; they never trigger a publication by themselves.
+    VOLATILE = ("camera_age_ms", "stamp")
 
     def set(self, state: NavState, reason: str = "") -> None:
         self.state = state
@@ -84,6 +93,13 @@ class NavigatorStatus:
 
     def to_json(self) -> str:
         return json.dumps(self.to_dict(), sort_keys=True)
+
+    def signature(self) -> str:
+        """JSON without the volatile fields: it changes exactly when something happened."""
+        data = self.to_dict()
+        for name in self.VOLATILE:
+            del data[name]
+        return json.dumps(data, sort_keys=True)
 
     @classmethod
     def from_json(cls, text: str) -> "NavigatorStatus":

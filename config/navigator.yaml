@@ -16,6 +16,8 @@ navigator:
     mavlink_rate: 20.0
     # Ask the vehicle for OFFBOARD/GUIDED mode and arm it (off by default)
     mavlink_request_offboard: false
+    # s (wall) without a vehicle heartbeat before the link counts as lost: motion stops, the plan in flight is dropped and re-decided once the vehicle is back
+    mavlink_link_timeout: 3.0
     # Camera topic (sensor_msgs/Image, sensor-data QoS)
     image_topic: camera/image_raw
     # raw | compressed (subscribes to <image_topic>/compressed)
@@ -34,15 +36,17 @@ navigator:
     settle_time: 0.0
     # If > 0: motion starts this many s after the observed frame's stamp (at once if the decision took longer), so timing does not depend on inference jitter and replays are reproducible
     fixed_decision_latency: 0.0
-    # s without a valid frame before holding in WAITING_FOR_CAMERA
+    # s without a valid frame before holding in WAITING_FOR_CAMERA (also mid-primitive: motion stops and the rest of the plan is re-decided when frames return)
     camera_timeout: 2.0
-    # s (node clock) a decision may take before it is abandoned and retried
+    # Raw images with more pixels (height x width) are rejected before decoding
+    max_image_pixels: 16777216
+    # s (node clock) a decision may take before it is abandoned (its late result is discarded) and retried
     decision_timeout: 60.0
     # Re-decisions after unparseable output / policy errors / refusals before ABORTED
     max_decision_retries: 3
     # Primitive flown on unparseable output instead of re-deciding ('turn_right' reproduces the paper's benchmark rule); '' = re-decide
     parse_failure_fallback: ''
-    # Longer instructions are rejected
+    # Longer instructions are rejected, never truncated
     max_instruction_chars: 20000
     # Assumed ENU z (m) at episode start when no odometry has arrived
     start_altitude: 0.0
@@ -52,11 +56,13 @@ navigator:
     max_altitude: 120.0
     # Geofence radius: horizontal m from the episode start
     max_distance: 500.0
-    # Clamp on the commanded horizontal speed, m/s
+    # m odometry may stray beyond the fence during motion before the motion is stopped and the episode aborted
+    fence_tolerance: 2.0
+    # Clamp on the horizontal speed, m/s (a faster linear_speed is lowered to it)
     max_linear_speed: 5.0
-    # Clamp on the commanded vertical speed, m/s
+    # Clamp on the vertical speed, m/s (a faster vertical_speed is lowered to it)
     max_vertical_speed: 2.0
-    # Clamp on the commanded yaw rate, deg/s
+    # Clamp on the yaw rate, deg/s (a faster yaw_rate_deg is lowered to it)
     max_yaw_rate_deg: 60.0
     # Most primitives one decision may fly (longer requests are clipped)
     max_primitives: 12

@@ -1,6 +1,7 @@
 """Shared ROS fixtures: a private DDS domain per test, an rclpy context, node subprocesses.
 
-Every test that touches DDS gets its own ROS_DOMAIN_ID (this suite's range is 120-169) and
+Every test that touches DDS gets its own ROS_DOMAIN_ID (120-169 by default; a test module can
+claim another range with a module-level `ROS_DOMAINS = range(...)`) and
 ROS_AUTOMATIC_DISCOVERY_RANGE=LOCALHOST, in this process and in every subprocess it starts, so
 parallel sessions never hear each other and nothing leaves loopback.
 """
@@ -16,17 +17,20 @@ import time
 from pathlib import Path
 from typing import Any, Callable, Iterator
 
+import numpy as np
 import pytest
 
-DOMAIN_FIRST, DOMAIN_LAST = 120, 169
-_domains = itertools.cycle(range(DOMAIN_FIRST, DOMAIN_LAST + 1))
+DEFAULT_DOMAINS = range(120, 170)
+_domains: dict[range, Iterator[int]] = {}
 REPO = Path(__file__).resolve().parents[1]
 
 
 @pytest.fixture
-def ros_env(monkeypatch: pytest.MonkeyPatch) -> dict[str, str]:
+def ros_env(request: pytest.FixtureRequest, monkeypatch: pytest.MonkeyPatch) -> dict[str, str]:
     """This test's DDS environment (also applied to os.environ for in-process nodes)."""
-    monkeypatch.setenv("ROS_DOMAIN_ID", str(next(_domains)))
+    domains = getattr(request.module, "ROS_DOMAINS", DEFAULT_DOMAINS)
+    cycle = _domains.setdefault(domains, itertools.cycle(domains))
+    monkeypatch.setenv("ROS_DOMAIN_ID", str(next(cycle)))
     monkeypatch.setenv("ROS_AUTOMATIC_DISCOVERY_RANGE", "LOCALHOST")
     monkeypatch.setenv("OMP_NUM_THREADS", "1")
     return dict(os.environ)
@@ -182,3 +186,94 @@ def make_navigator(context: Any, policy: Any, **params: Any) -> Any:
 
 def bag_command(*args: str) -> list[str]:
     return [sys.executable, "-m", "aeroact_ros.bag", *args]
+
+
+FAST = {"control_rate": 50.0, "linear_speed": 25.0, "vertical_speed": 10.0, "yaw_rate_deg": 300.0,
+        "max_linear_speed": 30.0, "max_vertical_speed": 10.0, "max_yaw_rate_deg": 300.0, "odom_topic": "",
+        "camera_timeout": 0.5, "state_rate": 10.0}
+
+
+class TextPolicy:
+    """Replies with the given texts in turn (the last one repeats)."""
+
+    def __init__(self, *texts: str) -> None:
+        self.texts = list(texts)
+        self.calls = 0
+
+    def reset(self) -> None:
+        self.calls = 0
+
+    def decide(self, frames: list, instruction: str) -> str:
+        self.calls += 1
+        return self.texts[min(self.calls, len(self.texts)) - 1]
+
+
+class Harness:
+    """Navigator + probe + a 20 Hz camera and an instruction publisher, on one executor."""
+
+    def __init__(self, context: Any, policy: Any, **params: Any) -> None:
+        from rclpy.executors import SingleThreadedExecutor
+        from sensor_msgs.msg import Image
+        from std_msgs.msg import Empty, String
+
+        from aeroact_ros.navigator import LATCHED_QOS
+        from msg_adapters.image import rgb_to_image
+
+        self.nav = make_navigator(context, policy, **{**FAST, **params})
+        self.probe = TopicProbe(context)
+        node = self.probe.node
+        self.camera_on = True
+        self.bad_images: list[Any] = []
+        self._image_pub = node.create_publisher(Image, "camera/image_raw", 10)
+        self._rng = np.random.default_rng(0)
+
+        def publish_frame() -> None:
+            if self.bad_images:
+                self._image_pub.publish(self.bad_images.pop())
+            if self.camera_on:
+                frame = self._rng.integers(0, 255, (32, 48, 3), dtype=np.uint8)
+                self._image_pub.publish(rgb_to_image(frame, node.get_clock().now().to_msg()))
+
+        node.create_timer(0.05, publish_frame)
+        self._instruction = node.create_publisher(String, "/aeroact/instruction", LATCHED_QOS)
+        self._cancel = node.create_publisher(Empty, "/aeroact/cancel", 10)
+        self._string, self._empty = String, Empty
+        self.executor = SingleThreadedExecutor(context=context)
+        self.executor.add_node(self.nav)
+        self.executor.add_node(node)
+
+    def instruct(self, text: str) -> None:
+        """Publish once the navigator listens (the latched topic keeps only the last message)."""
+        self.until(lambda: self._instruction.get_subscription_count() > 0, "the navigator's subscription")
+        self._instruction.publish(self._string(data=text))
+
+    def cancel(self) -> None:
+        self._cancel.publish(self._empty())
+
+    def until(self, done: Any, what: str, timeout: float = 15.0) -> None:
+        spin_until(self.executor, done, timeout, what)
+
+    def counters(self) -> dict[str, int]:
+        return self.probe.states[-1]["counters"]
+
+    def close(self) -> None:
+        self.executor.shutdown()
+        self.nav.destroy_node()
+        self.probe.node.destroy_node()
+
+
+@pytest.fixture
+def harness(ros_context: Any) -> Iterator[Any]:
+    made: list[Harness] = []
+
+    def make(policy: Any, **params: Any) -> Harness:
+        made.append(Harness(ros_context, policy, **params))
+        return made[-1]
+
+    yield make
+    for h in made:
+        h.close()
+
+
+def moving(probe: TopicProbe) -> list[tuple[float, float, float, float]]:
+    return [v for v in probe.cmd_vel if any(v)]
