@@ -363,7 +363,10 @@ class Navigator(Node):
         else:
             counters.rejected_instructions += 1
         self.status.last_rejection = f"{kind}: {reason}"[:300]
-        self.get_logger().warning(f"rejected {kind}: {reason}", throttle_duration_sec=5.0 if kind == "image" else 0.0)
+        if kind == "image":  # a broken camera can flood: throttled (rclpy fixes a call site's filters)
+            self.get_logger().warning(f"rejected image: {reason}", throttle_duration_sec=5.0)
+        else:
+            self.get_logger().warning(f"rejected instruction: {reason}")
 
     def _on_cancel(self, _msg: Empty) -> None:
         if self._phase is not Phase.IDLE:

@@ -9,11 +9,11 @@ leg whose L-shaped (vertical, then horizontal) segment is nearest.
 from __future__ import annotations
 
 import math
-from typing import Protocol, Sequence
+from typing import Callable, Protocol, Sequence
 
 import numpy as np
 
-from aeroact_ros.actions import ACTION_SPACES, ActionSpace
+from aeroact_ros.actions import ACTION_SPACES, ActionSpace, action_text
 from sim_bridge.uav import UAV, CollisionWorld, UAVState, wrap_angle
 
 class Route(Protocol):
@@ -141,3 +141,25 @@ def fly_leg(uav: UAV, waypoint: Sequence[float], space: ActionSpace, max_steps: 
             return None
         steps.append((name, before))
     return steps
+
+
+class ExpertPolicy:
+    """The expert behind the `Policy` interface (`load_policy("expert", ...)`; tests and evaluation only).
+
+    It ignores the frames: `situation()` returns the scene, the episode and the true UAV state
+    (the env's in `aeroact-eval`, odometry in the navigator), or None while they are unknown.
+    """
+
+    def __init__(self, situation: Callable[[], tuple[CollisionWorld, Route, UAVState] | None],
+                 space: str = "aerialvln") -> None:
+        self._situation = situation
+        self._space = space
+
+    def decide(self, frames: Sequence[np.ndarray], instruction: str) -> str:
+        known = self._situation()
+        if known is None:
+            raise RuntimeError("expert policy has no UAV state yet (no odometry received)")
+        return action_text(expert_action(*known), 1, self._space)
+
+    def reset(self) -> None:
+        """Stateless: the expert plans from the current state at every decision."""

@@ -5,7 +5,8 @@ from types import SimpleNamespace
 import numpy as np
 import pytest
 
-from aeroact_ros.actions import ACTION_SPACES
+from aeroact_ros.actions import ACTION_SPACES, action_text
+from aeroact_ros.policy import load_policy
 from sim_bridge.episodes import RADIUS, generate_episodes, scene_for
 from sim_bridge.expert import expert_action, greedy_action
 from sim_bridge.uav import UAV, UAVState
@@ -89,3 +90,15 @@ def test_expert_targets_the_leg_it_is_on():
     # At waypoint 1: climb for leg 2, and keep climbing while above it.
     for z in (20.0, 24.0):
         assert expert_action(Scene(0, (-500, -500, 500, 500), [], [], []), r, UAVState(np.array([1.0, 99.0, z]), math.pi / 2)) == "ascend"
+
+
+def test_load_policy_expert_decides_from_the_situation_it_is_given() -> None:
+    episode = generate_episodes("val_unseen", 1, seed=3)[0]
+    scene = scene_for(episode.scene_seed)
+    start = UAVState(np.array(episode.start_position, dtype=float), episode.start_yaw)
+    situation: list = [None]
+    policy = load_policy("expert", situation=lambda: situation[0])
+    with pytest.raises(RuntimeError, match="no UAV state"):
+        policy.decide([], episode.instruction)
+    situation[0] = (scene, episode, start)
+    assert policy.decide([], episode.instruction) == action_text(episode.actions[0])

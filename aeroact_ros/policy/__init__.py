@@ -2,8 +2,8 @@
 
 spec is "embedded" (the checkpoint shipped in `policy/embedded/`), a local checkpoint directory
 (our AeroAct model when its config.json says model_type "aeroact", otherwise any transformers
-image-text-to-text VLM), or a name registered with `register_policy` (the simulator registers
-"expert"; this package never imports the simulator).
+image-text-to-text VLM), "expert" (the simulator's privileged planner, for tests and evaluation:
+imported from sim_bridge only when asked for), or a name registered with `register_policy`.
 """
 from __future__ import annotations
 
@@ -85,7 +85,7 @@ _REGISTRY: dict[str, Callable[..., Policy]] = {}
 
 
 def register_policy(name: str, factory: Callable[..., Policy]) -> None:
-    """Make `load_policy(name, **kw)` return `factory(**kw)` (e.g. the simulator's "expert")."""
+    """Make `load_policy(name, **kw)` return `factory(**kw)` (e.g. a scripted policy in a test)."""
     _REGISTRY[name] = factory
 
 
@@ -109,6 +109,11 @@ def load_policy(spec: str, **kw: Any) -> Policy:
     """
     if spec in _REGISTRY:
         return _REGISTRY[spec](**kw)
+    if spec == "expert":
+        # The simulator's privileged planner (tests and evaluation only); needs situation=.
+        from sim_bridge.expert import ExpertPolicy
+
+        return ExpertPolicy(**kw)
     if spec == "embedded":
         if _model_type(EMBEDDED_DIR) is None:
             raise FileNotFoundError(

@@ -23,7 +23,7 @@ import numpy as np
 import yaml
 from tqdm import tqdm
 
-from aeroact_ros.actions import ACTION_SPACES, ActionParseError, action_text, parse_action
+from aeroact_ros.actions import ACTION_SPACES, ActionParseError, parse_action
 from aeroact_ros.metrics import aggregate
 from aeroact_ros.training.baselines import ActionSamplingPolicy, RandomPolicy
 from aeroact_ros.training.dataset import DEAF_INSTRUCTION, config_from_dict, select_history
@@ -107,36 +107,21 @@ def load_label_counts(path: str) -> dict[str, float]:
     return counts
 
 
-class ExpertPolicy:
-    """Privileged planner: the simulator expert's next primitive for the env's true state."""
-
-    def __init__(self, env: Any, space: str) -> None:
-        self.env = env
-        self.space = space
-
-    def decide(self, frames: Sequence[np.ndarray], instruction: str) -> str:
-        from sim_bridge.expert import expert_action
-
-        name = expert_action(self.env.scene, self.env.episode, self.env.uav.state)
-        return action_text(name, 1, space=self.space)
-
-    def reset(self) -> None:
-        """The expert reads the env's state; nothing to forget."""
-
-
 PolicyFactory = Callable[[Any, int], Any]  # (env, episode seed) -> Policy
 
 
 def policy_factory(spec: str, cfg: EvalConfig) -> PolicyFactory:
     """Build policies for one worker: a model is loaded once, baselines are seeded per episode."""
+    from aeroact_ros.policy import load_policy
+
     if spec == "expert":
-        return lambda env, seed: ExpertPolicy(env, cfg.space)
+        return lambda env, seed: load_policy(
+            "expert", situation=lambda: (env.scene, env.episode, env.uav.state), space=cfg.space)
     if spec == "random":
         return lambda env, seed: RandomPolicy(seed, cfg.space)
     if spec == "action-sampling":
         counts = load_label_counts(cfg.label_counts)
         return lambda env, seed: ActionSamplingPolicy(counts, seed)
-    from aeroact_ros.policy import load_policy
 
     policy = load_policy(spec)
 
