@@ -1,11 +1,12 @@
 # The shipped embedded model: `aeroact-train --config config/train_embedded.yaml`
 # (scripts/train_embedded.sh runs it in the background with a log and provenance).
-# Sized for ~1 hour on a 2-core CPU; the same file trains bigger models on GPUs with
+# Sized for ~1 hour on a 2-core CPU (PROVENANCE.json has the measured wall time); the same file
+# trains bigger models on GPUs with
 # --set model.preset=paper-2b --set train.learning_rate=2e-5 --set train.deepspeed=config/deepspeed_zero3.json
 export:                 # simulator episodes in the AerialVLN layout; reused when dir/train.json exists
-  dir: data/sim_train
+  dir: data/sim_train_n800
   split: train
-  episodes: 400
+  episodes: 800
   seed: 2026            # the data seed recorded in PROVENANCE.json
   image_size: 96        # = the model's frame size, so frames are never resized twice
   workers: 2
@@ -30,7 +31,7 @@ train:
   work_dir: runs/embedded
   learning_rate: 1.0e-3 # from scratch; fine-tuning a pretrained VLM wants 2e-5 (the paper's)
   epochs: 1.0
-  max_steps: 900        # ~0.7 epoch of 400 episodes: fits ~1 h on 2 shared cores
+  max_steps: 2400       # ~1 epoch of 800 episodes: ~1 h on 2 shared cores
   batch_size: 8
   grad_accum: 2
   warmup_ratio: 0.03
