@@ -23,7 +23,6 @@ from rcl_interfaces.msg import ParameterDescriptor
 from rclpy.executors import ExternalShutdownException
 from rclpy.node import Node
 from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy, qos_profile_sensor_data
-from rclpy.serialization import deserialize_message
 from sensor_msgs.msg import CompressedImage, Image
 from std_msgs.msg import Empty, String
 
@@ -91,8 +90,9 @@ PARAMETERS: dict[str, tuple[Any, str]] = {
     "mavlink_url": ("udpout:127.0.0.1:14550", "pymavlink connection string of the vehicle when output=mavlink"),
     "mavlink_rate": (20.0, "Hz (wall) of the MAVLink setpoint stream; >= 2 for PX4"),
     "mavlink_request_offboard": (False, "Ask the vehicle for OFFBOARD/GUIDED mode and arm it (off by default)"),
-    "mavlink_link_timeout": (3.0, "s (wall) without a vehicle heartbeat before the link counts as lost: motion "
-                                  "stops, the plan in flight is dropped and re-decided once the vehicle is back"),
+    "mavlink_link_timeout": (3.0, "s (wall) without a vehicle heartbeat before the link counts as lost (keep it "
+                                  "above 1 s: vehicles beat at 1 Hz): motion stops, the plan in flight is dropped "
+                                  "and re-decided once the vehicle is back"),
     "image_topic": ("camera/image_raw", "Camera topic (sensor_msgs/Image, sensor-data QoS)"),
     "image_transport": ("raw", "raw | compressed (subscribes to <image_topic>/compressed)"),
     "odom_topic": ("odom", "nav_msgs/Odometry used for the geofence and the expert; '' = dead reckoning only"),
@@ -574,6 +574,9 @@ class Navigator(Node):
                 self._retry(f"unparseable model output ({exc.reason}): {shown[:80]!r}", now)
                 return
             plan = [self.fallback]
+        # At the step limit the plan is cut, not refused (a refusal would re-ask the same frames and
+        # abort); _motion_done then force-stops, as the AirVLN benchmark ends an episode.
+        plan = plan[:max(1, self.limits.max_episode_steps - self.status.episode_step)]
         pose = self._odom or self._pose
         refusal = check_plan(self._origin, pose, plan, self.limits, self.status.episode_step)
         if refusal:

@@ -16,7 +16,7 @@ navigator:
     mavlink_rate: 20.0
     # Ask the vehicle for OFFBOARD/GUIDED mode and arm it (off by default)
     mavlink_request_offboard: false
-    # s (wall) without a vehicle heartbeat before the link counts as lost: motion stops, the plan in flight is dropped and re-decided once the vehicle is back
+    # s (wall) without a vehicle heartbeat before the link counts as lost (keep it above 1 s: vehicles beat at 1 Hz): motion stops, the plan in flight is dropped and re-decided once the vehicle is back
     mavlink_link_timeout: 3.0
     # Camera topic (sensor_msgs/Image, sensor-data QoS)
     image_topic: camera/image_raw

@@ -157,14 +157,19 @@ class TopicProbe:
         self.node = Node("probe", context=context)
         self.actions: list[str] = []
         self.cmd_vel: list[tuple[float, float, float, float]] = []
+        self.stamped_cmd_vel: list[tuple[float, tuple[float, float, float, float]]] = []  # (header stamp s, cmd)
         self.states: list[dict] = []
         self.result: dict | None = None
         sub = self.node.create_subscription
         sub(String, "/aeroact/action", lambda m: self.actions.append(m.data), 100)
         sub(String, "/aeroact/state", lambda m: self.states.append(json.loads(m.data)), 100)
         sub(String, "/aeroact/sim/episode", self._on_episode, LATCHED_QOS)
-        sub(TwistStamped, "cmd_vel", lambda m: self.cmd_vel.append(
-            (m.twist.linear.x, m.twist.linear.y, m.twist.linear.z, m.twist.angular.z)), 100)
+        sub(TwistStamped, "cmd_vel", self._on_cmd_vel, 100)
+
+    def _on_cmd_vel(self, msg: Any) -> None:
+        t, v = msg.twist, msg.header.stamp
+        self.cmd_vel.append((t.linear.x, t.linear.y, t.linear.z, t.angular.z))
+        self.stamped_cmd_vel.append((v.sec + v.nanosec * 1e-9, self.cmd_vel[-1]))
 
     def _on_episode(self, msg: Any) -> None:
         self.result = json.loads(msg.data)
@@ -213,6 +218,7 @@ class Harness:
 
     def __init__(self, context: Any, policy: Any, **params: Any) -> None:
         from rclpy.executors import SingleThreadedExecutor
+        from nav_msgs.msg import Odometry
         from sensor_msgs.msg import Image
         from std_msgs.msg import Empty, String
 
@@ -237,15 +243,29 @@ class Harness:
         node.create_timer(0.05, publish_frame)
         self._instruction = node.create_publisher(String, "/aeroact/instruction", LATCHED_QOS)
         self._cancel = node.create_publisher(Empty, "/aeroact/cancel", 10)
-        self._string, self._empty = String, Empty
+        self._odom = node.create_publisher(Odometry, "odom", 10)
+        self._string, self._empty, self._odometry = String, Empty, Odometry
         self.executor = SingleThreadedExecutor(context=context)
         self.executor.add_node(self.nav)
         self.executor.add_node(node)
 
     def instruct(self, text: str) -> None:
         """Publish once the navigator listens (the latched topic keeps only the last message)."""
+        self.instruct_raw(self._string(data=text))
+
+    def instruct_raw(self, msg: Any) -> None:
+        """Publish a String, or serialized CDR bytes (e.g. invalid UTF-8 a typed publisher can't send)."""
         self.until(lambda: self._instruction.get_subscription_count() > 0, "the navigator's subscription")
-        self._instruction.publish(self._string(data=text))
+        self._instruction.publish(msg)
+
+    def publish_odom(self, x: float, y: float, z: float) -> None:
+        """One ENU pose (yaw 0) on odom, delivered before returning."""
+        self.until(lambda: self._odom.get_subscription_count() > 0, "the navigator's odom subscription")
+        msg = self._odometry()
+        msg.pose.pose.position.x, msg.pose.pose.position.y, msg.pose.pose.position.z = x, y, z
+        msg.pose.pose.orientation.w = 1.0
+        self._odom.publish(msg)
+        self.until(lambda: self.nav._odom is not None and self.nav._odom.y == y, "the odometry")
 
     def cancel(self) -> None:
         self._cancel.publish(self._empty())

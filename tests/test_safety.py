@@ -265,8 +265,8 @@ def test_garbage_model_output_holds_then_aborts_and_never_moves(harness: Any) ->
      "geofence_refusals"),
     ({"max_distance": 8.0}, "The next action is move forward 10 units.", "ABORTED", "from start exceeds",
      "geofence_refusals"),
-    ({"max_episode_steps": 3}, "The next action is move forward 5 units.", "STOPPED", "max_episode_steps 3",
-     "forced_stops"),
+    ({"max_episode_steps": 4}, "The next action is move forward 15 units.", "STOPPED", "max_episode_steps 4",
+     "forced_stops"),  # 3 + 3 steps asked: the second plan is cut to 1 at the limit, then the forced stop
     ({"repeat_stop_identical": 4}, "The next action is move forward 5 units.", "STOPPED", "4 identical forward",
      "forced_stops"),
     ({"repeat_stop_turns": 5}, "The next action is turn left 15 degrees.", "STOPPED", "5 turns in a row",
@@ -278,6 +278,8 @@ def test_fence_and_limits_through_the_node(harness: Any, params: dict, text: str
     h.instruct("fly")
     h.until(lambda: h.probe.state == state, state)
     assert reason in last_state(h)["reason"] and last_state(h)["counters"][counter] >= 1
+    if "max_episode_steps" in params:
+        assert last_state(h)["episode_step"] == params["max_episode_steps"]
     if state == "ABORTED":
         assert not moving(h.probe)  # a refused plan never moves
 
