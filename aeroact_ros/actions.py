@@ -145,9 +145,14 @@ _ACTION_RE = re.compile(
 _AMOUNT_RE = re.compile(
     r"\s*[,:]?\s*(?:(?:by|for|about|around|approximately|roughly|of)\s+)?"
     r"(?P<num>[-+]?(?:[0-9]+(?:\.[0-9]+)?|\.[0-9]+))"
-    r"\s*(?P<unit>units?|meters?|metres?|m|degrees?|degs?|°)?(?![a-z0-9])"
+    r"\s*(?P<unit>units?|meters?|metres?|m|degrees?|degs?|°)?(?![a-z0-9]|,[0-9])"
 )
 _ANCHOR_RE = re.compile(r"next\s+action\s*(?:is|:)")
+# Something number-like where the amount goes that `_AMOUNT_RE` refused ("1e308 units", "NaN
+# degrees", "1,000 m"): an error, never one primitive.
+_BAD_AMOUNT_RE = re.compile(
+    r"\s*[,:]?\s*(?:(?:by|for|about|around|approximately|roughly|of)\s+)?(?:[-+]?\.?[0-9]|[-+]?(?:nan|inf)\b)"
+)
 _HUGE_COUNT = 10**6  # bounds absurd amounts ("1e400 units"); callers cap far lower
 _ANGLE_UNITS = frozenset({"degree", "degrees", "deg", "degs", "°"})
 
@@ -184,6 +189,8 @@ def interpret_action(text: str, space: str | ActionSpace = "aerialvln") -> Actio
         return ActionCommand("stop", 1)
     amount = _AMOUNT_RE.match(region, found.end())
     if amount is None:
+        if _BAD_AMOUNT_RE.match(region, found.end()):
+            raise ActionParseError(text, "malformed amount")
         return ActionCommand(name, 1)
     unit = amount.group("unit")
     if unit is not None and (unit in _ANGLE_UNITS) != (name in _TURNS):

@@ -144,6 +144,11 @@ def test_parse_openfly_steps():
         ("move forward 10 degrees", "aerialvln", "does not fit"),
         ("move forward 0 units", "aerialvln", "must be positive"),
         ("move forward -5 units", "aerialvln", "must be positive"),
+        # number-like amounts the grammar cannot read are errors, never a single primitive
+        ("move forward 1e308 units", "aerialvln", "malformed amount"),
+        ("turn left NaN degrees", "aerialvln", "malformed amount"),
+        ("ascend inf units", "aerialvln", "malformed amount"),
+        ("move forward 1,000 m", "aerialvln", "malformed amount"),
     ],
 )
 def test_parse_failures_are_typed(text, space, reason):
