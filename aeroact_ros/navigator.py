@@ -26,7 +26,7 @@ from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy, qos_profi
 from sensor_msgs.msg import CompressedImage, Image
 from std_msgs.msg import Empty, String
 
-from aeroact_ros.actions import ActionParseError, action_text, get_space, parse_action
+from aeroact_ros.actions import ActionParseError, get_space, parse_action
 from aeroact_ros.executor import PrimitiveExecutor, Speeds, primitives_to_segments
 from aeroact_ros.instruction import InstructionError, decode_instruction
 from aeroact_ros.keyframes import KeyframeBuffer
@@ -44,7 +44,7 @@ from aeroact_ros.safety import (
 )
 from aeroact_ros.state import NavigatorStatus, NavState
 from aeroact_ros.worker import Call, DecisionWorker
-from msg_adapters.image import ImageError, compressed_to_rgb, image_to_rgb
+from msg_adapters.image import ImageError, compressed_to_rgb, downscale, image_to_rgb
 from msg_adapters.mavlink import MavlinkLink, SetpointStreamer, mode_matches
 from msg_adapters.twist import segment_to_twist
 
@@ -106,7 +106,10 @@ PARAMETERS: dict[str, tuple[Any, str]] = {
                                     "replays are reproducible"),
     "camera_timeout": (2.0, "s without a valid frame before holding in WAITING_FOR_CAMERA (also mid-primitive: "
                             "motion stops and the rest of the plan is re-decided when frames return)"),
-    "max_image_pixels": (4096 * 4096, "Raw images with more pixels (height x width) are rejected before decoding"),
+    "keyframe_size": (224, "Keyframes are stored with their longer side shrunk to this many pixels (0 = camera "
+                           "resolution): bounds memory, e.g. 500 keyframes of 224x224 = 75 MB instead of 460 MB "
+                           "at 640x480; keep it >= the policy's input size (embedded: 96)"),
+    "max_image_pixels": (4096 * 4096, "Images with more pixels (height x width) are rejected before decoding (compressed: from the header)"),
     "decision_timeout": (60.0, "s (node clock) a decision may take before it is abandoned (its late result is "
                                "discarded) and retried"),
     "max_decision_retries": (3, "Re-decisions after unparseable output / policy errors / refusals before ABORTED"),
@@ -141,35 +144,6 @@ def odom_pose(msg: Odometry) -> Pose:
     p, q = msg.pose.pose.position, msg.pose.pose.orientation
     yaw = math.atan2(2.0 * (q.w * q.z + q.x * q.y), 1.0 - 2.0 * (q.y * q.y + q.z * q.z))
     return Pose(float(p.x), float(p.y), float(p.z), yaw)
-
-
-class ExpertPolicy:
-    """The sim's privileged planner behind the Policy interface, fed by odometry.
-
-    Tests/evaluation only: it ignores the frames and reads the true pose, so a closed loop
-    through ROS can be checked (timing, frames of reference) independently of the model.
-    """
-
-    def __init__(self, split: str, seed: int, episode_index: int, pose: Callable[[], Pose | None],
-                 space: str) -> None:
-        from sim_bridge.node import load_episode  # the simulator is only a dependency of this policy
-
-        self.scene, self.episode = load_episode(split, seed, episode_index)
-        self._pose = pose
-        self._space = space
-
-    def decide(self, frames: list[np.ndarray], instruction: str) -> str:
-        from sim_bridge.expert import expert_action
-        from sim_bridge.uav import UAVState
-
-        pose = self._pose()
-        if pose is None:
-            raise RuntimeError("expert policy has no odometry yet")
-        name = expert_action(self.scene, self.episode, UAVState(np.array([pose.x, pose.y, pose.z]), pose.yaw))
-        return action_text(name, 1, self._space)
-
-    def reset(self) -> None:
-        """Stateless: the expert plans from the current pose each time."""
 
 
 class TwistOutput:
@@ -243,6 +217,7 @@ class Navigator(Node):
         self.fallback = get_space(self.space).primitive(p["parse_failure_fallback"]) if p["parse_failure_fallback"] else None
         self.max_instruction_chars = p["max_instruction_chars"]
         self.max_image_pixels = p["max_image_pixels"]
+        self.keyframe_size = p["keyframe_size"]
         self.fence_tolerance = p["fence_tolerance"]
         self.start_altitude = p["start_altitude"]
 
@@ -299,12 +274,27 @@ class Navigator(Node):
     # ---------------------------------------------------------------- construction helpers
 
     def _load_policy(self, p: dict[str, Any]) -> Policy:
-        if p["policy"] == "expert":
-            return ExpertPolicy(p["expert_split"], p["expert_seed"], p["expert_episode_index"],
-                                lambda: self._odom, self.space)
         from aeroact_ros.policy import load_policy
 
+        if p["policy"] == "expert":
+            # Tests/evaluation only: the sim's planner on the true pose from odom, so a closed
+            # loop through ROS is checked (timing, frames of reference) independently of a model.
+            return load_policy("expert", situation=self._expert_situation(p), space=self.space)
         return load_policy(p["policy"], space=self.space)
+
+    def _expert_situation(self, p: dict[str, Any]) -> Callable[[], tuple[Any, Any, Any] | None]:
+        from sim_bridge.node import load_episode
+        from sim_bridge.uav import UAVState
+
+        scene, episode = load_episode(p["expert_split"], p["expert_seed"], p["expert_episode_index"])
+
+        def situation() -> tuple[Any, Any, Any] | None:
+            pose = self._odom
+            if pose is None:
+                return None
+            return scene, episode, UAVState(np.array([pose.x, pose.y, pose.z]), pose.yaw)
+
+        return situation
 
     def _make_output(self, p: dict[str, Any]) -> Any:
         if p["output"] == "twist":
@@ -320,16 +310,10 @@ class Navigator(Node):
     # ---------------------------------------------------------------- callbacks (copy only)
 
     def _decode_raw(self, msg: Image) -> np.ndarray:
-        pixels = int(msg.height) * int(msg.width)
-        if pixels > self.max_image_pixels:  # checked before the adapter touches the data
-            raise ImageError(f"image {msg.width}x{msg.height} exceeds max_image_pixels {self.max_image_pixels}")
-        return image_to_rgb(msg)
+        return image_to_rgb(msg, self.max_image_pixels)
 
     def _decode_compressed(self, msg: CompressedImage) -> np.ndarray:
-        rgb = compressed_to_rgb(msg)  # the adapter refuses headers beyond 8192 x 8192 before decoding
-        if rgb.shape[0] * rgb.shape[1] > self.max_image_pixels:
-            raise ImageError(f"image {rgb.shape[1]}x{rgb.shape[0]} exceeds max_image_pixels {self.max_image_pixels}")
-        return rgb
+        return compressed_to_rgb(msg, self.max_image_pixels)
 
     def _on_image(self, msg: Any, decode: Callable[[Any], np.ndarray]) -> None:
         now = self.now()
@@ -516,7 +500,7 @@ class Navigator(Node):
         if self.status.state is NavState.WAITING_FOR_CAMERA:
             self.status.set(NavState.NAVIGATING)
         try:
-            self._buffer.add(frame.rgb, frame.stamp)
+            self._buffer.add(downscale(frame.rgb, self.keyframe_size), frame.stamp)
         except ValueError as exc:  # stamp went backwards (clock reset, bag loop): wait for a newer one
             self.get_logger().warning(f"frame not used: {exc}", throttle_duration_sec=5.0)
             self._frame_after = now

@@ -38,7 +38,9 @@ navigator:
     fixed_decision_latency: 0.0
     # s without a valid frame before holding in WAITING_FOR_CAMERA (also mid-primitive: motion stops and the rest of the plan is re-decided when frames return)
     camera_timeout: 2.0
-    # Raw images with more pixels (height x width) are rejected before decoding
+    # Keyframes are stored with their longer side shrunk to this many pixels (0 = camera resolution): bounds memory, e.g. 500 keyframes of 224x224 = 75 MB instead of 460 MB at 640x480; keep it >= the policy's input size (embedded: 96)
+    keyframe_size: 224
+    # Images with more pixels (height x width) are rejected before decoding (compressed: from the header)
     max_image_pixels: 16777216
     # s (node clock) a decision may take before it is abandoned (its late result is discarded) and retried
     decision_timeout: 60.0

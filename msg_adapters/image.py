@@ -66,19 +66,22 @@ def _as_bytes_view(data: Any) -> np.ndarray:
     return np.frombuffer(view.cast("B"), dtype=np.uint8)
 
 
-def _check_dimensions(height: int, width: int) -> None:
+def _check_dimensions(height: int, width: int, max_pixels: int | None) -> None:
     if height <= 0 or width <= 0:
         raise ImageError(f"empty image: {width}x{height}")
     if height > MAX_DIMENSION or width > MAX_DIMENSION:
         raise ImageError(f"image {width}x{height} exceeds the {MAX_DIMENSION}x{MAX_DIMENSION} limit")
+    if max_pixels is not None and height * width > max_pixels:
+        raise ImageError(f"image {width}x{height} exceeds the limit of {max_pixels} pixels")
 
 
-def image_to_rgb(msg: Any) -> np.ndarray:
+def image_to_rgb(msg: Any, max_pixels: int | None = None) -> np.ndarray:
     """Decode a sensor_msgs/Image into an H x W x 3 uint8 RGB array.
 
     Supports rgb8, bgr8, rgba8, bgra8 (alpha dropped), mono8 and mono16 (replicated to three
     channels; mono16 keeps its high byte, honouring `is_bigendian`). Rows are read `step`
-    bytes apart; `data` must hold exactly `step * height` bytes.
+    bytes apart; `data` must hold exactly `step * height` bytes. Images larger than
+    `max_pixels` (height x width) are refused before their data is touched.
     """
     try:
         encoding = msg.encoding
@@ -90,7 +93,7 @@ def image_to_rgb(msg: Any) -> np.ndarray:
         raise ImageError(f"unsupported encoding {encoding!r}; supported: {', '.join(ENCODINGS)}")
     channels, depth, conversion = _ENCODINGS[encoding.lower()]
     height, width, step = _as_int(height, "height"), _as_int(width, "width"), _as_int(step, "step")
-    _check_dimensions(height, width)
+    _check_dimensions(height, width, max_pixels)
     row_bytes = width * channels * depth
     if step < row_bytes:
         raise ImageError(f"step {step} is smaller than one {encoding} row of width {width} ({row_bytes} bytes)")
@@ -128,8 +131,12 @@ def _image_size(data: bytes) -> tuple[str, int, int]:
         raise ImageError(f"compressed data is not a readable image: {exc}") from None
 
 
-def compressed_to_rgb(msg: Any) -> np.ndarray:
-    """Decode a sensor_msgs/CompressedImage (JPEG or PNG, any colour type) to H x W x 3 RGB."""
+def compressed_to_rgb(msg: Any, max_pixels: int | None = None) -> np.ndarray:
+    """Decode a sensor_msgs/CompressedImage (JPEG or PNG, any colour type) to H x W x 3 RGB.
+
+    The size is read from the header, so an image larger than `max_pixels` is refused
+    before anything is decoded.
+    """
     try:
         buffer = _as_bytes_view(msg.data)
     except AttributeError:
@@ -140,7 +147,7 @@ def compressed_to_rgb(msg: Any) -> np.ndarray:
     kind, width, height = _image_size(raw)
     if kind not in _COMPRESSED_FORMATS:
         raise ImageError(f"unsupported compressed format {kind}; supported: jpeg, png")
-    _check_dimensions(height, width)
+    _check_dimensions(height, width, max_pixels)
     # libjpeg fills a cut-off JPEG with grey and warns; the missing end-of-image marker tells.
     if kind == "JPEG" and not raw.rstrip(b"\x00").endswith(b"\xff\xd9"):
         raise ImageError("JPEG data truncated: no end-of-image marker")
@@ -148,6 +155,19 @@ def compressed_to_rgb(msg: Any) -> np.ndarray:
     if bgr is None:
         raise ImageError(f"{kind} data could not be decoded (corrupt or truncated)")
     return cv2.cvtColor(bgr, cv2.COLOR_BGR2RGB)
+
+
+def downscale(rgb: np.ndarray, max_side: int) -> np.ndarray:
+    """`rgb` shrunk (area interpolation, aspect kept) so its longer side is at most `max_side`.
+
+    Smaller images, and `max_side` <= 0, come back unchanged (not copied).
+    """
+    height, width = rgb.shape[:2]
+    scale = max_side / max(height, width)
+    if max_side <= 0 or scale >= 1.0:
+        return rgb
+    size = (max(1, round(width * scale)), max(1, round(height * scale)))
+    return cv2.resize(rgb, size, interpolation=cv2.INTER_AREA)
 
 
 def _header(stamp: Any, frame_id: str) -> Any:
@@ -163,7 +183,7 @@ def _rgb_array(arr: Any) -> np.ndarray:
     array = np.asarray(arr)
     if array.dtype != np.uint8 or array.ndim != 3 or array.shape[2] != 3:
         raise ImageError(f"expected an H x W x 3 uint8 RGB array, got {array.dtype} {array.shape}")
-    _check_dimensions(array.shape[0], array.shape[1])
+    _check_dimensions(array.shape[0], array.shape[1], None)
     return array
 
 

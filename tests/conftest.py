@@ -3,7 +3,8 @@
 Every test that touches DDS gets its own ROS_DOMAIN_ID (120-169 by default; a test module can
 claim another range with a module-level `ROS_DOMAINS = range(...)`) and
 ROS_AUTOMATIC_DISCOVERY_RANGE=LOCALHOST, in this process and in every subprocess it starts, so
-parallel sessions never hear each other and nothing leaves loopback.
+nothing leaves loopback. Each pytest run starts at its own (pid-derived) place in the range, so
+two runs on one machine (a developer's and CI's) walk the domains out of step and rarely meet.
 """
 from __future__ import annotations
 
@@ -29,7 +30,10 @@ REPO = Path(__file__).resolve().parents[1]
 def ros_env(request: pytest.FixtureRequest, monkeypatch: pytest.MonkeyPatch) -> dict[str, str]:
     """This test's DDS environment (also applied to os.environ for in-process nodes)."""
     domains = getattr(request.module, "ROS_DOMAINS", DEFAULT_DOMAINS)
-    cycle = _domains.setdefault(domains, itertools.cycle(domains))
+    if domains not in _domains:
+        start = os.getpid() % len(domains)
+        _domains[domains] = itertools.cycle([*domains[start:], *domains[:start]])
+    cycle = _domains[domains]
     monkeypatch.setenv("ROS_DOMAIN_ID", str(next(cycle)))
     monkeypatch.setenv("ROS_AUTOMATIC_DISCOVERY_RANGE", "LOCALHOST")
     monkeypatch.setenv("OMP_NUM_THREADS", "1")

@@ -1,6 +1,5 @@
 """Image / CompressedImage <-> RGB arrays on real sensor_msgs messages from the installed wheels."""
 import zlib
-from pathlib import Path
 from types import SimpleNamespace
 
 import cv2
@@ -11,17 +10,19 @@ from hypothesis import strategies as st
 from rclpy.serialization import deserialize_message, serialize_message
 from sensor_msgs.msg import CompressedImage, Image
 
+from demo_data import DEMO
 from msg_adapters.image import (
     ENCODINGS,
     MAX_DIMENSION,
     ImageError,
     compressed_to_rgb,
+    downscale,
     image_to_rgb,
     rgb_to_compressed,
     rgb_to_image,
 )
 
-DEMO_FRAME = Path(__file__).resolve().parents[2] / "shared/data/aerialvln_demo/rgb/frame_000.jpg"
+DEMO_FRAME = DEMO / "rgb" / "frame_000.jpg"
 RNG = np.random.default_rng(0)
 
 
@@ -220,3 +221,22 @@ def test_fuzz_corrupted_compressed_data_only_ever_raises_image_error(noise, mode
     except ImageError:
         return
     assert rgb.dtype == np.uint8 and rgb.ndim == 3 and rgb.shape[2] == 3
+
+
+def test_max_pixels_refuses_large_images_before_decoding():
+    frame = random_rgb(40, 50)
+    assert image_to_rgb(rgb_to_image(frame), max_pixels=2000).shape == (40, 50, 3)
+    with pytest.raises(ImageError, match="limit of 1999 pixels"):
+        image_to_rgb(rgb_to_image(frame), max_pixels=1999)
+    # the compressed size comes from the header: a bogus body is never decoded
+    jpeg = rgb_to_compressed(frame)
+    assert compressed_to_rgb(jpeg, max_pixels=2000).shape == (40, 50, 3)
+    with pytest.raises(ImageError, match="limit of 1999 pixels"):
+        compressed_to_rgb(jpeg, max_pixels=1999)
+
+
+def test_downscale_keeps_aspect_and_leaves_small_frames_alone():
+    frame = random_rgb(480, 640)
+    small = downscale(frame, 224)
+    assert small.shape == (168, 224, 3) and small.dtype == np.uint8
+    assert downscale(small, 224) is small and downscale(frame, 0) is frame
