@@ -39,6 +39,18 @@ def _as_path(path: Path3, what: str) -> np.ndarray:
     return arr
 
 
+def _save(fig: Any, title: str, wrap: int, out_png: str | Path, dpi: int) -> Path:
+    """Title (wrapped at `wrap` characters), lay out, write the PNG (making its folder), close."""
+    if title:
+        fig.suptitle("\n".join(textwrap.wrap(title, wrap)), fontsize=9)
+    fig.tight_layout()
+    out = Path(out_png)
+    out.parent.mkdir(parents=True, exist_ok=True)
+    fig.savefig(out, dpi=dpi)
+    plt.close(fig)
+    return out
+
+
 def plot_episode(scene: Scene, reference_path: Path3, executed_path: Path3 | None, goal: Sequence[float],
                  success_radius: float, out_png: str | Path, title: str = "") -> Path:
     """Top-down map (zoomed to the episode) plus an altitude profile; returns the PNG path."""
@@ -73,14 +85,7 @@ def plot_episode(scene: Scene, reference_path: Path3, executed_path: Path3 | Non
     alt.set_ylabel("altitude (m)")
     alt.grid(alpha=0.3)
     alt.legend(fontsize=8)
-    if title:
-        fig.suptitle("\n".join(textwrap.wrap(title, 130)), fontsize=9)
-    fig.tight_layout()
-    out = Path(out_png)
-    out.parent.mkdir(parents=True, exist_ok=True)
-    fig.savefig(out, dpi=110)
-    plt.close(fig)
-    return out
+    return _save(fig, title, 130, out_png, dpi=110)
 
 
 def plot_episode_record(episode: Any, executed_path: Path3 | None, out_png: str | Path, success_radius: float = 20.0) -> Path:
@@ -101,14 +106,7 @@ def frames_strip(frames: Sequence[np.ndarray], captions: Sequence[str], out_png:
     for ax, frame, caption in zip(axes.ravel(), frames, captions):
         ax.imshow(frame)
         ax.set_title("\n".join(textwrap.wrap(caption, 34)), fontsize=8)
-    if title:
-        fig.suptitle("\n".join(textwrap.wrap(title, 120)), fontsize=9)
-    fig.tight_layout()
-    out = Path(out_png)
-    out.parent.mkdir(parents=True, exist_ok=True)
-    fig.savefig(out, dpi=100)
-    plt.close(fig)
-    return out
+    return _save(fig, title, 120, out_png, dpi=100)
 
 
 def reference_frames(scene: Scene, episode: Any, count: int = 8) -> tuple[list[np.ndarray], list[str]]:

@@ -8,7 +8,6 @@ import torch
 import aeroact_ros.policy as policy_pkg
 from aeroact_ros.actions import action_text, parse_action
 from aeroact_ros.policy import AeroActPolicy, Policy, load_policy, register_policy
-from aeroact_ros.policy.configuration import config_for_tokenizer
 from aeroact_ros.policy.decoding import (
     action_candidates,
     candidate_logprobs,
@@ -16,10 +15,9 @@ from aeroact_ros.policy.decoding import (
     token_trie,
     trie_allowed,
 )
-from aeroact_ros.policy.modeling import AeroActForCausalLM
-from aeroact_ros.policy.processing import IGNORE_INDEX, AeroActProcessor, FrameError
-from aeroact_ros.policy.tokenizer import build_tokenizer
+from aeroact_ros.policy.processing import IGNORE_INDEX, FrameError
 from aeroact_ros.prompts import navigation_prompt
+from tiny_model import random_frames, tiny_model
 
 torch.set_num_threads(1)
 INSTRUCTION = "turn left at the blue building and land on the roof"
@@ -27,15 +25,11 @@ INSTRUCTION = "turn left at the blue building and land on the roof"
 
 @pytest.fixture(scope="module")
 def tiny():
-    torch.manual_seed(1)
-    tok = build_tokenizer([navigation_prompt(INSTRUCTION, 8), *action_candidates()] * 3, vocab_size=400)
-    config = config_for_tokenizer(tok, "tiny")
-    return AeroActForCausalLM(config).eval(), AeroActProcessor.for_config(tok, config)
+    return tiny_model(INSTRUCTION, 1)
 
 
 def frames(k: int) -> list[np.ndarray]:
-    rng = np.random.default_rng(k)
-    return [rng.integers(0, 256, (40, 56, 3), dtype=np.uint8) for _ in range(k)]
+    return random_frames(k, 40, 56)
 
 
 def test_candidates_cover_grammar_and_parse():

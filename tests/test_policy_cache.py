@@ -10,12 +10,10 @@ import torch
 from aeroact_ros.keyframes import KeyframeBuffer
 from aeroact_ros.policy import AeroActPolicy, make_caches
 from aeroact_ros.policy.cache import PrefixKVCache, VisualTokenCache, frame_key
-from aeroact_ros.policy.configuration import config_for_tokenizer
 from aeroact_ros.policy.decoding import DecodeCaches, _prefill, action_candidates, candidate_logprobs, generate
 from aeroact_ros.policy.modeling import AeroActForCausalLM, ImageTokenMismatch
-from aeroact_ros.policy.processing import AeroActProcessor, FrameError
-from aeroact_ros.policy.tokenizer import build_tokenizer
-from aeroact_ros.prompts import navigation_prompt
+from aeroact_ros.policy.processing import FrameError
+from tiny_model import tiny_model
 
 torch.set_num_threads(1)
 INSTRUCTION = "fly over the red tower then descend next to the water tank"
@@ -23,10 +21,7 @@ INSTRUCTION = "fly over the red tower then descend next to the water tank"
 
 @pytest.fixture(scope="module")
 def tiny():
-    torch.manual_seed(3)
-    tok = build_tokenizer([navigation_prompt(INSTRUCTION, 8), *action_candidates()] * 3, vocab_size=400)
-    config = config_for_tokenizer(tok, "tiny")
-    return AeroActForCausalLM(config).eval(), AeroActProcessor.for_config(tok, config)
+    return tiny_model(INSTRUCTION, 3)
 
 
 def episode_samples(n: int, k: int = 8, seed: int = 0) -> list[list[np.ndarray]]:

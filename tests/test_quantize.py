@@ -9,14 +9,11 @@ import torch
 
 from aeroact_ros.actions import parse_action
 from aeroact_ros.policy import AeroActPolicy, load_policy
-from aeroact_ros.policy.configuration import config_for_tokenizer
 from aeroact_ros.policy.decoding import action_candidates, candidate_logprobs
 from aeroact_ros.policy.modeling import AeroActForCausalLM
-from aeroact_ros.policy.processing import AeroActProcessor
 from aeroact_ros.policy.quantize import QuantizeError, count_quantized_linears, quantize_model
-from aeroact_ros.policy.tokenizer import build_tokenizer
-from aeroact_ros.prompts import navigation_prompt
 from test_policy_hf import qwen_dir  # noqa: F401  (fixture: a tiny random Qwen2-VL checkpoint)
+from tiny_model import random_frames, tiny_model
 
 torch.set_num_threads(1)
 INSTRUCTION = "climb above the grey stadium and stop over the park"
@@ -24,15 +21,11 @@ INSTRUCTION = "climb above the grey stadium and stop over the park"
 
 @pytest.fixture(scope="module")
 def tiny():
-    torch.manual_seed(5)
-    tok = build_tokenizer([navigation_prompt(INSTRUCTION, 8), *action_candidates()] * 3, vocab_size=400)
-    config = config_for_tokenizer(tok, "tiny")
-    return AeroActForCausalLM(config).eval(), AeroActProcessor.for_config(tok, config)
+    return tiny_model(INSTRUCTION, 5)
 
 
 def frames(k: int) -> list[np.ndarray]:
-    rng = np.random.default_rng(k)
-    return [rng.integers(0, 256, (48, 48, 3), dtype=np.uint8) for _ in range(k)]
+    return random_frames(k, 48, 48)
 
 
 def test_every_linear_is_quantized_and_scores_stay_close(tiny):
