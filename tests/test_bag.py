@@ -42,26 +42,30 @@ def test_demo_bag_is_small_and_real() -> None:
     assert len(frames) >= 40 and all(f.format == "jpeg" for f in frames)
 
 
-@pytest.mark.timeout(90)
-def test_demo_bag_through_navigator(ros_context: Any, ros_env: dict[str, str]) -> None:
-    """CI replay: real AerialVLN frames + instruction in, valid actions and cmd_vel out."""
-    policy = ImagePolicy(stop_after=5)
-    nav = make_navigator(ros_context, policy, use_sim_time=True, image_transport="compressed", odom_topic="")
+def replay_demo_bag(ros_context: Any, ros_env: dict[str, str], policy: Any, done: Any,
+                    **params: Any) -> tuple[Any, str]:
+    """Play the committed bag (bag time on /clock) into a navigator until `done(probe)` or the bag
+    ends; returns the probe and the player's output."""
+    nav = make_navigator(ros_context, policy, use_sim_time=True, image_transport="compressed", odom_topic="",
+                         **params)
     probe = TopicProbe(ros_context)
     executor = executor_for(ros_context, nav, probe.node)
     player = subprocess.Popen(bag_command("play", str(DEMO_BAG), "--rate", "4", "--clock", "100", "--delay", "1"),
                               env=ros_env, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
     try:
-        spin_until(executor, lambda: probe.state == "STOPPED" or player.poll() is not None, 60, "the stop")
+        spin_until(executor, lambda: done(probe) or player.poll() is not None, 60, "the replay")
     finally:
         executor.shutdown()
         player.wait(timeout=30)
-    assert probe.state == "STOPPED", (probe.states[-1:], player.stdout.read() if player.stdout else "")
-    assert len(probe.actions) == 6 and probe.actions[-1] == "The next action is stop."
-    plans = [parse_action(a) for a in probe.actions]
-    assert all(plans)
+        nav.destroy_node()
+        probe.node.destroy_node()
+    return probe, player.stdout.read() if player.stdout else ""
+
+
+def check_motion(probe: Any, plans: list[Any]) -> None:
+    """cmd_vel carries the parsed plans, within the speed limits; nothing was rejected."""
     moving = [v for v in probe.cmd_vel if any(v)]
-    flown = {p[0].name for p in plans[:-1]}
+    flown = {p[0].name for p in plans if p[0].name != "stop"}
     if "forward" in flown:
         assert any(v[0] == pytest.approx(2.5) for v in moving)
     if flown & {"turn_left", "turn_right"}:
@@ -69,9 +73,31 @@ def test_demo_bag_through_navigator(ros_context: Any, ros_env: dict[str, str]) -
     assert moving and all(abs(v[0]) <= 5.0 and abs(v[3]) <= 1.05 for v in moving)
     counters = probe.states[-1]["counters"]
     assert counters["rejected_images"] == 0 and counters["parse_failures"] == 0
+
+
+@pytest.mark.timeout(90)
+def test_demo_bag_through_navigator(ros_context: Any, ros_env: dict[str, str]) -> None:
+    """CI replay: real AerialVLN frames + instruction in, valid actions and cmd_vel out."""
+    probe, played = replay_demo_bag(ros_context, ros_env, ImagePolicy(stop_after=5), lambda p: p.state == "STOPPED")
+    assert probe.state == "STOPPED", (probe.states[-1:], played)
+    assert len(probe.actions) == 6 and probe.actions[-1] == "The next action is stop."
+    plans = [parse_action(a) for a in probe.actions]
+    assert all(plans)
+    check_motion(probe, plans)
     assert probe.states[-1]["episode_step"] == sum(len(p) for p in plans[:-1])
-    nav.destroy_node()
-    probe.node.destroy_node()
+
+
+@pytest.mark.timeout(120)
+def test_demo_bag_through_navigator_with_the_embedded_model(ros_context: Any, ros_env: dict[str, str]) -> None:
+    """The shipped checkpoint on real AerialVLN imagery: every decision is a valid action and is flown."""
+    from aeroact_ros.policy import load_policy
+
+    probe, played = replay_demo_bag(ros_context, ros_env, load_policy("embedded", num_threads=1),
+                                    lambda p: len(p.actions) >= 3)
+    assert len(probe.actions) >= 2, (probe.states[-1:], played)
+    plans = [parse_action(a) for a in probe.actions]
+    check_motion(probe, plans)
+    assert probe.states[-1]["decision_latency_ms"] > 0
 
 
 @pytest.mark.timeout(120)
