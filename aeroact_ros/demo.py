@@ -3,7 +3,8 @@
 Starts `sim_bridge` and `navigator` as separate processes on loopback DDS (sim time faster
 than real time), watches the camera, the actions and the episode result from this process,
 then writes to --out: trajectory.png (executed vs reference, top-down + altitude),
-egocentric.mp4 (the camera with the action text overlaid), result.json, and prints a summary.
+egocentric.png (8 camera frames with the action being flown), egocentric.mp4 (the camera with
+the action text overlaid), result.json, and prints a summary.
 """
 from __future__ import annotations
 
@@ -140,19 +141,23 @@ def run(args: argparse.Namespace) -> int:
 
 def report(result: dict[str, Any], frames: list[tuple[np.ndarray, str]], out: Path, args: argparse.Namespace) -> int:
     from sim_bridge.node import load_episode
-    from sim_bridge.plot import plot_episode_record
+    from sim_bridge.plot import frames_strip, plot_episode_record
 
     _, episode = load_episode(args.split, args.seed, args.episode_index)
     (out / "result.json").write_text(json.dumps(result, indent=2))
     png = plot_episode_record(episode, result["path"], out / "trajectory.png")
     mp4 = write_video(frames, out / "egocentric.mp4", fps=args.camera_rate * 2)
+    picks = np.linspace(0, len(frames) - 1, min(8, len(frames))).astype(int)
+    strip = frames_strip([frames[i][0] for i in picks],
+                         [frames[i][1].removeprefix("The next action is ") or "(deciding)" for i in picks],
+                         out / "egocentric.png", title=result["instruction"])
     m = result["metrics"]
     print(f"episode {result['episode_id']} ({args.policy} policy) ended: {result['end_reason']}")
     print(f"  instruction: {result['instruction']}")
     print(f"  NE {m['ne']:.1f} m | success {m['success']:.0f} | oracle {m['oracle_success']:.0f} | "
           f"nDTW {m['ndtw']:.3f} | SDTW {m['sdtw']:.3f} | SPL {m['spl']:.3f} | collision {m['collision']:.0f} | "
           f"sim {result['sim_duration']:.0f} s")
-    print(f"  wrote {png}, {mp4}, {out / 'result.json'}")
+    print(f"  wrote {png}, {strip}, {mp4}, {out / 'result.json'}")
     return 0
 
 
