@@ -1,7 +1,7 @@
 # aeroact-eval defaults. For a trained AeroAct checkpoint, num_frames / history /
 # keyframe_selection / blind / deaf / image_size are taken from its PROVENANCE.json so the
 # policy flies with the settings it was trained with; CLI flags override split, episodes,
-# seed, fallback, label_counts and max_steps.
+# seed, fallback, label_counts, max_steps and quantize.
 split: val_unseen
 episodes: 20
 seed: 0
@@ -16,3 +16,4 @@ max_primitives: 12      # cap on primitives one decision may execute
 blind: false
 deaf: false
 label_counts: ""        # action-sampling: PROVENANCE.json or {label: count}; empty = the embedded model's
+quantize: null          # int8: CPU dynamic quantization of a model policy (aeroact-eval --quantize int8)

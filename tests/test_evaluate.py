@@ -102,3 +102,11 @@ def test_ablation_sweep_writes_table(tmp_path):
     stamp = (tmp_path / "abl" / "deaf" / "model" / "model.safetensors").stat().st_mtime_ns
     assert ablations.main(argv) == 0
     assert (tmp_path / "abl" / "deaf" / "model" / "model.safetensors").stat().st_mtime_ns == stamp
+    # The CLI flies a trained checkpoint int8-quantized and labels the result so.
+    from aeroact_ros.training.evaluate import main as eval_main
+
+    out = tmp_path / "int8"
+    assert eval_main(["--policy", str(tmp_path / "abl" / "full" / "model"), "--quantize", "int8", "--episodes", "1",
+                      "--config", str(eval_config), "--out", str(out)]) == 0
+    summary = json.loads((out / "metrics.json").read_text())
+    assert summary["policy"].endswith("(int8)") and summary["config"]["quantize"] == "int8"

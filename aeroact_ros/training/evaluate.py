@@ -55,6 +55,7 @@ class EvalConfig:
     blind: bool = False
     deaf: bool = False
     label_counts: str = ""  # PROVENANCE.json / label-count JSON for "action-sampling"
+    quantize: str | None = None  # "int8": CPU dynamic quantization of a model policy
 
     def __post_init__(self) -> None:
         if self.fallback not in FALLBACKS:
@@ -123,7 +124,7 @@ def policy_factory(spec: str, cfg: EvalConfig) -> PolicyFactory:
         counts = load_label_counts(cfg.label_counts)
         return lambda env, seed: ActionSamplingPolicy(counts, seed)
 
-    policy = load_policy(spec)
+    policy = load_policy(spec, quantize=cfg.quantize) if cfg.quantize else load_policy(spec)
 
     def reuse(env: Any, seed: int) -> Any:
         policy.reset()
@@ -239,7 +240,7 @@ def summarize(spec: str, cfg: EvalConfig, results: Sequence[dict[str, Any]]) -> 
     decisions = sum(r["decisions"] for r in results)
     summary.update(
         episodes=len(results),
-        policy=spec,
+        policy=f"{spec} ({cfg.quantize})" if cfg.quantize else spec,
         split=cfg.split,
         seed=cfg.seed,
         parse_failures=sum(r["parse_failures"] for r in results),
@@ -299,6 +300,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--fallback", choices=FALLBACKS, help="what unparseable output does")
     p.add_argument("--label-counts", help="training label distribution for action-sampling")
     p.add_argument("--max-steps", type=int, help="step budget per episode")
+    p.add_argument("--quantize", choices=["int8"], help="quantize a model policy (int8: CPU dynamic, Linear layers)")
     return p
 
 
@@ -308,7 +310,8 @@ def main(argv: Sequence[str] | None = None) -> int:
         base = load_eval_config(args.config)
         cfg = config_from_training(base, read_provenance(args.policy))
         cli = {"split": args.split, "episodes": args.episodes, "seed": args.seed,
-               "fallback": args.fallback, "label_counts": args.label_counts, "max_steps": args.max_steps}
+               "fallback": args.fallback, "label_counts": args.label_counts, "max_steps": args.max_steps,
+               "quantize": args.quantize}
         cfg = replace(cfg, **{k: v for k, v in cli.items() if v is not None})
         if args.policy == "action-sampling" and not cfg.label_counts:
             cfg = replace(cfg, label_counts=str(policy_dir("embedded") / PROVENANCE))
