@@ -11,6 +11,8 @@ from aeroact_ros.policy import AeroActPolicy, Policy, load_policy, register_poli
 from aeroact_ros.policy.decoding import (
     action_candidates,
     candidate_logprobs,
+    candidate_token_logprobs,
+    grammar_greedy,
     generate,
     token_trie,
     trie_allowed,
@@ -68,9 +70,15 @@ def test_generate_greedy_is_deterministic_and_constrained_is_valid(tiny):
     free = generate(model, proc, fr, INSTRUCTION, max_new_tokens=8)
     assert isinstance(free, str) and free == generate(model, proc, fr, INSTRUCTION, max_new_tokens=8)
     text = generate(model, proc, fr, INSTRUCTION, constrained=True)
-    scores = candidate_logprobs(model, proc, fr, INSTRUCTION, action_candidates())
-    assert text == action_candidates()[int(scores.argmax())]
+    seqs, token_lps = candidate_token_logprobs(model, proc, fr, INSTRUCTION, action_candidates())
+    assert text == action_candidates()[grammar_greedy(seqs, token_lps)]
     assert parse_action(text)
+    scores = candidate_logprobs(model, proc, fr, INSTRUCTION, action_candidates())
+    torch.testing.assert_close(scores, torch.stack([lp.sum() for lp in token_lps]))
+    best = generate(model, proc, fr, INSTRUCTION, constrained=True, selection="likelihood")
+    assert best == action_candidates()[int(scores.argmax())]
+    with pytest.raises(ValueError, match="selection"):
+        generate(model, proc, fr, INSTRUCTION, constrained=True, selection="beam")
     assert parse_action(generate(model, proc, fr, INSTRUCTION, constrained=True, space="openfly"), "openfly")
     with pytest.raises(FrameError):
         generate(model, proc, [], INSTRUCTION)
@@ -95,3 +103,32 @@ def test_load_policy_local_dir_and_registry(tiny, tmp_path, monkeypatch):
     monkeypatch.setattr(policy_pkg, "EMBEDDED_DIR", tmp_path / "empty")
     with pytest.raises(FileNotFoundError, match="aeroact-train --config config/train_embedded.yaml"):
         load_policy("embedded")
+
+
+def test_grammar_greedy_follows_the_likeliest_token_not_the_likeliest_text():
+    # "move" (p 0.6) splits into two labels of 0.3 each; "turn" (p 0.4) has one label.
+    seqs = [[1, 2, 9], [1, 3, 9], [4, 5, 9]]
+    lps = [torch.log(torch.tensor(p)) for p in ([0.6, 0.5, 1.0], [0.6, 0.5, 1.0], [0.4, 1.0, 1.0])]
+    assert int(torch.stack([lp.sum() for lp in lps]).argmax()) == 2  # whole-text likelihood: "turn"
+    assert grammar_greedy(seqs, lps) in (0, 1)  # greedy: "move", as free decoding would
+
+
+def test_constrained_equals_free_greedy_whenever_free_is_valid_on_the_shipped_model():
+    from sim_bridge.env import NavEnv
+    from sim_bridge.episodes import generate_episodes
+
+    constrained = load_policy("embedded", num_threads=1)
+    free = load_policy("embedded", constrained=False, num_threads=1)
+    episode = generate_episodes("val_unseen", 1, seed=5)[0]
+    env = NavEnv(split="val_unseen", image_size=96)
+    history = [env.reset(episode).rgb]
+    valid = 0
+    for name in episode.actions[:40:4]:
+        free_text = free.decide(history[-8:], episode.instruction)
+        text = constrained.decide(history[-8:], episode.instruction)
+        assert parse_action(text)
+        if free_text in action_candidates():
+            valid += 1
+            assert text == free_text
+        history.append(env.step(name).rgb)
+    assert valid >= 5  # the trained model mostly writes valid labels on its own

@@ -64,7 +64,9 @@ def test_cached_decisions_equal_plain_decisions(tiny):
         cached = candidate_logprobs(model, proc, frames, INSTRUCTION, cands, caches)
         torch.testing.assert_close(cached, plain, rtol=0, atol=1e-4)
         assert generate(model, proc, frames, INSTRUCTION, constrained=True, caches=caches) == \
-            cands[int(plain.argmax())]
+            generate(model, proc, frames, INSTRUCTION, constrained=True)
+        assert generate(model, proc, frames, INSTRUCTION, constrained=True, selection="likelihood",
+                        caches=caches) == cands[int(plain.argmax())]
         assert generate(model, proc, frames, INSTRUCTION, max_new_tokens=6, caches=caches) == \
             generate(model, proc, frames, INSTRUCTION, max_new_tokens=6)
 

@@ -36,10 +36,11 @@ class AeroActPolicy(Policy):
     def __init__(self, path: str | Path, constrained: bool = True, space: str = "aerialvln",
                  max_new_tokens: int = 16, num_threads: int | None = None, device: str = "cpu",
                  cache: bool = True, prefix_cache: bool = True, cache_frames: int = 2048,
-                 quantize: str | None = None) -> None:
+                 quantize: str | None = None, selection: str = "greedy") -> None:
         """cache: reuse each keyframe's visual tokens (LRU of `cache_frames` frames); prefix_cache:
         reuse the prompt's KV up to the first frame (only with cache). Both leave outputs unchanged.
-        quantize="int8": int8 dynamic quantization of the Linear layers (CPU only)."""
+        quantize="int8": int8 dynamic quantization of the Linear layers (CPU only).
+        selection: how constrained decoding picks a label, see `decoding.generate`."""
         from aeroact_ros.policy.modeling import AeroActForCausalLM
         from aeroact_ros.policy.processing import AeroActProcessor
         from aeroact_ros.policy.quantize import check_quantize_mode, quantize_model
@@ -52,6 +53,7 @@ class AeroActPolicy(Policy):
         if quantize is not None:
             self.model = quantize_model(self.model, quantize)
         self.constrained = constrained
+        self.selection = selection
         self.space = space
         self.max_new_tokens = max_new_tokens
         self.caches = make_caches(self.model, self.processor, cache, prefix_cache, cache_frames)
@@ -60,7 +62,8 @@ class AeroActPolicy(Policy):
         from aeroact_ros.policy.decoding import generate
 
         return generate(self.model, self.processor, frames, instruction, self.max_new_tokens,
-                        constrained=self.constrained, space=self.space, caches=self.caches)
+                        constrained=self.constrained, space=self.space, caches=self.caches,
+                        selection=self.selection)
 
     def reset(self) -> None:
         """Drop cached visual tokens and prefix KV (a new episode shares no frames with the last)."""

@@ -1,13 +1,15 @@
 """Action decoding for the AeroAct model: free greedy generation or closed-set constrained decoding.
 
 Constrained decoding scores every label text of the action space (`action_candidates`: each
-primitive at 1..max_merge merged steps, plus stop) by its exact log-likelihood under the model and
-returns the best, so the output always parses. The prompt is encoded once; the tokens every
+primitive at 1..max_merge merged steps, plus stop) token by token under the model and returns the
+one greedy decoding restricted to that grammar picks (or, optionally, the most likely whole text),
+so the output always parses. The prompt is encoded once; the tokens every
 candidate shares ("The next action is") extend that KV cache once; then the differing suffixes,
 packed as a token trie, run as one sequence with a tree attention mask over that cache.
 """
 from __future__ import annotations
 
+import math
 from collections.abc import Sequence
 from dataclasses import dataclass
 
@@ -134,13 +136,11 @@ def _common_prefix(seqs: Sequence[Sequence[int]]) -> int:
 
 
 @torch.inference_mode()
-def candidate_logprobs(model: AeroActForCausalLM, processor: AeroActProcessor, frames: Sequence[np.ndarray],
-                       instruction: str, candidates: Sequence[str],
-                       caches: DecodeCaches | None = None) -> torch.Tensor:
-    """log p(candidate + eos | frames, prompt) for each candidate text, shape (len(candidates),).
-
-    The shared token prefix's log-probability is included, so values are full sequence scores.
-    """
+def candidate_token_logprobs(model: AeroActForCausalLM, processor: AeroActProcessor, frames: Sequence[np.ndarray],
+                             instruction: str, candidates: Sequence[str],
+                             caches: DecodeCaches | None = None) -> tuple[list[list[int]], list[torch.Tensor]]:
+    """Each candidate's tokens (text + eos) and the log-probability of each token given the prompt
+    and the candidate's earlier tokens: ([ids], [tensor of len(ids)]) per candidate."""
     if not candidates:
         raise ValueError("candidate_logprobs needs at least one candidate")
     model.eval()
@@ -149,17 +149,43 @@ def candidate_logprobs(model: AeroActForCausalLM, processor: AeroActProcessor, f
     shared = min(_common_prefix(seqs), min(len(s) for s in seqs) - 1)
     logits, cache = _prefill(model, processor, frames, instruction, seqs[0][:shared], caches)
     logp = torch.log_softmax(logits.float(), dim=-1)
-    shared_score = sum(float(logp[i, tok]) for i, tok in enumerate(seqs[0][:shared]))
+    shared_lp = logp[torch.arange(shared), torch.tensor(seqs[0][:shared], dtype=torch.long)]
     suffixes = [s[shared:] for s in seqs]
-    first = torch.tensor([s[0] for s in suffixes], device=logp.device)
-    scores = logp[-1, first] + shared_score
-    if max(len(s) for s in suffixes) == 1:
-        return scores.cpu()
-    return (scores + _suffix_logprobs(model, cache, suffixes)).cpu()
+    first = logp[-1, torch.tensor([s[0] for s in suffixes], device=logp.device)]
+    rest = (_suffix_logprobs(model, cache, suffixes) if max(len(s) for s in suffixes) > 1
+            else [first.new_zeros(0)] * len(suffixes))
+    return seqs, [torch.cat([shared_lp, first[c:c + 1], rest[c]]).cpu() for c in range(len(seqs))]
 
 
-def _suffix_logprobs(model: AeroActForCausalLM, cache, suffixes: Sequence[Sequence[int]]) -> torch.Tensor:
-    """log p(s[1:] | prompt, s[0]) for each suffix, all in one forward pass over `cache`.
+def candidate_logprobs(model: AeroActForCausalLM, processor: AeroActProcessor, frames: Sequence[np.ndarray],
+                       instruction: str, candidates: Sequence[str],
+                       caches: DecodeCaches | None = None) -> torch.Tensor:
+    """log p(candidate + eos | frames, prompt) for each candidate text, shape (len(candidates),).
+
+    The shared token prefix's log-probability is included, so values are full sequence scores.
+    """
+    _, token_lps = candidate_token_logprobs(model, processor, frames, instruction, candidates, caches)
+    return torch.stack([lp.sum() for lp in token_lps])
+
+
+def grammar_greedy(seqs: Sequence[Sequence[int]], token_lps: Sequence[torch.Tensor]) -> int:
+    """Index of the candidate greedy decoding picks when restricted to the candidates' token trie.
+
+    At each position the most likely token among the surviving candidates' next tokens wins (all
+    candidates with the same prefix share that token's conditional log-probability), exactly as
+    free greedy decoding would choose whenever its choice is still inside the grammar.
+    """
+    alive = list(range(len(seqs)))
+    pos = 0
+    while len(alive) > 1:
+        best = max(alive, key=lambda c: float(token_lps[c][pos]) if pos < len(seqs[c]) else -math.inf)
+        alive = [c for c in alive if pos < len(seqs[c]) and seqs[c][pos] == seqs[best][pos]]
+        pos += 1
+    return alive[0]
+
+
+def _suffix_logprobs(model: AeroActForCausalLM, cache, suffixes: Sequence[Sequence[int]]) -> list[torch.Tensor]:
+    """Per suffix, log p(s[j] | prompt, s[:j]) for j >= 1, all in one forward pass over `cache`.
 
     The suffixes' input tokens are packed as a trie (a token shared by several candidates, e.g.
     "move forward" of its 1..3-step labels, is fed once), each seeing the prompt cache and its trie
@@ -191,22 +217,34 @@ def _suffix_logprobs(model: AeroActForCausalLM, cache, suffixes: Sequence[Sequen
     logp = torch.log_softmax(out.logits[0].float(), dim=-1)
     rows = [node_of[tuple(seq[:j])] for seq in suffixes for j in range(1, len(seq))]
     targets = [seq[j] for seq in suffixes for j in range(1, len(seq))]
-    owner = torch.tensor([c for c, seq in enumerate(suffixes) for _ in range(1, len(seq))], device=logp.device)
     picked = logp[torch.tensor(rows, device=logp.device), torch.tensor(targets, device=logp.device)]
-    return torch.zeros(len(suffixes), device=logp.device).index_add_(0, owner, picked)
+    return list(torch.split(picked, [len(seq) - 1 for seq in suffixes]))
+
+
+SELECTIONS = ("greedy", "likelihood")
 
 
 def generate(model: AeroActForCausalLM, processor: AeroActProcessor, frames: Sequence[np.ndarray],
              instruction: str, max_new_tokens: int = 16, constrained: bool = False,
-             space: str = "aerialvln", max_merge: int = 3, caches: DecodeCaches | None = None) -> str:
+             space: str = "aerialvln", max_merge: int = 3, caches: DecodeCaches | None = None,
+             selection: str = "greedy") -> str:
     """The model's action text for the navigation prompt over `frames` (deterministic).
 
     constrained=False: greedy free decoding (may produce text `parse_action` rejects).
-    constrained=True: the most likely text of `action_candidates(space, max_merge)`.
+    constrained=True: a text of `action_candidates(space, max_merge)`, chosen by `selection`:
+      "greedy" — greedy decoding restricted to the grammar (`grammar_greedy`): the same text as
+      free decoding whenever that is valid;
+      "likelihood" — the candidate with the highest total log-probability. This is biased towards
+      labels with few siblings in the trie ("move forward 15 units" shares "move" with five
+      labels, each "turn" label with five others split two ways), so it under-predicts turns.
     caches: reuse visual tokens / prompt-prefix KV across calls (same output, less work).
     """
     if not constrained:
         return greedy_generate(model, processor, frames, instruction, max_new_tokens, caches)
+    if selection not in SELECTIONS:
+        raise ValueError(f"selection must be one of {SELECTIONS}, got {selection!r}")
     candidates = action_candidates(space, max_merge)
-    scores = candidate_logprobs(model, processor, frames, instruction, candidates, caches)
-    return candidates[int(scores.argmax())]
+    seqs, token_lps = candidate_token_logprobs(model, processor, frames, instruction, candidates, caches)
+    if selection == "likelihood":
+        return candidates[int(torch.stack([lp.sum() for lp in token_lps]).argmax())]
+    return candidates[grammar_greedy(seqs, token_lps)]
