@@ -15,6 +15,18 @@ PRIMITIVE_NAMES = ("stop", "forward", "turn_left", "turn_right", "ascend", "desc
 AIRVLN_ACTION_IDS = {name: i for i, name in enumerate(PRIMITIVE_NAMES)}
 
 
+#: Body-frame (FLU: x forward, y left, z up) unit displacement of each translation primitive.
+TRANSLATIONS: dict[str, tuple[float, float, float]] = {
+    "forward": (1.0, 0.0, 0.0),
+    "left": (0.0, 1.0, 0.0),
+    "right": (0.0, -1.0, 0.0),
+    "ascend": (0.0, 0.0, 1.0),
+    "descend": (0.0, 0.0, -1.0),
+}
+#: Yaw direction of each turn primitive (counter-clockwise positive, about body up).
+TURN_SIGNS: dict[str, float] = {"turn_left": 1.0, "turn_right": -1.0}
+
+
 @dataclass(frozen=True)
 class Primitive:
     """One fixed-size motion step: `amount` is metres (translations) or degrees (turns); 0 for stop."""

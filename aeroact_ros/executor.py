@@ -11,19 +11,14 @@ import numbers
 from dataclasses import dataclass
 from typing import Iterable, Sequence
 
-from aeroact_ros.actions import Primitive
+from aeroact_ros.actions import TRANSLATIONS, TURN_SIGNS, Primitive
 
 Vec3 = tuple[float, float, float]
 
-# Unit body-FLU direction (and speed kind) of each moving primitive; stop has no motion.
+# Unit body-FLU direction and speed kind of each translation; stop has no motion.
 _LINEAR_DIRECTIONS: dict[str, tuple[Vec3, str]] = {
-    "forward": ((1.0, 0.0, 0.0), "linear"),
-    "left": ((0.0, 1.0, 0.0), "linear"),
-    "right": ((0.0, -1.0, 0.0), "linear"),
-    "ascend": ((0.0, 0.0, 1.0), "vertical"),
-    "descend": ((0.0, 0.0, -1.0), "vertical"),
+    name: (unit, "vertical" if unit[2] else "linear") for name, unit in TRANSLATIONS.items()
 }
-_TURN_SIGNS: dict[str, float] = {"turn_left": 1.0, "turn_right": -1.0}
 _ZERO: Vec3 = (0.0, 0.0, 0.0)
 
 
@@ -84,8 +79,8 @@ def _segment(primitive: Primitive, speeds: Speeds, count: int) -> MotionSegment 
         speed = speeds.linear if kind == "linear" else speeds.vertical
         linear = (direction[0] * speed, direction[1] * speed, direction[2] * speed)
         return MotionSegment(primitive, linear, 0.0, amount / speed, count)
-    if primitive.name in _TURN_SIGNS:
-        yaw_rate = _TURN_SIGNS[primitive.name] * speeds.yaw_rate
+    if primitive.name in TURN_SIGNS:
+        yaw_rate = TURN_SIGNS[primitive.name] * speeds.yaw_rate
         return MotionSegment(primitive, _ZERO, yaw_rate, amount / speeds.yaw_rate_deg, count)
     raise ExecutorError(f"unknown primitive {primitive.name!r}")
 

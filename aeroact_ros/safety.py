@@ -9,19 +9,11 @@ import math
 from dataclasses import dataclass
 from typing import Sequence
 
-from aeroact_ros.actions import Primitive
+from aeroact_ros.actions import TRANSLATIONS, TURN_SIGNS, Primitive
 from aeroact_ros.executor import MotionSegment, Speeds
 
 Vec3 = tuple[float, float, float]
 
-_BODY_STEPS: dict[str, Vec3] = {
-    "forward": (1.0, 0.0, 0.0),
-    "left": (0.0, 1.0, 0.0),
-    "right": (0.0, -1.0, 0.0),
-    "ascend": (0.0, 0.0, 1.0),
-    "descend": (0.0, 0.0, -1.0),
-}
-_TURN_SIGNS = {"turn_left": 1.0, "turn_right": -1.0}
 
 
 class SafetyError(ValueError):
@@ -68,12 +60,12 @@ class Limits:
 
 def predict(pose: Pose, primitive: Primitive) -> Pose:
     """Dead-reckoned pose after flying `primitive` exactly (open loop, no drift)."""
-    if primitive.name in _BODY_STEPS:
-        fx, fy, fz = (primitive.amount * c for c in _BODY_STEPS[primitive.name])
+    if primitive.name in TRANSLATIONS:
+        fx, fy, fz = (primitive.amount * c for c in TRANSLATIONS[primitive.name])
         c, s = math.cos(pose.yaw), math.sin(pose.yaw)
         return Pose(pose.x + c * fx - s * fy, pose.y + s * fx + c * fy, pose.z + fz, pose.yaw)
-    if primitive.name in _TURN_SIGNS:
-        yaw = pose.yaw + _TURN_SIGNS[primitive.name] * math.radians(primitive.amount)
+    if primitive.name in TURN_SIGNS:
+        yaw = pose.yaw + TURN_SIGNS[primitive.name] * math.radians(primitive.amount)
         return Pose(pose.x, pose.y, pose.z, (yaw + math.pi) % (2.0 * math.pi) - math.pi)
     return pose  # stop (and zero-motion primitives) leave the pose unchanged
 
@@ -197,7 +189,7 @@ class RepetitionRule:
         for name in names:
             self._identical = self._identical + 1 if name == self._last else 1
             self._last = name
-            self._turns = self._turns + 1 if name in _TURN_SIGNS else 0
+            self._turns = self._turns + 1 if name in TURN_SIGNS else 0
         if self.max_identical and self._identical >= self.max_identical:
             return f"{self._identical} identical {self._last} primitives in a row"
         if self.max_turns and self._turns >= self.max_turns:

@@ -13,7 +13,7 @@ from typing import Protocol, Sequence
 
 import numpy as np
 
-from aeroact_ros.actions import Primitive
+from aeroact_ros.actions import TRANSLATIONS, TURN_SIGNS, Primitive
 
 
 class CollisionWorld(Protocol):
@@ -55,15 +55,6 @@ def body_to_world(v_body_flu: Sequence[float], yaw: float) -> np.ndarray:
     return np.array([c * vx - s * vy, s * vx + c * vy, vz])
 
 
-#: Body-frame unit displacement of each translation primitive (FLU).
-_TRANSLATIONS = {
-    "forward": (1.0, 0.0, 0.0),
-    "left": (0.0, 1.0, 0.0),
-    "right": (0.0, -1.0, 0.0),
-    "ascend": (0.0, 0.0, 1.0),
-    "descend": (0.0, 0.0, -1.0),
-}
-_TURNS = {"turn_left": 1.0, "turn_right": -1.0}
 
 
 class UAV:
@@ -84,12 +75,12 @@ class UAV:
             raise UAVError(f"primitive amount must be finite and >= 0, got {primitive}")
         if self.collided or name == "stop":
             return self.collided
-        if name in _TURNS:
-            self.state.yaw = wrap_angle(self.state.yaw + _TURNS[name] * math.radians(amount))
+        if name in TURN_SIGNS:
+            self.state.yaw = wrap_angle(self.state.yaw + TURN_SIGNS[name] * math.radians(amount))
             return False
-        if name not in _TRANSLATIONS:
+        if name not in TRANSLATIONS:
             raise UAVError(f"unknown primitive {name!r}")
-        unit = np.array(_TRANSLATIONS[name]) * amount
+        unit = np.array(TRANSLATIONS[name]) * amount
         return self._move(body_to_world(unit, self.state.yaw))
 
     def integrate(self, v_body_flu: Sequence[float], yaw_rate: float, dt: float) -> bool:
