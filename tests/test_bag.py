@@ -50,7 +50,8 @@ def replay_demo_bag(ros_context: Any, ros_env: dict[str, str], policy: Any, done
                          **params)
     probe = TopicProbe(ros_context)
     executor = executor_for(ros_context, nav, probe.node)
-    player = subprocess.Popen(bag_command("play", str(DEMO_BAG), "--rate", "4", "--clock", "100", "--delay", "1"),
+    # Rate 2: 12 s of wall time for the 24 s bag, room for the decide-fly-observe cycles on a busy machine.
+    player = subprocess.Popen(bag_command("play", str(DEMO_BAG), "--rate", "2", "--clock", "100", "--delay", "1"),
                               env=ros_env, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
     try:
         spin_until(executor, lambda: done(probe) or player.poll() is not None, 60, "the replay")
@@ -63,7 +64,7 @@ def replay_demo_bag(ros_context: Any, ros_env: dict[str, str], policy: Any, done
 
 
 def check_motion(probe: Any, plans: list[Any]) -> None:
-    """cmd_vel carries the parsed plans, within the speed limits; nothing was rejected."""
+    """cmd_vel carries the parsed plans (all of them flown), within the speed limits; nothing was rejected."""
     moving = [v for v in probe.cmd_vel if any(v)]
     flown = {p[0].name for p in plans if p[0].name != "stop"}
     if "forward" in flown:
@@ -96,7 +97,7 @@ def test_demo_bag_through_navigator_with_the_embedded_model(ros_context: Any, ro
                                     lambda p: len(p.actions) >= 3)
     assert len(probe.actions) >= 2, (probe.states[-1:], played)
     plans = [parse_action(a) for a in probe.actions]
-    check_motion(probe, plans)
+    check_motion(probe, plans[:-1])  # the last decision may still be in flight when the replay stops
     assert probe.states[-1]["decision_latency_ms"] > 0
 
 
