@@ -178,7 +178,11 @@ def build_parser() -> argparse.ArgumentParser:
 
 
 def main(argv: Sequence[str] | None = None) -> int:
-    return run(build_parser().parse_args(argv))
+    parser = build_parser()
+    args = parser.parse_args(argv)
+    if not 0 <= args.domain_id <= 232:  # Fast DDS derives UDP ports from it; above 232 they overflow
+        parser.error(f"--domain-id must be in 0..232, got {args.domain_id}")
+    return run(args)
 
 
 if __name__ == "__main__":
