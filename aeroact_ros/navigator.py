@@ -9,7 +9,6 @@ and a zero-velocity hold whenever the node is not flying a decision.
 from __future__ import annotations
 
 import enum
-import math
 import sys
 from dataclasses import dataclass
 from typing import Any, Callable, Protocol, Sequence
@@ -44,6 +43,7 @@ from aeroact_ros.safety import (
 )
 from aeroact_ros.state import NavigatorStatus, NavState
 from aeroact_ros.worker import Call, DecisionWorker
+from msg_adapters.frames import quaternion_to_yaw
 from msg_adapters.image import ImageError, compressed_to_rgb, downscale, image_to_rgb
 from msg_adapters.mavlink import MavlinkLink, SetpointStreamer, mode_matches
 from msg_adapters.twist import segment_to_twist
@@ -142,8 +142,7 @@ def stamp_seconds(stamp: Any) -> float:
 
 def odom_pose(msg: Odometry) -> Pose:
     p, q = msg.pose.pose.position, msg.pose.pose.orientation
-    yaw = math.atan2(2.0 * (q.w * q.z + q.x * q.y), 1.0 - 2.0 * (q.y * q.y + q.z * q.z))
-    return Pose(float(p.x), float(p.y), float(p.z), yaw)
+    return Pose(float(p.x), float(p.y), float(p.z), quaternion_to_yaw((q.w, q.x, q.y, q.z)))
 
 
 class TwistOutput:

@@ -10,6 +10,7 @@ from dataclasses import dataclass
 from typing import Sequence
 
 from aeroact_ros.actions import TRANSLATIONS, TURN_SIGNS, Primitive
+from msg_adapters.frames import flu_to_enu, wrap_angle
 from aeroact_ros.executor import MotionSegment, Speeds
 
 Vec3 = tuple[float, float, float]
@@ -61,12 +62,12 @@ class Limits:
 def predict(pose: Pose, primitive: Primitive) -> Pose:
     """Dead-reckoned pose after flying `primitive` exactly (open loop, no drift)."""
     if primitive.name in TRANSLATIONS:
-        fx, fy, fz = (primitive.amount * c for c in TRANSLATIONS[primitive.name])
-        c, s = math.cos(pose.yaw), math.sin(pose.yaw)
-        return Pose(pose.x + c * fx - s * fy, pose.y + s * fx + c * fy, pose.z + fz, pose.yaw)
+        step = tuple(primitive.amount * c for c in TRANSLATIONS[primitive.name])
+        dx, dy, dz = flu_to_enu(step, pose.yaw)
+        return Pose(pose.x + dx, pose.y + dy, pose.z + dz, pose.yaw)
     if primitive.name in TURN_SIGNS:
         yaw = pose.yaw + TURN_SIGNS[primitive.name] * math.radians(primitive.amount)
-        return Pose(pose.x, pose.y, pose.z, (yaw + math.pi) % (2.0 * math.pi) - math.pi)
+        return Pose(pose.x, pose.y, pose.z, wrap_angle(yaw))
     return pose  # stop (and zero-motion primitives) leave the pose unchanged
 
 

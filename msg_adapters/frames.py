@@ -7,8 +7,32 @@ inverse, but both directions are named so call sites say which way they go.
 from __future__ import annotations
 
 import math
+from collections.abc import Sequence
 
 Vec3 = tuple[float, float, float]
+
+
+def wrap_angle(angle: float) -> float:
+    """Angle wrapped to [-pi, pi)."""
+    return (angle + math.pi) % (2.0 * math.pi) - math.pi
+
+
+def flu_to_enu(v_body: Vec3, yaw: float) -> Vec3:
+    """Body vector Forward-Left-Up -> world East-North-Up, for a body at ENU `yaw` (level flight)."""
+    vx, vy, vz = (float(c) for c in v_body)
+    c, s = math.cos(yaw), math.sin(yaw)
+    return (c * vx - s * vy, s * vx + c * vy, vz)
+
+
+def yaw_to_quaternion(yaw: float) -> tuple[float, float, float, float]:
+    """(w, x, y, z) of a rotation by `yaw` about +z (AerialVLN's start_rotation order)."""
+    return (math.cos(yaw / 2.0), 0.0, 0.0, math.sin(yaw / 2.0))
+
+
+def quaternion_to_yaw(q: Sequence[float]) -> float:
+    """Yaw (about +z) of a (w, x, y, z) quaternion."""
+    w, x, y, z = (float(v) for v in q)
+    return math.atan2(2.0 * (w * z + x * y), 1.0 - 2.0 * (y * y + z * z))
 
 
 def enu_to_ned(v: Vec3) -> Vec3:

@@ -14,7 +14,6 @@ from __future__ import annotations
 
 import argparse
 import json
-import math
 import multiprocessing as mp
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -24,6 +23,7 @@ from PIL import Image
 from tqdm import tqdm
 
 from aeroact_ros.actions import AIRVLN_ACTION_IDS, merge_actions, names_from_airvln_ids
+from msg_adapters.frames import quaternion_to_yaw, yaw_to_quaternion
 from sim_bridge.episodes import Episode, SubInstruction, generate_episode, scene_for
 from sim_bridge.render import Camera, Renderer
 from sim_bridge.world import SPLITS
@@ -35,17 +35,6 @@ QA_FILE = "spatial_qa.json"
 
 class DatasetError(ValueError):
     """A dataset directory that does not have the expected layout."""
-
-
-def yaw_to_quaternion(yaw: float) -> list[float]:
-    """[w, x, y, z] of a rotation by `yaw` about +z."""
-    return [math.cos(yaw / 2), 0.0, 0.0, math.sin(yaw / 2)]
-
-
-def quaternion_to_yaw(q: Sequence[float]) -> float:
-    """Yaw (about +z) of a [w, x, y, z] quaternion."""
-    w, x, y, z = (float(v) for v in q)
-    return math.atan2(2 * (w * z + x * y), 1 - 2 * (y * y + z * z))
 
 
 def frame_name(i: int) -> str:
@@ -60,7 +49,7 @@ def episode_record(ep: Episode) -> dict[str, Any]:
         "split": ep.split,
         "instruction": {"instruction_text": ep.instruction},
         "start_position": list(ep.start_position),
-        "start_rotation": yaw_to_quaternion(ep.start_yaw),
+        "start_rotation": list(yaw_to_quaternion(ep.start_yaw)),
         "goals": [{"position": list(ep.goal)}],
         "reference_path": [list(p) for p in ep.reference_path],
         "reference_yaw": list(ep.reference_yaw),

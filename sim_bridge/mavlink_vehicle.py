@@ -27,7 +27,8 @@ from msg_adapters.mavlink import (
     yaw_enu_to_ned,
     yaw_rate_frd_to_flu,
 )
-from sim_bridge.uav import UAVState, body_to_world
+from msg_adapters.frames import flu_to_enu
+from sim_bridge.uav import UAVState
 
 mavlink = mavutil.mavlink
 Vec3 = tuple[float, float, float]
@@ -147,7 +148,7 @@ class MavlinkVehicle:
     def _send_telemetry(self, state: UAVState) -> None:
         x, y, z = enu_to_ned(tuple(state.position - self._origin))
         linear, _ = self.command()
-        vx, vy, vz = enu_to_ned(tuple(body_to_world(linear, state.yaw)))
+        vx, vy, vz = enu_to_ned(flu_to_enu(linear, state.yaw))
         self.connection.mav.local_position_ned_send(self._boot_ms(), x, y, z, vx, vy, vz)
         self.connection.mav.attitude_send(self._boot_ms(), 0.0, 0.0, yaw_enu_to_ned(state.yaw), 0.0, 0.0, 0.0)
 

@@ -26,6 +26,7 @@ from sensor_msgs.msg import Image
 from std_msgs.msg import String
 
 from aeroact_ros.metrics import episode_metrics
+from msg_adapters.frames import yaw_to_quaternion
 from aeroact_ros.navigator import LATCHED_QOS, run_node
 from msg_adapters.image import rgb_to_image
 from msg_adapters.twist import twist_to_command
@@ -74,11 +75,6 @@ def time_msg(t: float) -> Any:
 
     sec = int(t)
     return Time(sec=sec, nanosec=min(int(round((t - sec) * 1e9)), 999_999_999))
-
-
-def yaw_quaternion(yaw: float) -> tuple[float, float, float, float]:
-    """(x, y, z, w) of a rotation by `yaw` about ENU up."""
-    return 0.0, 0.0, math.sin(yaw / 2.0), math.cos(yaw / 2.0)
 
 
 @dataclass
@@ -281,7 +277,7 @@ class SimBridge(Node):
         pose = odom.pose.pose
         pose.position.x, pose.position.y, pose.position.z = (float(v) for v in state.position)
         q = pose.orientation
-        q.x, q.y, q.z, q.w = yaw_quaternion(state.yaw)
+        q.w, q.x, q.y, q.z = yaw_to_quaternion(state.yaw)
         odom.twist.twist.linear.x, odom.twist.twist.linear.y, odom.twist.twist.linear.z = linear
         odom.twist.twist.angular.z = yaw_rate
         self._odom_pub.publish(odom)

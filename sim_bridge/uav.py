@@ -14,6 +14,7 @@ from typing import Protocol, Sequence
 import numpy as np
 
 from aeroact_ros.actions import TRANSLATIONS, TURN_SIGNS, Primitive
+from msg_adapters.frames import flu_to_enu, wrap_angle
 
 
 class CollisionWorld(Protocol):
@@ -26,11 +27,6 @@ class CollisionWorld(Protocol):
 
 class UAVError(ValueError):
     """A command the UAV cannot execute (unknown primitive, non-finite value)."""
-
-
-def wrap_angle(a: float) -> float:
-    """Angle wrapped to [-pi, pi)."""
-    return (a + math.pi) % (2.0 * math.pi) - math.pi
 
 
 @dataclass
@@ -47,12 +43,6 @@ class UAVState:
     def copy(self) -> "UAVState":
         return UAVState(self.position.copy(), self.yaw)
 
-
-def body_to_world(v_body_flu: Sequence[float], yaw: float) -> np.ndarray:
-    """Rotate a body FLU vector (forward, left, up) into ENU by the yaw."""
-    vx, vy, vz = (float(v) for v in v_body_flu)
-    c, s = math.cos(yaw), math.sin(yaw)
-    return np.array([c * vx - s * vy, s * vx + c * vy, vz])
 
 
 
@@ -81,7 +71,7 @@ class UAV:
         if name not in TRANSLATIONS:
             raise UAVError(f"unknown primitive {name!r}")
         unit = np.array(TRANSLATIONS[name]) * amount
-        return self._move(body_to_world(unit, self.state.yaw))
+        return self._move(np.array(flu_to_enu(unit, self.state.yaw)))
 
     def integrate(self, v_body_flu: Sequence[float], yaw_rate: float, dt: float) -> bool:
         """Fly body velocity `v_body_flu` (m/s) and `yaw_rate` (rad/s, CCW+) for `dt` seconds.
@@ -99,7 +89,7 @@ class UAV:
         h = dt / n
         for _ in range(n):
             mid_yaw = self.state.yaw + 0.5 * yaw_rate * h
-            if self._move(body_to_world(values[:3], mid_yaw) * h):
+            if self._move(np.array(flu_to_enu(values[:3], mid_yaw)) * h):
                 return True
             self.state.yaw = wrap_angle(self.state.yaw + yaw_rate * h)
         return False
