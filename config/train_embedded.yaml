@@ -1,37 +1,37 @@
 # The shipped embedded model: `aeroact-train --config config/train_embedded.yaml`
-# (scripts/train_embedded.sh runs it in the background with a log and provenance).
-# Sized for ~1 hour on a 2-core CPU (PROVENANCE.json has the measured wall time); the same file
-# trains bigger models on GPUs with
-# --set model.preset=paper-2b --set train.learning_rate=2e-5 --set train.deepspeed=config/deepspeed_zero3.json
-export:                 # simulator episodes in the AerialVLN layout; reused when dir/train.json exists
-  dir: data/sim_train_n800
+# (scripts/train_embedded.sh runs it in the background with a log).
+# Stage 2 of 2. It fine-tunes stage 1 (config/train_embedded_base.yaml: behaviour cloning from
+# scratch, trained first when runs/embedded_base is missing) on 1000 new demonstrations, with
+# trajectory-reasoning prompts that quote the instruction, then runs DAgger rounds in which the
+# model flies and the expert relabels what it sees. PROVENANCE.json records both stages, every
+# round and the measured wall time.
+export:
+  dir: data/sim_train_s2
   split: train
-  episodes: 800
-  seed: 2026            # the data seed recorded in PROVENANCE.json
-  image_size: 96        # = the model's frame size, so frames are never resized twice
+  episodes: 1000
+  seed: 2027            # new episodes: stage 1 used seed 2026
+  image_size: 96
   workers: 2
 data:
-  max_merge: 3          # action merging (AM)
-  keyframe_selection: true   # keyframes at merged boundaries (KS)
-  reweight: true        # label reweighting w(a) (LR)
-  history: uniform      # long-horizon uniform sampling
-  num_frames: 8         # K
-  spatial: true         # SP auxiliary task, lambda_sp
-  trajectory: true      # TR auxiliary task, lambda_tr
+  max_merge: 3
+  keyframe_selection: true
+  reweight: true
+  history: uniform
+  num_frames: 8
+  spatial: true
+  trajectory: true
+  tr_instruction: true  # "which part of this instruction is done?": makes the model read the instruction
   lambda_sp: 1.0
   lambda_tr: 0.5
-  max_compose: 3        # TR compositions of 2-3 consecutive segments
-tokenizer:
-  vocab_size: 2048
-  min_frequency: 2
+  max_compose: 3
 model:
-  preset: embedded      # ~7M parameters, 96 px frames, 9 visual tokens per frame
+  preset: embedded      # unused: the architecture and tokenizer come from init_from
 train:
+  init_from: config/train_embedded_base.yaml
   output_dir: aeroact_ros/policy/embedded
-  work_dir: runs/embedded
-  learning_rate: 1.0e-3 # from scratch; fine-tuning a pretrained VLM wants 2e-5 (the paper's)
-  epochs: 1.0
-  max_steps: 2400       # ~1 epoch of 800 episodes: ~1 h on 2 shared cores
+  work_dir: runs/embedded_s2
+  learning_rate: 5.0e-4
+  max_steps: 1000
   batch_size: 8
   grad_accum: 2
   warmup_ratio: 0.03
@@ -42,3 +42,12 @@ train:
   save_total_limit: 2
   num_threads: 2
   seed: 0
+dagger:
+  rounds: 2
+  episodes: 100         # training episodes the model flies per round (seed 17 + round)
+  beta: 0.5             # round r flies the expert's action with probability 0.5 ** r
+  max_steps: 200
+  steps: 400            # fine-tuning steps per round on relabelled + replayed demonstrations
+  learning_rate: 3.0e-4
+  replay: 1.0
+  workers: 2

@@ -110,3 +110,18 @@ def test_ablation_sweep_writes_table(tmp_path):
                       "--config", str(eval_config), "--out", str(out)]) == 0
     summary = json.loads((out / "metrics.json").read_text())
     assert summary["policy"].endswith("(int8)") and summary["config"]["quantize"] == "int8"
+
+
+def test_stepwise_accuracy_scores_reference_states(tmp_path, capsys):
+    # The expert answers single primitives, so it matches every merged label's primitive kind
+    # but not the merged amounts: the two accuracies are measured separately.
+    assert main(["--policy", "expert", "--stepwise", "--split", "val_seen", "--episodes", "1",
+                 "--out", str(tmp_path)]) == 0
+    report = json.loads((tmp_path / "stepwise.json").read_text())
+    assert report["kind_accuracy"] == 100.0 and report["exact_accuracy"] < 100.0
+    assert sum(v["n"] for v in report["by_action"].values()) == report["decisions"] > 5
+    # A random policy on the same states is far from the expert.
+    assert main(["--policy", "random", "--stepwise", "--deaf", "--split", "val_seen", "--episodes", "1",
+                 "--out", str(tmp_path / "random")]) == 0
+    random = json.loads((tmp_path / "random" / "stepwise.json").read_text())
+    assert random["kind_accuracy"] < 60.0 and random["deaf"] is True

@@ -5,7 +5,7 @@ KS, label reweighting LR), auxiliary tasks (SP, TR), history strategies (current
 last 8, long-horizon uniform K=8), plus the blind / deaf controls that show the benchmark
 needs both the frames and the instruction. "full" is the base config (uniform K=8, all on).
 
-    python -m aeroact_ros.training.ablations --config config/train_embedded.yaml \
+    python -m aeroact_ros.training.ablations --config config/train_embedded_base.yaml \
         --out runs/ablations --episodes 50 --set train.epochs=1
 
 Finished variants are skipped on a rerun (their metrics.json is reused), so an interrupted
@@ -82,7 +82,8 @@ def ablation_table(rows: Sequence[dict[str, Any]]) -> str:
 
 def build_parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(description="Train and evaluate the AeroAct ablation variants into one table.")
-    p.add_argument("--config", default="config/train_embedded.yaml", help="base training config")
+    p.add_argument("--config", default="config/train_embedded_base.yaml",
+                   help="base training config (from scratch; default config/train_embedded_base.yaml)")
     p.add_argument("--out", required=True, help="output directory (one subdirectory per variant)")
     p.add_argument("--variants", nargs="+", choices=list(VARIANTS), default=list(VARIANTS))
     p.add_argument("--episodes", type=int, default=50, help="evaluation episodes per split")

@@ -74,6 +74,7 @@ class DataConfig:
     lambda_sp: float = 1.0
     lambda_tr: float = 0.5
     max_compose: int = 3  # TR compositions of up to this many consecutive segments
+    tr_instruction: bool = False  # TR prompts quote the instruction: the answer is a span of it
     blind: bool = False  # control: frames blacked out
     deaf: bool = False  # control: instruction replaced by DEAF_INSTRUCTION
 
@@ -163,6 +164,7 @@ def trajectory_samples(record: EpisodeRecord, cfg: DataConfig) -> list[Sample]:
     texts = [str(sub.text).strip() for sub in record.sub_instructions]
     if len(steps) != len(texts):
         raise DatasetError(f"{record.episode_id}: {len(steps)} keyframe lists for {len(texts)} sub-instructions")
+    quoted = instruction_for(record, cfg) if cfg.tr_instruction else None
     out = []
     for span in range(1, cfg.max_compose + 1):
         for first in range(len(steps) - span + 1):
@@ -171,7 +173,7 @@ def trajectory_samples(record: EpisodeRecord, cfg: DataConfig) -> list[Sample]:
             if not keyframes:
                 continue
             chosen = tuple(keyframes[i] for i in sample_keyframe_indices(len(keyframes), cfg.num_frames))
-            out.append(Sample("tr", record.episode_id, chosen, trajectory_prompt(len(chosen)),
+            out.append(Sample("tr", record.episode_id, chosen, trajectory_prompt(len(chosen), quoted),
                               " ".join(texts[first:first + span]), cfg.lambda_tr))
     return out
 
@@ -212,6 +214,10 @@ class FrameStore:
         self.image_size = image_size
         self.blind = blind
         self._cache: dict[tuple[str, int], np.ndarray] = {}
+
+    def add(self, records: Sequence[EpisodeRecord]) -> None:
+        """Make more episodes' frames available (DAgger rounds add the states the learner flew)."""
+        self.paths.update({r.episode_id: list(r.frames) for r in records})
 
     def get(self, episode_id: str, index: int) -> np.ndarray:
         key = (episode_id, index)

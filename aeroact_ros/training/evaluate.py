@@ -133,11 +133,17 @@ def policy_factory(spec: str, cfg: EvalConfig) -> PolicyFactory:
     return reuse
 
 
-def run_episode(episode: Any, policy: Any, env: Any, cfg: EvalConfig) -> dict[str, Any]:
-    """Fly one episode closed loop; returns env metrics plus decision and parse statistics."""
+def run_episode(episode: Any, policy: Any, env: Any, cfg: EvalConfig,
+                keyframes: list[np.ndarray] | None = None) -> dict[str, Any]:
+    """Fly one episode closed loop; returns env metrics plus decision and parse statistics.
+
+    Each decision records the keyframe indices it was shown; pass a list as `keyframes` to get
+    the keyframes themselves (DAgger stores them).
+    """
     obs = env.reset(episode)
     instruction = DEAF_INSTRUCTION if cfg.deaf else episode.instruction
-    keyframes = [obs.rgb]
+    keyframes = [] if keyframes is None else keyframes
+    keyframes.append(obs.rgb)
     decisions: list[dict[str, Any]] = []
     parse_failures = 0
     budget = cfg.max_steps
@@ -152,10 +158,10 @@ def run_episode(episode: Any, policy: Any, env: Any, cfg: EvalConfig) -> dict[st
             parse_failures += 1
             if cfg.fallback == "hold":
                 budget -= 1
-                decisions.append({"text": text, "primitives": []})
+                decisions.append({"text": text, "primitives": [], "frames": chosen})
                 continue
             primitives = [fallback]
-        decisions.append({"text": text, "primitives": [p.name for p in primitives]})
+        decisions.append({"text": text, "primitives": [p.name for p in primitives], "frames": chosen})
         for primitive in primitives[:budget]:
             obs = env.step(primitive)
             budget -= 1
@@ -233,6 +239,51 @@ def evaluate(spec: str, cfg: EvalConfig, out_dir: str | Path, workers: int = 1,
     return summary
 
 
+def stepwise_accuracy(spec: str, cfg: EvalConfig, max_merge: int = 3) -> dict[str, Any]:
+    """Per-step action accuracy on the expert's own states (teacher forcing): at every merged
+    reference step the policy sees the reference keyframes so far and is scored against the
+    merged reference action. Closed-loop success far below this number means covariate shift."""
+    from aeroact_ros.actions import merge_actions
+    from sim_bridge.env import NavEnv
+    from sim_bridge.episodes import generate_episodes
+
+    env = NavEnv(split=cfg.split, image_size=cfg.image_size, space=cfg.space)
+    make_policy = policy_factory(spec, cfg)
+    hits: dict[str, list[bool]] = {}
+    for index, episode in enumerate(tqdm(generate_episodes(cfg.split, cfg.episodes, cfg.seed, space=cfg.space),
+                                         desc=f"stepwise {spec} {cfg.split}", unit="ep")):
+        env.reset(episode)
+        policy = make_policy(env, cfg.seed * 100_003 + index)
+        render = env.renderer(episode.scene_seed).render
+        instruction = DEAF_INSTRUCTION if cfg.deaf else episode.instruction
+        steps = merge_actions(list(episode.actions), max_merge=max_merge)
+        keyframes = [render(np.array(episode.reference_path[i]), episode.reference_yaw[i])
+                     for i in ([m.start for m in steps] if cfg.keyframe_selection else range(len(episode.actions)))]
+        for t, step in enumerate(steps):
+            # The privileged expert reads the UAV state, so put the UAV where the reference is.
+            env.uav.state.position[:] = episode.reference_path[step.start]
+            env.uav.state.yaw = episode.reference_yaw[step.start]
+            pool = range(t + 1) if cfg.keyframe_selection else range(step.start + 1)
+            frames = [np.zeros_like(keyframes[i]) if cfg.blind else keyframes[i]
+                      for i in select_history(pool, cfg.history, cfg.num_frames)]
+            text = policy.decide(frames, instruction).strip()
+            try:
+                first = parse_action(text, cfg.space, cfg.max_primitives)[0].name
+            except ActionParseError:
+                first = None
+            # exact: the merged label; kind: the same primitive (forward 10 for forward 15 counts)
+            hits.setdefault(step.name, []).append((text == step.text, first == step.name))
+    every = [h for v in hits.values() for h in v]
+
+    def rates(v: list[tuple[bool, bool]]) -> dict[str, float]:
+        return {"n": len(v), "exact": 100.0 * float(np.mean([e for e, _ in v])),
+                "kind": 100.0 * float(np.mean([k for _, k in v]))}
+
+    return {"policy": spec, "split": cfg.split, "episodes": cfg.episodes, "decisions": len(every),
+            **{f"{k}_accuracy": v for k, v in rates(every).items() if k != "n"},
+            "by_action": {k: rates(v) for k, v in sorted(hits.items())}, "blind": cfg.blind, "deaf": cfg.deaf}
+
+
 def summarize(spec: str, cfg: EvalConfig, results: Sequence[dict[str, Any]]) -> dict[str, Any]:
     metric_keys = ("ne", "success", "oracle_success", "ndtw", "sdtw", "spl", "path_length", "collision")
     summary = aggregate([{k: r[k] for k in metric_keys if k in r} for r in results])
@@ -301,6 +352,11 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--label-counts", help="training label distribution for action-sampling")
     p.add_argument("--max-steps", type=int, help="step budget per episode")
     p.add_argument("--quantize", choices=["int8"], help="quantize a model policy (int8: CPU dynamic, Linear layers)")
+    p.add_argument("--blind", action="store_true", help="black out the frames the policy sees (input ablation)")
+    p.add_argument("--deaf", action="store_true", help=f"replace the instruction with {DEAF_INSTRUCTION!r}")
+    p.add_argument("--stepwise", action="store_true",
+                   help="instead of flying, score each decision on the expert's reference states "
+                        "(per-step action accuracy, by action kind); writes stepwise.json")
     return p
 
 
@@ -311,10 +367,16 @@ def main(argv: Sequence[str] | None = None) -> int:
         cfg = config_from_training(base, read_provenance(args.policy))
         cli = {"split": args.split, "episodes": args.episodes, "seed": args.seed,
                "fallback": args.fallback, "label_counts": args.label_counts, "max_steps": args.max_steps,
-               "quantize": args.quantize}
+               "quantize": args.quantize, "blind": args.blind or None, "deaf": args.deaf or None}
         cfg = replace(cfg, **{k: v for k, v in cli.items() if v is not None})
         if args.policy == "action-sampling" and not cfg.label_counts:
             cfg = replace(cfg, label_counts=str(policy_dir("embedded") / PROVENANCE))
+        if args.stepwise:
+            report = stepwise_accuracy(args.policy, cfg)
+            Path(args.out).mkdir(parents=True, exist_ok=True)
+            (Path(args.out) / "stepwise.json").write_text(json.dumps(report, indent=2))
+            print(json.dumps(report, indent=2))
+            return 0
         summary = evaluate(args.policy, cfg, args.out, args.workers, args.plots, args.threads)
     except (EvalError, FileNotFoundError) as exc:
         raise SystemExit(f"aeroact-eval: {exc}") from exc

@@ -16,17 +16,20 @@ import json
 import math
 import os
 import platform
+import shutil
 import subprocess
 import time
 from collections.abc import Sequence
-from dataclasses import asdict, dataclass
+from dataclasses import asdict, dataclass, replace
 from pathlib import Path
 from typing import Any
 
+import numpy as np
 import torch
 import torch.nn.functional as F
 import yaml
 
+from aeroact_ros.training.dagger import DaggerConfig, collect_round, dagger_samples
 from aeroact_ros.training.dataset import (
     AeroActDataset,
     BuiltDataset,
@@ -80,6 +83,7 @@ class OptimConfig:
     deepspeed: str | None = None  # path to a DeepSpeed JSON (config/deepspeed_zero3.json)
     bf16: bool = False
     seed: int = 0
+    init_from: str | None = None  # fine-tune this model (dir, "embedded" or a training YAML) instead of a fresh one
 
 
 @dataclass(frozen=True)
@@ -89,10 +93,11 @@ class RunConfig:
     optim: OptimConfig
     model: dict[str, Any]  # preset + overrides for aeroact_ros.policy config_for_tokenizer
     tokenizer: dict[str, Any]  # build_tokenizer keyword arguments
+    dagger: DaggerConfig = DaggerConfig()
 
     @classmethod
     def from_dict(cls, d: dict[str, Any]) -> RunConfig:
-        unknown = set(d) - {"export", "data", "train", "model", "tokenizer"}
+        unknown = set(d) - {"export", "data", "train", "model", "tokenizer", "dagger"}
         if unknown:
             raise TrainConfigError(f"unknown top-level config keys {sorted(unknown)}")
         return cls(
@@ -101,11 +106,12 @@ class RunConfig:
             optim=config_from_dict(OptimConfig, d.get("train"), "train:", TrainConfigError),
             model=dict(d.get("model") or {}),
             tokenizer=dict(d.get("tokenizer") or {}),
+            dagger=config_from_dict(DaggerConfig, d.get("dagger"), "dagger:", TrainConfigError),
         )
 
     def to_dict(self) -> dict[str, Any]:
         return {"export": asdict(self.export), "data": asdict(self.data), "train": asdict(self.optim),
-                "model": self.model, "tokenizer": self.tokenizer}
+                "model": self.model, "tokenizer": self.tokenizer, "dagger": asdict(self.dagger)}
 
 
 def apply_overrides(config: dict[str, Any], overrides: Sequence[str]) -> dict[str, Any]:
@@ -245,28 +251,43 @@ def _total_steps(n_samples: int, optim: OptimConfig, world_size: int) -> int:
     return max(1, math.ceil(math.ceil(n_samples / per_step) * optim.epochs))
 
 
-def train(cfg: RunConfig, resume: bool | str = False, config_path: str | None = None) -> dict[str, Any]:
-    """Run the whole recipe; returns the provenance record written beside the model."""
-    from transformers import TrainingArguments, set_seed
-
+def _model_and_processor(cfg: RunConfig, built: BuiltDataset, work_dir: Path, resume: bool) -> tuple[Any, Any]:
+    """A fresh model with a tokenizer trained on this data, or `train.init_from`'s model and tokenizer."""
     from aeroact_ros.policy.configuration import config_for_tokenizer
     from aeroact_ros.policy.modeling import AeroActForCausalLM
     from aeroact_ros.policy.processing import AeroActProcessor
 
-    started = time.time()
-    torch.set_num_threads(cfg.optim.num_threads)
-    set_seed(cfg.optim.seed)
-    work_dir, out_dir = resolve(cfg.optim.work_dir), resolve(cfg.optim.output_dir)
-    work_dir.mkdir(parents=True, exist_ok=True)
-    data_dir, records, built = build_training_set(cfg)
-    tokenizer = _tokenizer(cfg, built, work_dir, bool(resume))
+    if cfg.optim.init_from:
+        source = init_dir(cfg.optim.init_from)
+        return AeroActForCausalLM.from_pretrained(source), AeroActProcessor.from_pretrained(source)
+    tokenizer = _tokenizer(cfg, built, work_dir, resume)
     model_cfg = dict(cfg.model)
     model_config = config_for_tokenizer(tokenizer, model_cfg.pop("preset", "embedded"), **model_cfg)
-    model = AeroActForCausalLM(model_config)
-    processor = AeroActProcessor.for_config(tokenizer, model_config)
-    dataset = AeroActDataset(built.samples, processor,
-                             FrameStore(records, processor.image_size, blind=cfg.data.blind))
-    o = cfg.optim
+    return AeroActForCausalLM(model_config), AeroActProcessor.for_config(tokenizer, model_config)
+
+
+def init_dir(spec: str) -> Path:
+    """`train.init_from`: "embedded" (the shipped model), a directory holding an AeroAct checkpoint,
+    or a training YAML: its output_dir, trained first by that recipe when it is not there yet."""
+    if spec == "embedded":
+        from aeroact_ros.policy import EMBEDDED_DIR
+
+        return Path(EMBEDDED_DIR)
+    path = resolve(spec)
+    if path.suffix in (".yaml", ".yml"):
+        parent = load_config(path)
+        path = resolve(parent.optim.output_dir)
+        if not (path / "config.json").is_file():
+            train(parent, config_path=spec)
+    if not (path / "config.json").is_file():
+        raise TrainConfigError(f"train.init_from: {path} holds no AeroAct checkpoint (config.json)")
+    return path
+
+
+def _fit(model: Any, dataset: AeroActDataset, o: OptimConfig, work_dir: Path, resume: bool | str) -> tuple[Any, Any]:
+    """One Trainer run over `dataset` (checkpoints in `work_dir`); returns the trainer and its result."""
+    from transformers import TrainingArguments
+
     args = TrainingArguments(
         output_dir=str(work_dir),
         per_device_train_batch_size=o.batch_size,
@@ -292,15 +313,75 @@ def train(cfg: RunConfig, resume: bool | str = False, config_path: str | None = 
     # Warm-up as a ratio of the real step count (portable across transformers versions).
     args.warmup_steps = math.ceil(o.warmup_ratio * _total_steps(len(dataset), o, args.world_size))
     trainer = _trainer_class()(model=model, args=args, train_dataset=dataset, data_collator=dataset.collate)
-    result = trainer.train(resume_from_checkpoint=resume or None)
-    losses = [h["loss"] for h in trainer.state.log_history if "loss" in h]
-    # Every rank takes part (ZeRO-3 gathers the sharded weights); only rank 0 writes.
-    trainer.save_model(str(out_dir))
-    if not trainer.is_world_process_zero():
+    has_checkpoint = any(work_dir.glob("checkpoint-*"))
+    result = trainer.train(resume_from_checkpoint=(resume if has_checkpoint else None) or None)
+    return trainer, result
+
+
+ROUND_FILE = "round.json"
+
+
+def _save_round(trainer: Any, processor: Any, result: Any, directory: Path, summary: dict[str, Any]) -> dict[str, Any]:
+    """Save a round's model (loadable by `load_policy`) and its summary; every rank calls this."""
+    trainer.save_model(str(directory))
+    if trainer.is_world_process_zero():
+        (directory / "training_args.bin").unlink(missing_ok=True)  # not needed to load, not shipped
+        processor.save_pretrained(directory)
+        losses = [h["loss"] for h in trainer.state.log_history if "loss" in h]
+        summary = {**summary, "steps": trainer.state.global_step, "train_loss": result.training_loss,
+                   "first_logged_loss": losses[0] if losses else None,
+                   "final_logged_loss": losses[-1] if losses else None}
+        (directory / ROUND_FILE).write_text(json.dumps(summary, indent=2) + "\n")
+    return summary
+
+
+def train(cfg: RunConfig, resume: bool | str = False, config_path: str | None = None) -> dict[str, Any]:
+    """Run the whole recipe; returns the provenance record written beside the model.
+
+    Round 0 learns from the expert's demonstrations; each DAgger round r >= 1 then lets the
+    round r-1 model fly new training episodes, has the expert relabel the states it visits, and
+    fine-tunes on those labels plus a replay of demonstrations. Every round's model is kept in
+    work_dir/round-r (so `aeroact-eval --policy runs/.../round-r` shows what a round added); the
+    last one is saved to output_dir.
+    """
+    from transformers import set_seed
+
+    started = time.time()
+    torch.set_num_threads(cfg.optim.num_threads)
+    set_seed(cfg.optim.seed)
+    work_dir, out_dir = resolve(cfg.optim.work_dir), resolve(cfg.optim.output_dir)
+    work_dir.mkdir(parents=True, exist_ok=True)
+    data_dir, records, built = build_training_set(cfg)
+    model, processor = _model_and_processor(cfg, built, work_dir, bool(resume))
+    frames = FrameStore(records, processor.image_size, blind=cfg.data.blind)
+    rounds: list[dict[str, Any]] = []
+    round_dir = work_dir / "round-0"
+    trainer, result = _fit(model, AeroActDataset(built.samples, processor, frames), cfg.optim, work_dir, resume)
+    rounds.append(_save_round(trainer, processor, result, round_dir, {"round": 0, "samples": built.task_counts}))
+    relabelled: list[Any] = []
+    rng = np.random.default_rng(cfg.dagger.seed)
+    for r in range(1, cfg.dagger.rounds + 1):
+        previous, round_dir = round_dir, work_dir / f"round-{r}"
+        collected = collect_round(previous, r, cfg.dagger, cfg.data, cfg.export.image_size,
+                                  work_dir / f"dagger-{r}", resume)
+        frames.add(collected.records)
+        relabelled += dagger_samples(collected.records, built.label_weights, cfg.data)
+        replay = rng.choice(len(built.samples), min(len(built.samples), int(cfg.dagger.replay * len(relabelled))),
+                            replace=False)
+        mixture = relabelled + [built.samples[i] for i in replay]
+        o = replace(cfg.optim, max_steps=cfg.dagger.steps, learning_rate=cfg.dagger.learning_rate)
+        trainer, result = _fit(model, AeroActDataset(mixture, processor, frames), o, round_dir / "trainer", resume)
+        rounds.append(_save_round(trainer, processor, result, round_dir,
+                                  {"round": r, "relabelled_samples": len(relabelled), "replayed_samples": len(replay),
+                                   "collection": collected.summary}))
+    if not _is_main_process():
         return {}
-    # The pickled TrainingArguments are not needed to load the model and should not ship.
-    (out_dir / "training_args.bin").unlink(missing_ok=True)
-    processor.save_pretrained(out_dir)
+    if out_dir.resolve() != round_dir.resolve():
+        out_dir.mkdir(parents=True, exist_ok=True)
+        for f in round_dir.iterdir():
+            if f.is_file() and f.name != ROUND_FILE:
+                shutil.copy2(f, out_dir / f.name)
+    parent = init_dir(cfg.optim.init_from) / PROVENANCE if cfg.optim.init_from else None
     provenance = {
         "config": cfg.to_dict(),
         "config_path": config_path,
@@ -311,17 +392,23 @@ def train(cfg: RunConfig, resume: bool | str = False, config_path: str | None = 
         "label_counts": built.label_counts,
         "label_weights": built.label_weights,
         "parameters": sum(p.numel() for p in model.parameters()),
-        "steps": trainer.state.global_step,
-        "train_loss": result.training_loss,
-        "first_logged_loss": losses[0] if losses else None,
-        "final_logged_loss": losses[-1] if losses else None,
+        "steps": sum(r["steps"] for r in rounds),
+        "rounds": rounds,
+        "train_loss": rounds[-1]["train_loss"],
+        "first_logged_loss": rounds[0]["first_logged_loss"],
+        "final_logged_loss": rounds[-1]["final_logged_loss"],
         "wall_time_s": round(time.time() - started, 1),
         "checkpoint_bytes": sum(f.stat().st_size for f in out_dir.iterdir() if f.is_file()),
+        "init_from": json.loads(parent.read_text()) if parent is not None and parent.is_file() else None,
         "host": {"python": platform.python_version(), "torch": torch.__version__,
                  "cpu_threads": cfg.optim.num_threads, "machine": platform.machine()},
     }
     (out_dir / PROVENANCE).write_text(json.dumps(provenance, indent=2) + "\n")
     return provenance
+
+
+def _is_main_process() -> bool:
+    return int(os.environ.get("RANK", "0")) == 0
 
 
 def build_parser() -> argparse.ArgumentParser:

@@ -1,0 +1,203 @@
+"""DAgger rounds: the learner flies, the simulator's expert labels the states it visits.
+
+Behaviour cloning only ever sees the expert's own states, so one early mistake puts the learner
+where it has no data (covariate shift). A DAgger round (Ross et al. 2011, as AirVLN's baselines
+use it) flies new training episodes with the current model, asks the closed-loop expert at every
+decision what it would do from there (`expert_label`, merged like the demonstrations), and adds
+those (history, instruction, expert action) samples to the training mixture. With probability
+`beta ** round` the expert's action is flown instead of the learner's, so early rounds stay near
+the route while later ones see the learner's own mistakes.
+"""
+from __future__ import annotations
+
+import json
+import multiprocessing as mp
+import zlib
+from dataclasses import asdict, dataclass
+from pathlib import Path
+from typing import Any, Sequence
+
+import numpy as np
+from PIL import Image
+from tqdm import tqdm
+
+from aeroact_ros.actions import ACTION_SPACES, action_text
+from aeroact_ros.prompts import navigation_prompt
+from aeroact_ros.training.dataset import DataConfig, Sample, instruction_for
+
+DAGGER_FILE = "dagger.json"
+
+
+@dataclass(frozen=True)
+class DaggerConfig:
+    """The `dagger:` section of a training config (rounds: 0 = behaviour cloning only)."""
+
+    rounds: int = 0
+    episodes: int = 100  # training-split episodes the learner flies per round
+    seed: int = 17  # episode seed of round r is seed + r (disjoint from the demonstrations' export)
+    beta: float = 0.5  # round r flies the expert's action with probability beta ** r
+    max_steps: int = 200  # primitive budget per flown episode (reference routes have <= 200)
+    steps: int = 400  # fine-tuning steps per round
+    learning_rate: float = 3.0e-4
+    replay: float = 1.0  # demonstration samples replayed per relabelled sample
+    workers: int = 2
+
+    def __post_init__(self) -> None:
+        if self.rounds < 0 or self.episodes < 1 or self.steps < 1 or self.workers < 1:
+            raise ValueError("dagger: rounds must be >= 0 and episodes, steps, workers >= 1")
+        if not 0.0 <= self.beta <= 1.0:
+            raise ValueError(f"dagger.beta must be in [0, 1], got {self.beta}")
+
+
+def expert_label(scene: Any, episode: Any, state: Any, max_merge: int = 3, radius: float = 1.0) -> str:
+    """What the expert would answer from `state`: its next primitive, repeated while it would keep
+    choosing it (up to `max_merge`), as one merged action text like the demonstrations'."""
+    from sim_bridge.expert import expert_action
+    from sim_bridge.uav import UAV
+
+    space = ACTION_SPACES[episode.space]
+    first = expert_action(scene, episode, state, radius)
+    if first == "stop":
+        return action_text("stop", 1, episode.space)
+    uav = UAV(scene, state.copy(), radius)
+    count = 0
+    while count < max_merge and expert_action(scene, episode, uav.state, radius) == first:
+        count += 1
+        if uav.apply(space.primitive(first)):  # the expert's own step would collide: stop merging
+            break
+    return action_text(first, max(1, count), episode.space)
+
+
+class DaggerPilot:
+    """A `Policy` that records the expert's label at each decision and flies the learner's answer
+    (or, with probability `beta`, the expert's)."""
+
+    def __init__(self, learner: Any, env: Any, beta: float, max_merge: int, rng: np.random.Generator) -> None:
+        self.learner, self.env, self.beta, self.max_merge, self.rng = learner, env, beta, max_merge, rng
+        self.labels: list[str] = []
+        self.learner_texts: list[str] = []
+        self.expert_flown = 0
+
+    def decide(self, frames: Sequence[np.ndarray], instruction: str) -> str:
+        env = self.env
+        label = expert_label(env.scene, env.episode, env.uav.state, self.max_merge, env.radius)
+        learned = self.learner.decide(frames, instruction)
+        self.labels.append(label)
+        self.learner_texts.append(learned)
+        if self.rng.random() < self.beta:
+            self.expert_flown += 1
+            return label
+        return learned
+
+    def reset(self) -> None:
+        self.learner.reset()
+
+
+@dataclass
+class DaggerRecord:
+    """One flown episode: its keyframes on disk and, per decision, the frames shown and the label."""
+
+    episode_id: str
+    instruction: str
+    frames: list[Path]
+    decisions: list[tuple[tuple[int, ...], str]]
+
+
+@dataclass
+class Collected:
+    records: list[DaggerRecord]
+    summary: dict[str, Any]
+
+
+def dagger_samples(records: Sequence[DaggerRecord], weights: dict[str, float], cfg: DataConfig) -> list[Sample]:
+    """Navigation samples of relabelled states, weighted w(a) with the demonstrations' label weights."""
+    out = []
+    for rec in records:
+        instruction = instruction_for(rec, cfg)
+        for frames, answer in rec.decisions:
+            out.append(Sample("nav", rec.episode_id, tuple(frames), navigation_prompt(instruction, len(frames)),
+                              answer, weights.get(answer, 1.0) if cfg.reweight else 1.0))
+    return out
+
+
+# Worker state, built once per process by the pool initializer.
+_WORKER: dict[str, Any] = {}
+
+
+def _init_worker(model_dir: str, eval_cfg: Any, out: Path, beta: float, max_merge: int) -> None:
+    import torch
+
+    from aeroact_ros.policy import load_policy
+    from sim_bridge.env import NavEnv
+
+    torch.set_num_threads(1)
+    _WORKER.update(learner=load_policy(model_dir), cfg=eval_cfg, out=out, beta=beta, max_merge=max_merge,
+                   env=NavEnv(split=eval_cfg.split, max_steps=eval_cfg.max_steps,
+                              image_size=eval_cfg.image_size, space=eval_cfg.space))
+
+
+def _fly(job: tuple[int, Any, str]) -> dict[str, Any]:
+    from aeroact_ros.training.evaluate import run_episode
+
+    index, episode, episode_id = job
+    w = _WORKER
+    pilot = DaggerPilot(w["learner"], w["env"], w["beta"], w["max_merge"],
+                        np.random.default_rng([index, zlib.crc32(episode_id.encode())]))
+    pilot.reset()
+    keyframes: list[np.ndarray] = []
+    result = run_episode(episode, pilot, w["env"], w["cfg"], keyframes)
+    rgb = w["out"] / episode_id / "rgb"
+    rgb.mkdir(parents=True, exist_ok=True)
+    for i, frame in enumerate(keyframes):
+        Image.fromarray(frame).save(rgb / f"frame_{i:03d}.jpg", quality=95)
+    agree = [a.strip() == b.strip() for a, b in zip(pilot.learner_texts, pilot.labels)]
+    return {"episode_id": episode_id, "instruction": episode.instruction, "frames": len(keyframes),
+            "decisions": [[d["frames"], label] for d, label in zip(result["actions"], pilot.labels)],
+            "agreement": float(np.mean(agree)) if agree else 0.0, "expert_flown": pilot.expert_flown,
+            "success": result.get("success", 0.0), "collision": bool(result.get("collision")),
+            "ne": result.get("ne")}
+
+
+def _records(out: Path, flown: Sequence[dict[str, Any]]) -> list[DaggerRecord]:
+    return [DaggerRecord(f["episode_id"], f["instruction"],
+                         [out / f["episode_id"] / "rgb" / f"frame_{i:03d}.jpg" for i in range(f["frames"])],
+                         [(tuple(frames), label) for frames, label in f["decisions"]])
+            for f in flown]
+
+
+def collect_round(model_dir: Path, r: int, cfg: DaggerConfig, data: DataConfig, image_size: int,
+                  out: Path, resume: bool | str = False) -> Collected:
+    """Fly `cfg.episodes` training episodes with the model in `model_dir` and relabel them; written to
+    `out` (frames + dagger.json) and reused from there by a resumed run."""
+    from aeroact_ros.training.evaluate import EvalConfig
+    from sim_bridge.episodes import generate_episodes
+
+    saved = out / DAGGER_FILE
+    if resume and saved.is_file():
+        stored = json.loads(saved.read_text())
+        return Collected(_records(out, stored["episodes"]), stored["summary"])
+    beta = cfg.beta ** r
+    eval_cfg = EvalConfig(split="train", episodes=cfg.episodes, seed=cfg.seed + r, max_steps=cfg.max_steps,
+                          image_size=image_size, num_frames=data.num_frames, history=data.history,
+                          keyframe_selection=data.keyframe_selection, blind=data.blind, deaf=data.deaf)
+    episodes = generate_episodes("train", cfg.episodes, cfg.seed + r)
+    jobs = [(i, ep, f"dagger{r}-{ep.episode_id}") for i, ep in enumerate(episodes)]
+    out.mkdir(parents=True, exist_ok=True)
+    init = (str(model_dir), eval_cfg, out, beta, data.max_merge)
+    bar = dict(total=len(jobs), desc=f"dagger round {r}", unit="ep")
+    if cfg.workers <= 1:
+        _init_worker(*init)
+        flown = [_fly(job) for job in tqdm(jobs, **bar)]
+    else:
+        with mp.get_context("spawn").Pool(cfg.workers, initializer=_init_worker, initargs=init) as pool:
+            flown = list(tqdm(pool.imap_unordered(_fly, jobs), **bar))
+    flown.sort(key=lambda f: f["episode_id"])
+    decisions = sum(len(f["decisions"]) for f in flown)
+    summary = {"round": r, "beta": beta, "episodes": len(flown), "decisions": decisions,
+               "learner_agreement": float(np.mean([f["agreement"] for f in flown])),
+               "expert_flown_fraction": sum(f["expert_flown"] for f in flown) / max(1, decisions),
+               "success_rate": 100.0 * float(np.mean([f["success"] for f in flown])),
+               "collision_rate": 100.0 * float(np.mean([f["collision"] for f in flown])),
+               "config": asdict(cfg)}
+    saved.write_text(json.dumps({"summary": summary, "episodes": flown}, indent=1) + "\n")
+    return Collected(_records(out, flown), summary)

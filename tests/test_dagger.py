@@ -1,0 +1,96 @@
+"""DAgger: expert relabelling of visited states and a tiny fine-tuning run with one round."""
+from __future__ import annotations
+
+import json
+
+import numpy as np
+import torch
+
+from aeroact_ros.actions import merge_actions
+from aeroact_ros.training.dagger import DaggerPilot, DaggerRecord, dagger_samples, expert_label
+from aeroact_ros.training.dataset import DataConfig
+from aeroact_ros.training.train import PROVENANCE, RunConfig, train
+from sim_bridge.env import NavEnv
+from sim_bridge.episodes import generate_episode, scene_for
+from sim_bridge.uav import UAVState
+
+torch.set_num_threads(1)
+
+
+def test_expert_label_on_the_reference_is_the_merged_demonstration():
+    ep = generate_episode("train", 3, 0)
+    scene = scene_for(ep.scene_seed)
+    merged = merge_actions(list(ep.actions), max_merge=3)
+    for step in merged[:6]:
+        state = UAVState(np.array(ep.reference_path[step.start]), ep.reference_yaw[step.start])
+        assert expert_label(scene, ep, state) == step.text
+    goal = UAVState(np.array(ep.reference_path[-1]), ep.reference_yaw[-1])
+    assert expert_label(scene, ep, goal) == "The next action is stop."
+
+
+class _Scripted:
+    def __init__(self) -> None:
+        self.calls = 0
+
+    def decide(self, frames, instruction):
+        self.calls += 1
+        return "The next action is turn left 15 degrees."
+
+    def reset(self) -> None:
+        pass
+
+
+def test_pilot_records_expert_labels_and_flies_the_learner_when_beta_is_zero():
+    env = NavEnv(split="train", image_size=32)
+    ep = generate_episode("train", 3, 1)
+    env.reset(ep)
+    learner = _Scripted()
+    pilot = DaggerPilot(learner, env, beta=0.0, max_merge=3, rng=np.random.default_rng(0))
+    assert pilot.decide([env.observe().rgb], ep.instruction) == "The next action is turn left 15 degrees."
+    assert pilot.labels == [expert_label(env.scene, ep, env.uav.state)] and pilot.expert_flown == 0
+    expert = DaggerPilot(learner, env, beta=1.0, max_merge=3, rng=np.random.default_rng(0))
+    assert expert.decide([env.observe().rgb], ep.instruction) == expert.labels[0] and learner.calls == 2
+
+
+def test_dagger_samples_use_the_demonstration_weights(tmp_path):
+    rec = DaggerRecord("d-1", "fly to the red tower", [tmp_path / "a.jpg"] * 3,
+                       [((0,), "The next action is ascend 6 units."), ((0, 1, 2), "The next action is stop.")])
+    weights = {"The next action is stop.": 2.5}
+    samples = dagger_samples([rec], weights, DataConfig())
+    assert [s.weight for s in samples] == [1.0, 2.5]
+    assert samples[1].frames == (0, 1, 2) and samples[1].prompt.count("<image>") == 3
+    assert [s.weight for s in dagger_samples([rec], weights, DataConfig(reweight=False))] == [1.0, 1.0]
+
+
+def test_one_dagger_round_collects_relabels_and_fine_tunes(tmp_path):
+    from tests.test_train import TINY_MODEL
+
+    base = {
+        "export": {"dir": str(tmp_path / "data"), "episodes": 2, "seed": 1, "image_size": 32, "workers": 1},
+        "data": {"num_frames": 4},
+        "tokenizer": {"vocab_size": 400},
+        "model": TINY_MODEL,
+        "train": {"output_dir": str(tmp_path / "base"), "work_dir": str(tmp_path / "run0"),
+                  "learning_rate": 3e-3, "max_steps": 4, "batch_size": 4, "logging_steps": 2,
+                  "save_steps": 100, "num_threads": 1},
+    }
+    (tmp_path / "base.yaml").write_text(json.dumps(base))
+    cfg = RunConfig.from_dict({
+        **base,
+        "train": {**base["train"], "output_dir": str(tmp_path / "model"), "work_dir": str(tmp_path / "run1"),
+                  "init_from": str(tmp_path / "base.yaml")},
+        "dagger": {"rounds": 1, "episodes": 2, "steps": 3, "max_steps": 12, "workers": 1, "beta": 0.5},
+    })
+    provenance = train(cfg)
+    # The base recipe was trained first because its output did not exist, and is recorded as the parent.
+    assert (tmp_path / "base" / "model.safetensors").is_file()
+    assert provenance["init_from"]["steps"] == 4
+    r0, r1 = provenance["rounds"]
+    assert r0["round"] == 0 and r1["round"] == 1 and r1["steps"] == 3
+    assert r1["relabelled_samples"] > 0 and r1["collection"]["episodes"] == 2
+    collected = json.loads((tmp_path / "run1" / "dagger-1" / "dagger.json").read_text())
+    for flown in collected["episodes"]:
+        assert flown["decisions"] and all(label.startswith("The next action is ") for _, label in flown["decisions"])
+        assert all(max(frames) < flown["frames"] for frames, _ in flown["decisions"])
+    assert (tmp_path / "run1" / "round-1" / "model.safetensors").is_file()
+    assert json.loads((tmp_path / "model" / PROVENANCE).read_text())["steps"] == 4 + 3
