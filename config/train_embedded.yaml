@@ -6,7 +6,7 @@
 # model flies and the expert relabels what it sees. PROVENANCE.json records both stages, every
 # round and the measured wall time.
 export:
-  dir: data/sim_train_s2
+  dir: data/sim_train_s2q
   split: train
   episodes: 1000
   seed: 2027            # new episodes: stage 1 used seed 2026

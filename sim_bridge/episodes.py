@@ -110,7 +110,7 @@ def anchor_point(scene: Scene, lm: Landmark, from_xy: np.ndarray) -> np.ndarray:
     return centre
 
 
-def _target_point(scene: Scene, lm: Landmark, from_xy: np.ndarray) -> np.ndarray:
+def target_point(scene: Scene, lm: Landmark, from_xy: np.ndarray) -> np.ndarray:
     """The 3-D point looked at when checking visibility: well inside the landmark's volume."""
     z = 0.6 * lm.height if lm.box_ids and lm.kind != "park" else 0.5
     return np.array([*anchor_point(scene, lm, from_xy), z])
@@ -132,7 +132,7 @@ def relative_bearing(position: np.ndarray, yaw: float, xy: np.ndarray) -> float:
 
 def visible(scene: Scene, position: np.ndarray, yaw: float, lm: Landmark, margin_deg: float = 5.0) -> bool:
     """`lm`'s centre projects inside the camera image and the ray to it is not blocked."""
-    target = _target_point(scene, lm, position[:2])
+    target = target_point(scene, lm, position[:2])
     half = math.radians(HFOV_DEG / 2 - margin_deg)
     d = float(np.hypot(*(target[:2] - position[:2])))
     elevation = math.atan2(target[2] - position[2], d)
@@ -436,15 +436,37 @@ def _cap(text: str) -> str:
     return text[:1].upper() + text[1:]
 
 
-def qa_at(scene: Scene, position: np.ndarray, yaw: float, rng: np.random.Generator) -> list[dict[str, str]]:
-    """Ground-truth QA about what the camera sees at a pose (geometry, not pixels)."""
+def where_answer(bearing_deg: float | None) -> str:
+    """Where a landmark is in the view, at the granularity of the turn primitives (15 degrees)."""
+    if bearing_deg is None:
+        return "It is not in view."
+    if abs(bearing_deg) <= 7.5:
+        return "It is straight ahead."
+    side = "left" if bearing_deg > 0 else "right"
+    return f"It is slightly to your {side}." if abs(bearing_deg) <= 22.5 else f"It is to your {side}."
+
+
+def qa_at(scene: Scene, position: np.ndarray, yaw: float, rng: np.random.Generator,
+          named: Sequence[str] = ()) -> list[dict[str, str]]:
+    """Ground-truth QA about what the camera sees at a pose (geometry, not pixels).
+
+    `named` landmarks (the ones the instruction refers to here) get a "where is X?" question even
+    when they are out of view: finding a named landmark in the image is what following a
+    "turn towards X" clause needs, and the other questions only go from pixels to names.
+    """
     seen = []
-    for lm in local_landmarks(scene, position[:2]):
+    landmarks = local_landmarks(scene, position[:2])
+    for lm in landmarks:
         if visible(scene, position, yaw, lm):
-            target = _target_point(scene, lm, position[:2])
+            target = target_point(scene, lm, position[:2])
             seen.append((lm, math.degrees(relative_bearing(position, yaw, target[:2])),
                          float(np.linalg.norm(target - position))))
     out: list[dict[str, str]] = []
+    bearings = {lm.name: b for lm, b, _ in seen}
+    known = {lm.name for lm in landmarks}
+    for name in dict.fromkeys(n for n in named if n in known):
+        out.append({"kind": "where", "question": ins.qa_question(rng, "where", a=name),
+                    "answer": where_answer(bearings.get(name))})
     for kind, lo, hi in (("left", 15.0, 45.0), ("ahead", -15.0, 15.0), ("right", -45.0, -15.0)):
         inside = sorted((s for s in seen if lo <= s[1] <= hi), key=lambda s: s[2])
         if inside:
@@ -467,11 +489,20 @@ def qa_at(scene: Scene, position: np.ndarray, yaw: float, rng: np.random.Generat
     return out
 
 
+QA_EXTRA_FRAMES = 6  # reference frames with QA besides each segment's first and the final one
+
+
 def spatial_qa(scene: Scene, episode: Episode, rng: np.random.Generator) -> list[dict[str, Any]]:
-    """QA at each segment's first frame and at the final frame, tagged with the frame index."""
-    frames = sorted({s.start for s in episode.sub_instructions} | {len(episode.actions) - 1})
+    """QA at each segment's first frame, the final frame and a few random reference frames (most of
+    them mid-turn or mid-approach, where the named landmark moves across the view), tagged with
+    the frame index. "Where" questions ask for the landmark of the segment being flown."""
+    last = len(episode.actions) - 1
+    extra = rng.choice(last + 1, size=min(QA_EXTRA_FRAMES, last + 1), replace=False)
+    frames = sorted({s.start for s in episode.sub_instructions} | {last} | {int(f) for f in extra})
     out = []
     for f in frames:
-        for qa in qa_at(scene, np.array(episode.reference_path[f]), episode.reference_yaw[f], rng):
+        segment = next((s for s in episode.sub_instructions if s.start <= f < s.end), episode.sub_instructions[-1])
+        named = [segment.landmark] if segment.landmark else []
+        for qa in qa_at(scene, np.array(episode.reference_path[f]), episode.reference_yaw[f], rng, named):
             out.append({"frame": f, **qa})
     return out

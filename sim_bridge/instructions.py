@@ -102,6 +102,8 @@ QA_TEMPLATES: dict[str, tuple[str, ...]] = {
     "colour": ("What colour is the {thing} straight ahead at your altitude?",
                "What colour is the {thing} you would hit flying straight ahead?"),
     "distance": ("Roughly how far away is {a}?", "About how many metres is it to {a}?"),
+    "where": ("Where is {a}?", "In which direction is {a}?",
+              "Is {a} to your left, to your right or straight ahead?"),
 }
 
 

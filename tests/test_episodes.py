@@ -6,9 +6,9 @@ import pytest
 
 from aeroact_ros.actions import ACTION_SPACES
 from sim_bridge import instructions as ins
-from sim_bridge.episodes import (RADIUS, Episode, EpisodeError, first_box_ahead, generate_episode,
-                                 generate_episodes, line_of_sight, local_landmarks, relative_bearing,
-                                 scene_for, visible)
+from sim_bridge.episodes import (RADIUS, Episode, EpisodeError, target_point, first_box_ahead,
+                                 generate_episode, generate_episodes, line_of_sight, local_landmarks,
+                                 relative_bearing, scene_for, visible, where_answer)
 from sim_bridge.uav import UAV, UAVState, wrap_angle
 from sim_bridge.world import Box, Landmark, Scene
 
@@ -117,4 +117,21 @@ def test_qa_is_consistent_with_geometry(episodes):
                 names = {lm.name: lm.height for lm in local_landmarks(scene, pos[:2])}
                 mentioned = sorted((n for n in names if n in q["question"]), key=len)[-2:]
                 assert max(mentioned, key=names.get).lower() in q["answer"].lower()
-    assert {"left", "right", "ahead", "colour", "distance", "higher"} <= kinds
+            if q["kind"] == "where":
+                # The question names the landmark of the segment being flown at that frame.
+                segment = next(s for s in e.sub_instructions if s.start <= q["frame"] < s.end)
+                assert segment.landmark in q["question"]
+                lm = next(lm for lm in local_landmarks(scene, pos[:2]) if lm.name == segment.landmark)
+                if not visible(scene, pos, yaw, lm):
+                    assert q["answer"] == "It is not in view."
+                else:
+                    bearing = math.degrees(relative_bearing(pos, yaw, target_point(scene, lm, pos[:2])[:2]))
+                    assert q["answer"] == where_answer(bearing)
+    assert {"left", "right", "ahead", "colour", "distance", "higher", "where"} <= kinds
+
+
+def test_where_answer_bins_match_the_turn_primitive():
+    assert where_answer(None) == "It is not in view."
+    assert where_answer(5.0) == where_answer(-7.5) == "It is straight ahead."
+    assert where_answer(15.0) == "It is slightly to your left." and where_answer(-20.0) == "It is slightly to your right."
+    assert where_answer(40.0) == "It is to your left." and where_answer(-44.0) == "It is to your right."
