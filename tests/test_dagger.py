@@ -63,22 +63,13 @@ def test_dagger_samples_use_the_demonstration_weights(tmp_path):
 
 
 def test_one_dagger_round_collects_relabels_and_fine_tunes(tmp_path):
-    from tests.test_train import TINY_MODEL
+    from tests.test_train import tiny_recipe
 
-    base = {
-        "export": {"dir": str(tmp_path / "data"), "episodes": 2, "seed": 1, "image_size": 32, "workers": 1},
-        "data": {"num_frames": 4},
-        "tokenizer": {"vocab_size": 400},
-        "model": TINY_MODEL,
-        "train": {"output_dir": str(tmp_path / "base"), "work_dir": str(tmp_path / "run0"),
-                  "learning_rate": 3e-3, "max_steps": 4, "batch_size": 4, "logging_steps": 2,
-                  "save_steps": 100, "num_threads": 1},
-    }
+    base = tiny_recipe(tmp_path, 2, out="base", run="run0", max_steps=4, logging_steps=2, save_steps=100)
     (tmp_path / "base.yaml").write_text(json.dumps(base))
     cfg = RunConfig.from_dict({
-        **base,
-        "train": {**base["train"], "output_dir": str(tmp_path / "model"), "work_dir": str(tmp_path / "run1"),
-                  "init_from": str(tmp_path / "base.yaml")},
+        **tiny_recipe(tmp_path, 2, run="run1", max_steps=4, logging_steps=2, save_steps=100,
+                      init_from=str(tmp_path / "base.yaml")),
         "dagger": {"rounds": 1, "episodes": 2, "steps": 3, "max_steps": 12, "workers": 1, "beta": 0.5},
     })
     provenance = train(cfg)

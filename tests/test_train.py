@@ -62,19 +62,23 @@ TINY_MODEL = {
 }
 
 
+def tiny_recipe(tmp_path, episodes: int, out: str = "model", run: str = "run", **train_keys) -> dict:
+    """A training config for the tiny model on `episodes` exported episodes, as a YAML mapping."""
+    return {
+        "export": {"dir": str(tmp_path / "data"), "episodes": episodes, "seed": 1, "image_size": 32, "workers": 1},
+        "data": {"num_frames": 4},
+        "tokenizer": {"vocab_size": 400},
+        "model": TINY_MODEL,
+        "train": {"output_dir": str(tmp_path / out), "work_dir": str(tmp_path / run), "learning_rate": 3e-3,
+                  "batch_size": 4, "num_threads": 1, **train_keys},
+    }
+
+
 def test_tiny_training_run_learns_saves_and_loads(tmp_path):
     from aeroact_ros.policy.modeling import AeroActForCausalLM
     from aeroact_ros.policy.processing import AeroActProcessor
 
-    cfg = RunConfig.from_dict({
-        "export": {"dir": str(tmp_path / "data"), "episodes": 3, "seed": 1, "image_size": 32, "workers": 1},
-        "data": {"num_frames": 4},
-        "tokenizer": {"vocab_size": 400},
-        "model": TINY_MODEL,
-        "train": {"output_dir": str(tmp_path / "model"), "work_dir": str(tmp_path / "run"),
-                  "learning_rate": 3e-3, "max_steps": 30, "batch_size": 4, "logging_steps": 5,
-                  "save_steps": 15, "num_threads": 1},
-    })
+    cfg = RunConfig.from_dict(tiny_recipe(tmp_path, 3, max_steps=30, logging_steps=5, save_steps=15))
     provenance = train(cfg)
     assert provenance["final_logged_loss"] < 0.8 * provenance["first_logged_loss"]
     saved = json.loads((tmp_path / "model" / PROVENANCE).read_text())
