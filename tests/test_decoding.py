@@ -1,6 +1,8 @@
 """Greedy and constrained decoding, and the load_policy entry points for our model."""
 from __future__ import annotations
 
+import json
+
 import numpy as np
 import pytest
 import torch
@@ -10,6 +12,7 @@ from aeroact_ros.actions import action_text, parse_action
 from aeroact_ros.policy import AeroActPolicy, Policy, load_policy, register_policy
 from aeroact_ros.policy.decoding import (
     action_candidates,
+    answer,
     candidate_logprobs,
     candidate_token_logprobs,
     grammar_greedy,
@@ -132,3 +135,28 @@ def test_constrained_equals_free_greedy_whenever_free_is_valid_on_the_shipped_mo
             assert text == free_text
         history.append(env.step(name).rgb)
     assert valid >= 5  # the trained model mostly writes valid labels on its own
+
+
+def test_answer_to_the_navigation_prompt_is_free_greedy_decoding(tiny):
+    # `answer` takes any task prompt; on the navigation prompt it must be exactly free decoding.
+    model, proc = tiny
+    for k in (1, 3):
+        assert answer(model, proc, frames(k), navigation_prompt(INSTRUCTION, k), max_new_tokens=8) == \
+            generate(model, proc, frames(k), INSTRUCTION, max_new_tokens=8)
+
+
+def test_spatial_qa_accuracy_of_a_checkpoint(tiny, tmp_path):
+    from aeroact_ros.training.evaluate import main
+    from sim_bridge.episodes import generate_episode
+
+    model, proc = tiny
+    model.save_pretrained(tmp_path / "model")
+    proc.save_pretrained(tmp_path / "model")
+    assert main(["--policy", str(tmp_path / "model"), "--spatial-qa", "--split", "val_seen", "--episodes", "1",
+                 "--out", str(tmp_path / "out")]) == 0
+    report = json.loads((tmp_path / "out" / "spatial_qa.json").read_text())
+    qa = generate_episode("val_seen", 0, 0).qa
+    assert report["questions"] == len(qa) == sum(v["n"] for v in report["by_kind"].values())
+    assert set(report["by_kind"]) == {q["kind"] for q in qa} and 0.0 <= report["accuracy"] <= 100.0
+    with pytest.raises(SystemExit, match="needs an AeroAct checkpoint"):
+        main(["--policy", "random", "--spatial-qa", "--episodes", "1", "--out", str(tmp_path / "r")])

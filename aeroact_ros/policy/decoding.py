@@ -12,6 +12,7 @@ from __future__ import annotations
 import math
 from collections.abc import Sequence
 from dataclasses import dataclass
+from typing import Any
 
 import numpy as np
 import torch
@@ -115,8 +116,12 @@ def greedy_generate(model: AeroActForCausalLM, processor: AeroActProcessor, fram
     """Free-form greedy (temperature 0) decoding up to eos or `max_new_tokens`."""
     model.eval()
     logits, cache = _prefill(model, processor, frames, instruction, caches=caches)
-    eos = processor.tokenizer.eos_token_id
-    next_logits, generated = logits[-1], []
+    return _greedy_continue(model, processor, logits[-1], cache, max_new_tokens)
+
+
+def _greedy_continue(model: AeroActForCausalLM, processor: AeroActProcessor, next_logits: torch.Tensor,
+                     cache: Any, max_new_tokens: int) -> str:
+    eos, generated = processor.tokenizer.eos_token_id, []
     for _ in range(max_new_tokens):
         token = int(next_logits.argmax())
         if token == eos:
@@ -125,6 +130,18 @@ def greedy_generate(model: AeroActForCausalLM, processor: AeroActProcessor, fram
         out = model(input_ids=torch.tensor([[token]], device=model.device), cache=cache, use_cache=True)
         next_logits, cache = out.logits[0, -1], out.cache
     return processor.tokenizer.decode(generated, skip_special_tokens=True)
+
+
+@torch.inference_mode()
+def answer(model: AeroActForCausalLM, processor: AeroActProcessor, frames: Sequence[np.ndarray], prompt: str,
+           max_new_tokens: int = 24) -> str:
+    """Greedy answer to any task prompt over `frames`, e.g. `spatial_prompt(question)` with one frame:
+    what the auxiliary tasks taught the model, measurable on its own."""
+    model.eval()
+    sample = processor(prompt, frames)
+    out = model(input_ids=sample["input_ids"][None].to(model.device),
+                pixel_values=sample["pixel_values"][None].to(model.device), use_cache=True, logits_to_keep=1)
+    return _greedy_continue(model, processor, out.logits[0, -1], out.cache, max_new_tokens)
 
 
 def _common_prefix(seqs: Sequence[Sequence[int]]) -> int:

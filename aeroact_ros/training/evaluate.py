@@ -284,6 +284,35 @@ def stepwise_accuracy(spec: str, cfg: EvalConfig, max_merge: int = 3) -> dict[st
             "by_action": {k: rates(v) for k, v in sorted(hits.items())}, "blind": cfg.blind, "deaf": cfg.deaf}
 
 
+def spatial_accuracy(spec: str, cfg: EvalConfig) -> dict[str, Any]:
+    """Exact-answer accuracy of an AeroAct checkpoint on the simulator's spatial QA of `cfg.split`
+    episodes (at their reference frames), by question kind: the perception navigation rests on."""
+    from aeroact_ros.policy import AeroActPolicy, load_policy
+    from aeroact_ros.policy.decoding import answer
+    from aeroact_ros.prompts import spatial_prompt
+    from sim_bridge.env import NavEnv
+    from sim_bridge.episodes import generate_episodes
+
+    policy = None if spec in ("expert", "random", "action-sampling") else load_policy(spec)
+    if not isinstance(policy, AeroActPolicy):
+        raise EvalError(f"--spatial-qa needs an AeroAct checkpoint ('embedded' or its directory), not {spec!r}")
+    env = NavEnv(split=cfg.split, image_size=cfg.image_size, space=cfg.space)
+    hits: dict[str, list[bool]] = {}
+    for episode in tqdm(generate_episodes(cfg.split, cfg.episodes, cfg.seed, space=cfg.space),
+                        desc=f"spatial QA {spec} {cfg.split}", unit="ep"):
+        render = env.renderer(episode.scene_seed).render
+        for q in episode.qa:
+            frame = render(np.array(episode.reference_path[q["frame"]]), episode.reference_yaw[q["frame"]])
+            frames = [np.zeros_like(frame) if cfg.blind else frame]
+            text = answer(policy.model, policy.processor, frames, spatial_prompt(q["question"]))
+            hits.setdefault(q["kind"], []).append(text.strip() == q["answer"])
+    every = [h for v in hits.values() for h in v]
+    return {"policy": spec, "split": cfg.split, "episodes": cfg.episodes, "questions": len(every),
+            "accuracy": 100.0 * float(np.mean(every)) if every else 0.0,
+            "by_kind": {k: {"n": len(v), "accuracy": 100.0 * float(np.mean(v))} for k, v in sorted(hits.items())},
+            "blind": cfg.blind}
+
+
 def summarize(spec: str, cfg: EvalConfig, results: Sequence[dict[str, Any]]) -> dict[str, Any]:
     metric_keys = ("ne", "success", "oracle_success", "ndtw", "sdtw", "spl", "path_length", "collision")
     summary = aggregate([{k: r[k] for k in metric_keys if k in r} for r in results])
@@ -357,6 +386,9 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--stepwise", action="store_true",
                    help="instead of flying, score each decision on the expert's reference states "
                         "(per-step action accuracy, by action kind); writes stepwise.json")
+    p.add_argument("--spatial-qa", action="store_true",
+                   help="instead of flying, answer the episodes' spatial questions (AeroAct checkpoints "
+                        "only; accuracy by question kind); writes spatial_qa.json")
     return p
 
 
@@ -371,10 +403,11 @@ def main(argv: Sequence[str] | None = None) -> int:
         cfg = replace(cfg, **{k: v for k, v in cli.items() if v is not None})
         if args.policy == "action-sampling" and not cfg.label_counts:
             cfg = replace(cfg, label_counts=str(policy_dir("embedded") / PROVENANCE))
-        if args.stepwise:
-            report = stepwise_accuracy(args.policy, cfg)
+        if args.stepwise or args.spatial_qa:
+            report, name = ((stepwise_accuracy(args.policy, cfg), "stepwise.json") if args.stepwise
+                            else (spatial_accuracy(args.policy, cfg), "spatial_qa.json"))
             Path(args.out).mkdir(parents=True, exist_ok=True)
-            (Path(args.out) / "stepwise.json").write_text(json.dumps(report, indent=2))
+            (Path(args.out) / name).write_text(json.dumps(report, indent=2))
             print(json.dumps(report, indent=2))
             return 0
         summary = evaluate(args.policy, cfg, args.out, args.workers, args.plots, args.threads)
