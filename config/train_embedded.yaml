@@ -3,8 +3,8 @@
 # Stage 2 of 2. It fine-tunes stage 1 (config/train_embedded_base.yaml: behaviour cloning from
 # scratch, trained first when runs/embedded_base is missing) on 1000 new demonstrations, with
 # trajectory-reasoning prompts that quote the instruction, then runs DAgger rounds in which the
-# model flies and the expert relabels what it sees. PROVENANCE.json records both stages, every
-# round and the measured wall time.
+# model flies and the expert relabels what it sees, and ships the round that flies best on
+# val_seen. PROVENANCE.json records both stages, every round, the selection and the wall time.
 export:
   dir: data/sim_train_s2q
   split: train
@@ -51,3 +51,5 @@ dagger:
   learning_rate: 3.0e-4
   replay: 1.0
   workers: 2
+  select: val_seen      # ship the round with the best closed loop on 20 val_seen episodes (SR, then nDTW)
+  select_episodes: 20

@@ -70,7 +70,8 @@ def test_one_dagger_round_collects_relabels_and_fine_tunes(tmp_path):
     cfg = RunConfig.from_dict({
         **tiny_recipe(tmp_path, 2, run="run1", max_steps=4, logging_steps=2, save_steps=100,
                       init_from=str(tmp_path / "base.yaml")),
-        "dagger": {"rounds": 1, "episodes": 2, "steps": 3, "max_steps": 12, "workers": 1, "beta": 0.5},
+        "dagger": {"rounds": 1, "episodes": 2, "steps": 3, "max_steps": 12, "workers": 1, "beta": 0.5,
+                   "select": "val_seen", "select_episodes": 1},
     })
     provenance = train(cfg)
     # The base recipe was trained first because its output did not exist, and is recorded as the parent.
@@ -84,4 +85,11 @@ def test_one_dagger_round_collects_relabels_and_fine_tunes(tmp_path):
         assert flown["decisions"] and all(label.startswith("The next action is ") for _, label in flown["decisions"])
         assert all(max(frames) < flown["frames"] for frames, _ in flown["decisions"])
     assert (tmp_path / "run1" / "round-1" / "model.safetensors").is_file()
-    assert json.loads((tmp_path / "model" / PROVENANCE).read_text())["steps"] == 4 + 3
+    # Both rounds were flown on val_seen; the shipped model is the better one, byte for byte.
+    assert [s["round"] for s in provenance["selection"]] == [0, 1]
+    shipped = provenance["shipped_round"]
+    scores = [(s["sr"], s["ndtw"]) for s in provenance["selection"]]
+    assert scores[shipped] == max(scores)
+    assert (tmp_path / "model" / "model.safetensors").read_bytes() == \
+        (tmp_path / "run1" / f"round-{shipped}" / "model.safetensors").read_bytes()
+    assert json.loads((tmp_path / "model" / PROVENANCE).read_text())["steps"] == [4, 4 + 3][shipped]

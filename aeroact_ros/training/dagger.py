@@ -26,6 +26,7 @@ from aeroact_ros.prompts import navigation_prompt
 from aeroact_ros.training.dataset import DataConfig, Sample, instruction_for
 
 DAGGER_FILE = "dagger.json"
+SELECTIONS = ("last", "val_seen")
 
 
 @dataclass(frozen=True)
@@ -41,12 +42,16 @@ class DaggerConfig:
     learning_rate: float = 3.0e-4
     replay: float = 1.0  # demonstration samples replayed per relabelled sample
     workers: int = 2
+    select: str = "last"  # which round's model to ship: "last", or "val_seen" (best closed loop there)
+    select_episodes: int = 20  # val_seen episodes per round for select: val_seen
 
     def __post_init__(self) -> None:
-        if self.rounds < 0 or self.episodes < 1 or self.steps < 1 or self.workers < 1:
-            raise ValueError("dagger: rounds must be >= 0 and episodes, steps, workers >= 1")
+        if self.rounds < 0 or self.episodes < 1 or self.steps < 1 or self.workers < 1 or self.select_episodes < 1:
+            raise ValueError("dagger: rounds must be >= 0 and episodes, steps, workers, select_episodes >= 1")
         if not 0.0 <= self.beta <= 1.0:
             raise ValueError(f"dagger.beta must be in [0, 1], got {self.beta}")
+        if self.select not in SELECTIONS:
+            raise ValueError(f"dagger.select must be one of {SELECTIONS}, got {self.select!r}")
 
 
 def expert_label(scene: Any, episode: Any, state: Any, max_merge: int = 3, radius: float = 1.0) -> str:
@@ -169,7 +174,6 @@ def collect_round(model_dir: Path, r: int, cfg: DaggerConfig, data: DataConfig, 
                   out: Path, resume: bool | str = False) -> Collected:
     """Fly `cfg.episodes` training episodes with the model in `model_dir` and relabel them; written to
     `out` (frames + dagger.json) and reused from there by a resumed run."""
-    from aeroact_ros.training.evaluate import EvalConfig
     from sim_bridge.episodes import generate_episodes
 
     saved = out / DAGGER_FILE
@@ -177,9 +181,8 @@ def collect_round(model_dir: Path, r: int, cfg: DaggerConfig, data: DataConfig, 
         stored = json.loads(saved.read_text())
         return Collected(_records(out, stored["episodes"]), stored["summary"])
     beta = cfg.beta ** r
-    eval_cfg = EvalConfig(split="train", episodes=cfg.episodes, seed=cfg.seed + r, max_steps=cfg.max_steps,
-                          image_size=image_size, num_frames=data.num_frames, history=data.history,
-                          keyframe_selection=data.keyframe_selection, blind=data.blind, deaf=data.deaf)
+    eval_cfg = flight_config(data, image_size, split="train", episodes=cfg.episodes, seed=cfg.seed + r,
+                             max_steps=cfg.max_steps)
     episodes = generate_episodes("train", cfg.episodes, cfg.seed + r)
     jobs = [(i, ep, f"dagger{r}-{ep.episode_id}") for i, ep in enumerate(episodes)]
     out.mkdir(parents=True, exist_ok=True)
@@ -201,3 +204,37 @@ def collect_round(model_dir: Path, r: int, cfg: DaggerConfig, data: DataConfig, 
                "config": asdict(cfg)}
     saved.write_text(json.dumps({"summary": summary, "episodes": flown}, indent=1) + "\n")
     return Collected(_records(out, flown), summary)
+
+
+def flight_config(data: DataConfig, image_size: int, **fields: Any) -> Any:
+    """An `EvalConfig` that flies a model with the history and inputs it was trained with."""
+    from aeroact_ros.training.evaluate import EvalConfig
+
+    return EvalConfig(image_size=image_size, num_frames=data.num_frames, history=data.history,
+                      keyframe_selection=data.keyframe_selection, blind=data.blind, deaf=data.deaf, **fields)
+
+
+def select_round(round_dirs: Sequence[Path], cfg: DaggerConfig, data: DataConfig, image_size: int,
+                 resume: bool | str = False) -> tuple[int, list[dict[str, Any]]]:
+    """Index of the round whose model ships, and the val_seen scores it was chosen on.
+
+    "last" ships the last round. "val_seen" flies every round's model on `select_episodes` val_seen
+    episodes and takes the highest SR, then nDTW: a round that makes the model worse (DAgger
+    with a weak learner can) is not shipped, and val_unseen stays untouched for reporting.
+    """
+    from aeroact_ros.training.evaluate import evaluate
+
+    if cfg.select == "last":
+        return len(round_dirs) - 1, []
+    scores = []
+    for r, directory in enumerate(round_dirs):
+        out = directory / "val_seen"
+        if resume and (out / "metrics.json").is_file():
+            metrics = json.loads((out / "metrics.json").read_text())
+        else:
+            metrics = evaluate(str(directory), flight_config(data, image_size, split="val_seen",
+                                                             episodes=cfg.select_episodes, seed=0),
+                               out, workers=cfg.workers)
+        scores.append({"round": r, **{k: metrics[k] for k in ("sr", "ndtw", "ne", "collision_rate")}})
+    best = max(range(len(scores)), key=lambda i: (scores[i]["sr"], scores[i]["ndtw"]))
+    return best, scores

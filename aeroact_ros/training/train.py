@@ -29,7 +29,7 @@ import torch
 import torch.nn.functional as F
 import yaml
 
-from aeroact_ros.training.dagger import DaggerConfig, collect_round, dagger_samples
+from aeroact_ros.training.dagger import DaggerConfig, collect_round, dagger_samples, select_round
 from aeroact_ros.training.dataset import (
     AeroActDataset,
     BuiltDataset,
@@ -357,10 +357,12 @@ def train(cfg: RunConfig, resume: bool | str = False, config_path: str | None = 
     rounds: list[dict[str, Any]] = []
     round_dir = work_dir / "round-0"
     trainer, result = _fit(model, AeroActDataset(built.samples, processor, frames), cfg.optim, work_dir, resume)
-    rounds.append(_save_round(trainer, processor, result, round_dir, {"round": 0, "samples": built.task_counts}))
+    rounds.append(_save_round(trainer, processor, result, round_dir,
+                              {"round": 0, "samples": built.task_counts, "wall_time_s": _since(started)}))
     relabelled: list[Any] = []
     rng = np.random.default_rng(cfg.dagger.seed)
     for r in range(1, cfg.dagger.rounds + 1):
+        round_started = time.time()
         previous, round_dir = round_dir, work_dir / f"round-{r}"
         collected = collect_round(previous, r, cfg.dagger, cfg.data, cfg.export.image_size,
                                   work_dir / f"dagger-{r}", resume)
@@ -373,14 +375,17 @@ def train(cfg: RunConfig, resume: bool | str = False, config_path: str | None = 
         trainer, result = _fit(model, AeroActDataset(mixture, processor, frames), o, round_dir / "trainer", resume)
         rounds.append(_save_round(trainer, processor, result, round_dir,
                                   {"round": r, "relabelled_samples": len(relabelled), "replayed_samples": len(replay),
-                                   "collection": collected.summary}))
+                                   "collection": collected.summary, "wall_time_s": _since(round_started)}))
     if not _is_main_process():
         return {}
+    round_dirs = [work_dir / f"round-{r}" for r in range(cfg.dagger.rounds + 1)]
+    chosen, selection = select_round(round_dirs, cfg.dagger, cfg.data, cfg.export.image_size, resume)
+    round_dir = round_dirs[chosen]
     if out_dir.resolve() != round_dir.resolve():
         out_dir.mkdir(parents=True, exist_ok=True)
         for f in round_dir.iterdir():
             if f.is_file() and f.name != ROUND_FILE:
-                shutil.copy2(f, out_dir / f.name)
+                shutil.copyfile(f, out_dir / f.name)
     parent = init_dir(cfg.optim.init_from) / PROVENANCE if cfg.optim.init_from else None
     provenance = {
         "config": cfg.to_dict(),
@@ -392,12 +397,15 @@ def train(cfg: RunConfig, resume: bool | str = False, config_path: str | None = 
         "label_counts": built.label_counts,
         "label_weights": built.label_weights,
         "parameters": sum(p.numel() for p in model.parameters()),
-        "steps": sum(r["steps"] for r in rounds),
+        "steps": sum(r["steps"] for r in rounds[:chosen + 1]),  # of the shipped model
         "rounds": rounds,
-        "train_loss": rounds[-1]["train_loss"],
+        "shipped_round": chosen,
+        "selection": selection,
+        "train_loss": rounds[chosen]["train_loss"],
         "first_logged_loss": rounds[0]["first_logged_loss"],
-        "final_logged_loss": rounds[-1]["final_logged_loss"],
-        "wall_time_s": round(time.time() - started, 1),
+        "final_logged_loss": rounds[chosen]["final_logged_loss"],
+        "wall_time_s": _since(started),
+        "resumed": bool(resume),  # wall_time_s then covers only this invocation
         "checkpoint_bytes": sum(f.stat().st_size for f in out_dir.iterdir() if f.is_file()),
         "init_from": json.loads(parent.read_text()) if parent is not None and parent.is_file() else None,
         "host": {"python": platform.python_version(), "torch": torch.__version__,
@@ -405,6 +413,10 @@ def train(cfg: RunConfig, resume: bool | str = False, config_path: str | None = 
     }
     (out_dir / PROVENANCE).write_text(json.dumps(provenance, indent=2) + "\n")
     return provenance
+
+
+def _since(start: float) -> float:
+    return round(time.time() - start, 1)
 
 
 def _is_main_process() -> bool:
