@@ -1,10 +1,12 @@
 #!/usr/bin/env bash
 # Reproduce the shipped embedded checkpoint (aeroact_ros/policy/embedded/) in the background.
 #
-# One command does everything: export the simulator's training episodes with the config's fixed
-# data seed (reused if data/sim_train/train.json exists), train the tokenizer, train the model,
-# save model.safetensors + tokenizer + PROVENANCE.json (config, data seed, git commit, samples,
-# loss, wall time). Extra arguments go to aeroact-train, e.g. `--resume` after an interruption.
+# One command does everything: config/train_embedded.yaml names config/train_embedded_base.yaml
+# as init_from, so stage 1 (export 800 episodes, tokenizer, behaviour cloning from scratch) runs
+# first when runs/embedded_base is missing; then stage 2 exports its own episodes, fine-tunes,
+# runs the DAgger rounds, ships the round that flies best on val_seen and writes PROVENANCE.json
+# (both stages, every round, the selection, git commit, wall time). Exports are reused when
+# present. Extra arguments go to aeroact-train, e.g. `--resume` after an interruption.
 #
 #   scripts/train_embedded.sh            # log: runs/train_embedded.log, pid: runs/train_embedded.pid
 #   tail -f runs/train_embedded.log
