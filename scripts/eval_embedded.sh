@@ -28,18 +28,19 @@ run() {  # run NAME ARGS...: one aeroact-eval into $OUT/NAME
     run "embedded_$split" --policy embedded --split "$split" --workers 2
     run "random_$split" --policy random --split "$split" --workers 2
     run "action-sampling_$split" --policy action-sampling --split "$split" --workers 2
+    run "expert_$split" --policy expert --split "$split" --workers 2
+    # What each stage and round adds: stage 1 and every round of stage 2 but the shipped one.
+    for round in "$ROUNDS_DIR"/round-*; do
+      if [ -f "$round/model.safetensors" ] && ! cmp -s "$round/model.safetensors" aeroact_ros/policy/embedded/model.safetensors; then
+        run "$(basename "$round")_$split" --policy "$round" --split "$split" --workers 2
+      fi
+    done
   done
-  # What each stage adds (val_unseen): stage 1, stage 2 round 0, each DAgger round.
   [ -d "$BASE" ] && run base_val_unseen --policy "$BASE" --split val_unseen --workers 2
-  for round in "$ROUNDS_DIR"/round-*; do
-    # the last round is the shipped model, already evaluated above
-    if [ -f "$round/model.safetensors" ] && ! cmp -s "$round/model.safetensors" aeroact_ros/policy/embedded/model.safetensors; then
-      run "$(basename "$round")_val_unseen" --policy "$round" --split val_unseen --workers 2
-    fi
-  done
   for inputs in "" --deaf --blind; do
     run "stepwise_embedded${inputs}" --policy embedded --split val_unseen --stepwise $inputs
   done
+  run spatial_embedded --policy embedded --split val_unseen --spatial-qa
   echo "== done"
 } >"$LOG" 2>&1 &
 echo "evaluation running in the background (pid $!); log: $LOG"
