@@ -342,7 +342,7 @@ def train(cfg: RunConfig, resume: bool | str = False, config_path: str | None = 
     round r-1 model fly new training episodes, has the expert relabel the states it visits, and
     fine-tunes on those labels plus a replay of demonstrations. Every round's model is kept in
     work_dir/round-r (so `aeroact-eval --policy runs/.../round-r` shows what a round added); the
-    last one is saved to output_dir.
+    one `dagger.select` picks (the last, or the best on val_seen) is copied to output_dir.
     """
     from transformers import set_seed
 
