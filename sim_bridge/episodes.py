@@ -493,9 +493,9 @@ QA_EXTRA_FRAMES = 6  # reference frames with QA besides each segment's first and
 
 
 def spatial_qa(scene: Scene, episode: Episode, rng: np.random.Generator) -> list[dict[str, Any]]:
-    """QA at each segment's first frame, the final frame and a few random reference frames (most of
-    them mid-turn or mid-approach, where the named landmark moves across the view), tagged with
-    the frame index. "Where" questions ask for the landmark of the segment being flown."""
+    """QA at each segment's first frame, the final frame and a few random reference frames (mostly
+    mid-segment, where the named landmark moves across the view), tagged with the frame index.
+    "Where" questions ask for the landmark of the segment being flown."""
     last = len(episode.actions) - 1
     extra = rng.choice(last + 1, size=min(QA_EXTRA_FRAMES, last + 1), replace=False)
     frames = sorted({s.start for s in episode.sub_instructions} | {last} | {int(f) for f in extra})

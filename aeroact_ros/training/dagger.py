@@ -23,7 +23,8 @@ from tqdm import tqdm
 
 from aeroact_ros.actions import ACTION_SPACES, action_text
 from aeroact_ros.prompts import navigation_prompt
-from aeroact_ros.training.dataset import DataConfig, Sample, instruction_for
+from aeroact_ros.training.dataset import DataConfig, Sample, instruction_for, reweight
+from sim_bridge.export import FRAME_DIR, frame_name
 
 DAGGER_FILE = "dagger.json"
 SELECTIONS = ("last", "val_seen")
@@ -116,13 +117,10 @@ class Collected:
 
 def dagger_samples(records: Sequence[DaggerRecord], weights: dict[str, float], cfg: DataConfig) -> list[Sample]:
     """Navigation samples of relabelled states, weighted w(a) with the demonstrations' label weights."""
-    out = []
-    for rec in records:
-        instruction = instruction_for(rec, cfg)
-        for frames, answer in rec.decisions:
-            out.append(Sample("nav", rec.episode_id, tuple(frames), navigation_prompt(instruction, len(frames)),
-                              answer, weights.get(answer, 1.0) if cfg.reweight else 1.0))
-    return out
+    samples = [Sample("nav", rec.episode_id, tuple(frames), navigation_prompt(instruction_for(rec, cfg), len(frames)),
+                      answer)
+               for rec in records for frames, answer in rec.decisions]
+    return reweight(samples, weights) if cfg.reweight else samples
 
 
 # Worker state, built once per process by the pool initializer.
@@ -151,10 +149,10 @@ def _fly(job: tuple[int, Any, str]) -> dict[str, Any]:
     pilot.reset()
     keyframes: list[np.ndarray] = []
     result = run_episode(episode, pilot, w["env"], w["cfg"], keyframes)
-    rgb = w["out"] / episode_id / "rgb"
+    rgb = w["out"] / episode_id / FRAME_DIR
     rgb.mkdir(parents=True, exist_ok=True)
     for i, frame in enumerate(keyframes):
-        Image.fromarray(frame).save(rgb / f"frame_{i:03d}.jpg", quality=95)
+        Image.fromarray(frame).save(rgb / frame_name(i), quality=95)
     agree = [a.strip() == b.strip() for a, b in zip(pilot.learner_texts, pilot.labels)]
     return {"episode_id": episode_id, "instruction": episode.instruction, "frames": len(keyframes),
             "decisions": [[d["frames"], label] for d, label in zip(result["actions"], pilot.labels)],
@@ -165,7 +163,7 @@ def _fly(job: tuple[int, Any, str]) -> dict[str, Any]:
 
 def _records(out: Path, flown: Sequence[dict[str, Any]]) -> list[DaggerRecord]:
     return [DaggerRecord(f["episode_id"], f["instruction"],
-                         [out / f["episode_id"] / "rgb" / f"frame_{i:03d}.jpg" for i in range(f["frames"])],
+                         [out / f["episode_id"] / FRAME_DIR / frame_name(i) for i in range(f["frames"])],
                          [(tuple(frames), label) for frames, label in f["decisions"]])
             for f in flown]
 

@@ -293,7 +293,7 @@ def spatial_accuracy(spec: str, cfg: EvalConfig) -> dict[str, Any]:
     from sim_bridge.env import NavEnv
     from sim_bridge.episodes import generate_episodes
 
-    policy = None if spec in ("expert", "random", "action-sampling") else load_policy(spec)
+    policy = load_policy(spec) if policy_dir(spec) is not None else None
     if not isinstance(policy, AeroActPolicy):
         raise EvalError(f"--spatial-qa needs an AeroAct checkpoint ('embedded' or its directory), not {spec!r}")
     env = NavEnv(split=cfg.split, image_size=cfg.image_size, space=cfg.space)

@@ -251,14 +251,14 @@ def _total_steps(n_samples: int, optim: OptimConfig, world_size: int) -> int:
     return max(1, math.ceil(math.ceil(n_samples / per_step) * optim.epochs))
 
 
-def _model_and_processor(cfg: RunConfig, built: BuiltDataset, work_dir: Path, resume: bool) -> tuple[Any, Any]:
-    """A fresh model with a tokenizer trained on this data, or `train.init_from`'s model and tokenizer."""
+def _model_and_processor(cfg: RunConfig, built: BuiltDataset, work_dir: Path, resume: bool,
+                         source: Path | None) -> tuple[Any, Any]:
+    """A fresh model with a tokenizer trained on this data, or the model and tokenizer in `source`."""
     from aeroact_ros.policy.configuration import config_for_tokenizer
     from aeroact_ros.policy.modeling import AeroActForCausalLM
     from aeroact_ros.policy.processing import AeroActProcessor
 
-    if cfg.optim.init_from:
-        source = init_dir(cfg.optim.init_from)
+    if source is not None:
         return AeroActForCausalLM.from_pretrained(source), AeroActProcessor.from_pretrained(source)
     tokenizer = _tokenizer(cfg, built, work_dir, resume)
     model_cfg = dict(cfg.model)
@@ -314,7 +314,7 @@ def _fit(model: Any, dataset: AeroActDataset, o: OptimConfig, work_dir: Path, re
     args.warmup_steps = math.ceil(o.warmup_ratio * _total_steps(len(dataset), o, args.world_size))
     trainer = _trainer_class()(model=model, args=args, train_dataset=dataset, data_collator=dataset.collate)
     has_checkpoint = any(work_dir.glob("checkpoint-*"))
-    result = trainer.train(resume_from_checkpoint=(resume if has_checkpoint else None) or None)
+    result = trainer.train(resume_from_checkpoint=resume if resume and has_checkpoint else None)
     return trainer, result
 
 
@@ -352,7 +352,8 @@ def train(cfg: RunConfig, resume: bool | str = False, config_path: str | None = 
     work_dir, out_dir = resolve(cfg.optim.work_dir), resolve(cfg.optim.output_dir)
     work_dir.mkdir(parents=True, exist_ok=True)
     data_dir, records, built = build_training_set(cfg)
-    model, processor = _model_and_processor(cfg, built, work_dir, bool(resume))
+    source = init_dir(cfg.optim.init_from) if cfg.optim.init_from else None
+    model, processor = _model_and_processor(cfg, built, work_dir, bool(resume), source)
     frames = FrameStore(records, processor.image_size, blind=cfg.data.blind)
     rounds: list[dict[str, Any]] = []
     round_dir = work_dir / "round-0"
@@ -376,7 +377,7 @@ def train(cfg: RunConfig, resume: bool | str = False, config_path: str | None = 
         rounds.append(_save_round(trainer, processor, result, round_dir,
                                   {"round": r, "relabelled_samples": len(relabelled), "replayed_samples": len(replay),
                                    "collection": collected.summary, "wall_time_s": _since(round_started)}))
-    if not _is_main_process():
+    if not trainer.is_world_process_zero():
         return {}
     round_dirs = [work_dir / f"round-{r}" for r in range(cfg.dagger.rounds + 1)]
     chosen, selection = select_round(round_dirs, cfg.dagger, cfg.data, cfg.export.image_size, resume)
@@ -386,7 +387,7 @@ def train(cfg: RunConfig, resume: bool | str = False, config_path: str | None = 
         for f in round_dir.iterdir():
             if f.is_file() and f.name != ROUND_FILE:
                 shutil.copyfile(f, out_dir / f.name)
-    parent = init_dir(cfg.optim.init_from) / PROVENANCE if cfg.optim.init_from else None
+    parent = source / PROVENANCE if source is not None else None
     provenance = {
         "config": cfg.to_dict(),
         "config_path": config_path,
@@ -418,9 +419,6 @@ def train(cfg: RunConfig, resume: bool | str = False, config_path: str | None = 
 def _since(start: float) -> float:
     return round(time.time() - start, 1)
 
-
-def _is_main_process() -> bool:
-    return int(os.environ.get("RANK", "0")) == 0
 
 
 def build_parser() -> argparse.ArgumentParser:
