@@ -85,6 +85,11 @@ def test_one_dagger_round_collects_relabels_and_fine_tunes(tmp_path):
         assert flown["decisions"] and all(label.startswith("The next action is ") for _, label in flown["decisions"])
         assert all(max(frames) < flown["frames"] for frames, _ in flown["decisions"])
     assert (tmp_path / "run1" / "round-1" / "model.safetensors").is_file()
+    # A round directory is evaluated with the frame size and history it was trained with.
+    from aeroact_ros.training.evaluate import EvalConfig, config_from_training, read_provenance
+
+    flown = config_from_training(EvalConfig(), read_provenance(str(tmp_path / "run1" / "round-1")))
+    assert flown.image_size == 32 and flown.num_frames == 4
     # Both rounds were flown on val_seen; the shipped model is the better one, byte for byte.
     assert [s["round"] for s in provenance["selection"]] == [0, 1]
     shipped = provenance["shipped_round"]

@@ -318,11 +318,10 @@ def _fit(model: Any, dataset: AeroActDataset, o: OptimConfig, work_dir: Path, re
     return trainer, result
 
 
-ROUND_FILE = "round.json"
-
-
-def _save_round(trainer: Any, processor: Any, result: Any, directory: Path, summary: dict[str, Any]) -> dict[str, Any]:
-    """Save a round's model (loadable by `load_policy`) and its summary; every rank calls this."""
+def _save_round(trainer: Any, processor: Any, result: Any, directory: Path, summary: dict[str, Any],
+                config: dict[str, Any]) -> dict[str, Any]:
+    """Save a round's model and a PROVENANCE.json with the run's config and the round's summary, so
+    `aeroact-eval --policy <round dir>` flies it with its training settings; every rank calls this."""
     trainer.save_model(str(directory))
     if trainer.is_world_process_zero():
         (directory / "training_args.bin").unlink(missing_ok=True)  # not needed to load, not shipped
@@ -331,7 +330,7 @@ def _save_round(trainer: Any, processor: Any, result: Any, directory: Path, summ
         summary = {**summary, "steps": trainer.state.global_step, "train_loss": result.training_loss,
                    "first_logged_loss": losses[0] if losses else None,
                    "final_logged_loss": losses[-1] if losses else None}
-        (directory / ROUND_FILE).write_text(json.dumps(summary, indent=2) + "\n")
+        (directory / PROVENANCE).write_text(json.dumps({"config": config, **summary}, indent=2) + "\n")
     return summary
 
 
@@ -356,10 +355,11 @@ def train(cfg: RunConfig, resume: bool | str = False, config_path: str | None = 
     model, processor = _model_and_processor(cfg, built, work_dir, bool(resume), source)
     frames = FrameStore(records, processor.image_size, blind=cfg.data.blind)
     rounds: list[dict[str, Any]] = []
+    config = cfg.to_dict()
     round_dir = work_dir / "round-0"
     trainer, result = _fit(model, AeroActDataset(built.samples, processor, frames), cfg.optim, work_dir, resume)
     rounds.append(_save_round(trainer, processor, result, round_dir,
-                              {"round": 0, "samples": built.task_counts, "wall_time_s": _since(started)}))
+                              {"round": 0, "samples": built.task_counts, "wall_time_s": _since(started)}, config))
     relabelled: list[Any] = []
     rng = np.random.default_rng(cfg.dagger.seed)
     for r in range(1, cfg.dagger.rounds + 1):
@@ -376,7 +376,7 @@ def train(cfg: RunConfig, resume: bool | str = False, config_path: str | None = 
         trainer, result = _fit(model, AeroActDataset(mixture, processor, frames), o, round_dir / "trainer", resume)
         rounds.append(_save_round(trainer, processor, result, round_dir,
                                   {"round": r, "relabelled_samples": len(relabelled), "replayed_samples": len(replay),
-                                   "collection": collected.summary, "wall_time_s": _since(round_started)}))
+                                   "collection": collected.summary, "wall_time_s": _since(round_started)}, config))
     if not trainer.is_world_process_zero():
         return {}
     round_dirs = [work_dir / f"round-{r}" for r in range(cfg.dagger.rounds + 1)]
@@ -385,11 +385,11 @@ def train(cfg: RunConfig, resume: bool | str = False, config_path: str | None = 
     if out_dir.resolve() != round_dir.resolve():
         out_dir.mkdir(parents=True, exist_ok=True)
         for f in round_dir.iterdir():
-            if f.is_file() and f.name != ROUND_FILE:
+            if f.is_file():  # the round's PROVENANCE.json is replaced by the run's below
                 shutil.copyfile(f, out_dir / f.name)
     parent = source / PROVENANCE if source is not None else None
     provenance = {
-        "config": cfg.to_dict(),
+        "config": config,
         "config_path": config_path,
         "data_dir": str(data_dir),
         "data_seed": cfg.export.seed,
