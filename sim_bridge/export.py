@@ -74,8 +74,8 @@ def labeled_segments(ep: Episode) -> list[dict[str, Any]]:
 _RENDERERS: dict[tuple[int, int], Renderer] = {}
 
 
-def _renderer(seed: int, size: int) -> Renderer:
-    """Per-process cache (pool workers keep theirs across episodes)."""
+def renderer_for(seed: int, size: int) -> Renderer:
+    """Square-camera renderer of scene `seed`, cached per process (pool workers keep theirs across jobs)."""
     if (seed, size) not in _RENDERERS:
         _RENDERERS[(seed, size)] = Renderer(scene_for(seed), Camera(width=size, height=size))
     return _RENDERERS[(seed, size)]
@@ -84,7 +84,7 @@ def _renderer(seed: int, size: int) -> Renderer:
 def write_frames(ep: Episode, out: Path, image_size: int) -> None:
     frames = out / ep.episode_id / FRAME_DIR
     frames.mkdir(parents=True, exist_ok=True)
-    renderer = _renderer(ep.scene_seed, image_size)
+    renderer = renderer_for(ep.scene_seed, image_size)
     for i, (pos, yaw) in enumerate(zip(ep.reference_path, ep.reference_yaw)):
         Image.fromarray(renderer.render(pos, yaw)).save(frames / frame_name(i), quality=90)
 

@@ -103,3 +103,22 @@ def test_export_is_reused_only_with_matching_settings(tmp_path):
     assert ensure_export(cfg) == out and (out / "train.json").stat().st_mtime_ns == stamp
     with pytest.raises(TrainConfigError, match="exported with"):
         ensure_export(ExportConfig(dir=str(tmp_path), episodes=1, seed=5, image_size=16))
+
+
+def test_vision_pretraining_runs_first_and_freezes_the_tower(tmp_path):
+    cfg = RunConfig.from_dict({**tiny_recipe(tmp_path, 2, max_steps=4, logging_steps=2, save_steps=4),
+                               "vision": {"frames": 120, "steps": 30, "batch_size": 16, "learning_rate": 3e-3,
+                                          "workers": 1, "freeze": True}})
+    provenance = train(cfg)
+    summary = provenance["vision_pretrain"]
+    assert summary["after"]["surface_acc"] > summary["before"]["surface_acc"]
+    assert json.loads((tmp_path / "run" / "vision_pretrain.json").read_text()) == summary
+    assert provenance["config"]["vision"]["freeze"] is True
+    # Only the projector and the language model are left to the VLM's optimiser.
+    from aeroact_ros.policy.modeling import AeroActForCausalLM
+    from aeroact_ros.training.train import _vision_stage
+
+    model = AeroActForCausalLM.from_pretrained(tmp_path / "model")
+    assert _vision_stage(cfg, model, tmp_path / "data", 32, tmp_path / "run", fresh=False, resume=False) is None
+    assert not any(p.requires_grad for p in model.vision_tower.parameters())
+    assert all(p.requires_grad for n, p in model.named_parameters() if not n.startswith("vision_tower"))

@@ -39,6 +39,7 @@ from aeroact_ros.training.dataset import (
     build_samples,
     config_from_dict,
 )
+from aeroact_ros.training.vision_pretrain import VisionConfig, pretrain_vision
 
 REPO_ROOT = Path(__file__).resolve().parents[2]
 PROVENANCE = "PROVENANCE.json"
@@ -94,10 +95,11 @@ class RunConfig:
     model: dict[str, Any]  # preset + overrides for aeroact_ros.policy config_for_tokenizer
     tokenizer: dict[str, Any]  # build_tokenizer keyword arguments
     dagger: DaggerConfig = DaggerConfig()
+    vision: VisionConfig = VisionConfig()
 
     @classmethod
     def from_dict(cls, d: dict[str, Any]) -> RunConfig:
-        unknown = set(d) - {"export", "data", "train", "model", "tokenizer", "dagger"}
+        unknown = set(d) - {"export", "data", "train", "model", "tokenizer", "dagger", "vision"}
         if unknown:
             raise TrainConfigError(f"unknown top-level config keys {sorted(unknown)}")
         return cls(
@@ -107,11 +109,13 @@ class RunConfig:
             model=dict(d.get("model") or {}),
             tokenizer=dict(d.get("tokenizer") or {}),
             dagger=config_from_dict(DaggerConfig, d.get("dagger"), "dagger:", TrainConfigError),
+            vision=config_from_dict(VisionConfig, d.get("vision"), "vision:", TrainConfigError),
         )
 
     def to_dict(self) -> dict[str, Any]:
         return {"export": asdict(self.export), "data": asdict(self.data), "train": asdict(self.optim),
-                "model": self.model, "tokenizer": self.tokenizer, "dagger": asdict(self.dagger)}
+                "model": self.model, "tokenizer": self.tokenizer, "dagger": asdict(self.dagger),
+                "vision": asdict(self.vision)}
 
 
 def apply_overrides(config: dict[str, Any], overrides: Sequence[str]) -> dict[str, Any]:
@@ -266,6 +270,22 @@ def _model_and_processor(cfg: RunConfig, built: BuiltDataset, work_dir: Path, re
     return AeroActForCausalLM(model_config), AeroActProcessor.for_config(tokenizer, model_config)
 
 
+def _vision_stage(cfg: RunConfig, model: Any, data_dir: Path, image_size: int, work_dir: Path, fresh: bool,
+                  resume: bool | str) -> dict[str, Any] | None:
+    """Dense pre-training of a fresh model's vision tower, then freezing it if asked. A resumed run
+    skips the pre-training: its checkpoint already holds the tower."""
+    summary_path = work_dir / "vision_pretrain.json"
+    summary = None
+    if fresh and cfg.vision.frames > 0:
+        if resume and summary_path.is_file() and any(work_dir.glob("checkpoint-*")):
+            summary = json.loads(summary_path.read_text())
+        else:
+            summary = pretrain_vision(model, data_dir, cfg.export.split, cfg.vision, image_size, summary_path)
+    if cfg.vision.freeze:
+        model.vision_tower.requires_grad_(False)
+    return summary
+
+
 def init_dir(spec: str) -> Path:
     """`train.init_from`: "embedded" (the shipped model), a directory holding an AeroAct checkpoint,
     or a training YAML: its output_dir, trained first by that recipe when it is not there yet."""
@@ -353,6 +373,7 @@ def train(cfg: RunConfig, resume: bool | str = False, config_path: str | None = 
     data_dir, records, built = build_training_set(cfg)
     source = init_dir(cfg.optim.init_from) if cfg.optim.init_from else None
     model, processor = _model_and_processor(cfg, built, work_dir, bool(resume), source)
+    vision = _vision_stage(cfg, model, data_dir, processor.image_size, work_dir, source is None, resume)
     frames = FrameStore(records, processor.image_size, blind=cfg.data.blind)
     rounds: list[dict[str, Any]] = []
     config = cfg.to_dict()
@@ -398,6 +419,7 @@ def train(cfg: RunConfig, resume: bool | str = False, config_path: str | None = 
         "label_counts": built.label_counts,
         "label_weights": built.label_weights,
         "parameters": sum(p.numel() for p in model.parameters()),
+        "vision_pretrain": vision,
         "steps": sum(r["steps"] for r in rounds[:chosen + 1]),  # of the shipped model
         "rounds": rounds,
         "shipped_round": chosen,

@@ -1,0 +1,300 @@
+"""Dense perception pre-training of the vision tower on the simulator's per-pixel ground truth.
+
+Why: trained from scratch on next-token loss alone, the embedded tower named the colour of the
+building ahead 21 % of the time (12 colours), so "turn towards the red tower" could not be
+grounded. The renderer knows what every pixel shows, so each frame gives one label per patch
+(what kind of surface, which colour, how far) instead of one answer per sample. The tower learns
+these first; the VLM is then trained from it as usual (the `vision:` section of a training YAML).
+
+Poses are the training episodes' reference poses, jittered so that the off-route views a
+learner flies into are covered too. Frames go through the export's JPEG round trip.
+"""
+from __future__ import annotations
+
+import json
+import math
+import time
+from collections.abc import Sequence
+from concurrent.futures import ProcessPoolExecutor
+from dataclasses import asdict, dataclass
+from pathlib import Path
+from typing import Any
+
+import cv2
+import numpy as np
+import torch
+import torch.nn.functional as F
+from tqdm import tqdm
+
+from sim_bridge.world import PALETTE, PATCH_KINDS
+
+#: Per-patch classes: sky, untextured ground, ground patch kinds, box kinds.
+BOX_KINDS = ("building", "tower", "water_tank", "leg", "stadium", "bridge", "tree")
+SURFACES = ("sky", "ground", *PATCH_KINDS, *BOX_KINDS)
+COLOURS = ("none", *PALETTE)  # "none": not a box
+MAX_DEPTH = 400.0  # metres; depth targets are log(1 + d) / log(1 + MAX_DEPTH)
+JPEG_QUALITY = 90  # as sim_bridge.export writes frames
+
+
+class VisionPretrainError(ValueError):
+    """The vision pre-training settings or data are unusable."""
+
+
+@dataclass(frozen=True)
+class VisionConfig:
+    """The `vision:` section of a training YAML; frames = 0 skips pre-training."""
+
+    frames: int = 0  # rendered frames (10 % held out for the reported accuracy)
+    steps: int = 1500
+    batch_size: int = 64
+    learning_rate: float = 1e-3
+    warmup_ratio: float = 0.05
+    weight_decay: float = 0.01
+    jitter_xy: float = 8.0  # metres, std of the position jitter around reference poses
+    jitter_z: float = 4.0
+    random_yaw: float = 0.5  # fraction of frames with a uniformly random heading
+    seed: int = 0
+    workers: int = 2  # render processes
+    freeze: bool = False  # keep the tower fixed while the VLM trains (DAgger rounds too): ~1/3 faster steps
+
+
+@dataclass(frozen=True)
+class DenseSet:
+    """Rendered frames with their patch targets."""
+
+    frames: np.ndarray  # (N, S, S, 3) uint8
+    surface: np.ndarray  # (N, P, len(SURFACES)) float32 pixel fractions
+    colour: np.ndarray  # (N, P, len(COLOURS)) float32 pixel fractions
+    depth: np.ndarray  # (N, P) float32 normalised mean log depth
+
+
+def _ray_dirs(size: int, hfov_deg: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Per-pixel unit ray components (right, down, forward) of a level pinhole camera."""
+    f = (size / 2) / math.tan(math.radians(hfov_deg) / 2)
+    c = (np.arange(size) + 0.5 - size / 2) / f
+    right, down = np.meshgrid(c, c)
+    norm = np.sqrt(1 + right**2 + down**2)
+    return (right / norm).ravel(), (down / norm).ravel(), (1 / norm).ravel()
+
+
+def patch_targets(scene: Any, layers: Any, position: Sequence[float], yaw: float, patch: int,
+                  hfov_deg: float = 90.0) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Surface and colour pixel fractions and mean log depth of each patch of a level frame."""
+    size = layers.box_index.shape[0]
+    box = layers.box_index.ravel()
+    depth = np.minimum(layers.depth.ravel(), MAX_DEPTH)
+    surface = np.where(box == -2, 0, 1)
+    colour = np.zeros(box.shape, np.int64)
+    boxed = np.flatnonzero(box >= 0)
+    if boxed.size:
+        kinds = np.array([2 + len(PATCH_KINDS) + BOX_KINDS.index(b.kind) for b in scene.boxes])
+        colours = np.array([1 + list(PALETTE).index(b.color) for b in scene.boxes])
+        surface[boxed], colour[boxed] = kinds[box[boxed]], colours[box[boxed]]
+    ground = np.flatnonzero(box == -1)
+    if ground.size:
+        right, down, fwd = (a[ground] for a in _ray_dirs(size, hfov_deg))
+        cy, sy = math.cos(yaw), math.sin(yaw)
+        gx = position[0] + depth[ground] * (fwd * cy + right * sy)
+        gy = position[1] + depth[ground] * (fwd * sy - right * cy)
+        for p in scene.patches:  # later patches are drawn over earlier ones, as in the texture
+            inside = (gx >= p.xmin) & (gx <= p.xmax) & (gy >= p.ymin) & (gy <= p.ymax)
+            surface[ground[inside]] = 2 + PATCH_KINDS.index(p.kind)
+    grid = size // patch
+    cells = (np.arange(size) // patch).clip(max=grid - 1)
+    cell = (cells[:, None] * grid + cells[None, :]).ravel()
+    n = grid * grid
+    counts = np.bincount(cell, minlength=n)[:, None].astype(np.float32)
+    s = np.zeros((n, len(SURFACES)), np.float32)
+    np.add.at(s, (cell, surface), 1.0)
+    c = np.zeros((n, len(COLOURS)), np.float32)
+    np.add.at(c, (cell, colour), 1.0)
+    d = np.bincount(cell, np.log1p(depth), minlength=n) / counts[:, 0] / math.log1p(MAX_DEPTH)
+    return s / counts, c / counts, d.astype(np.float32)
+
+
+def _poses(episodes: Sequence[dict[str, Any]], n: int, cfg: VisionConfig) -> list[tuple[int, list[float], float]]:
+    rng = np.random.default_rng(cfg.seed)
+    out = []
+    for _ in range(n):
+        e = episodes[rng.integers(len(episodes))]
+        path, yaws = e["reference_path"], e["reference_yaw"]
+        i = int(rng.integers(len(path)))
+        p = np.asarray(path[i], np.float64) + rng.normal(0, [cfg.jitter_xy, cfg.jitter_xy, cfg.jitter_z])
+        p[2] = float(np.clip(p[2], 1.5, 90.0))
+        yaw = float(rng.uniform(-math.pi, math.pi)) if rng.random() < cfg.random_yaw else float(yaws[i] + rng.normal(0, 0.3))
+        out.append((int(e["scene_id"]), p.tolist(), yaw))
+    return out
+
+
+def _render_chunk(args: tuple[list[tuple[int, list[float], float]], int, int]) -> list[tuple[np.ndarray, ...]]:
+    from sim_bridge.episodes import scene_for
+    from sim_bridge.export import renderer_for
+
+    poses, size, patch = args
+    out = []
+    for seed, pos, yaw in poses:
+        scene = scene_for(seed)
+        if scene.collides(pos, 1.0):
+            continue  # inside a building: a view the UAV never has
+        layers = renderer_for(seed, size).render_layers(pos, yaw)
+        ok, jpg = cv2.imencode(".jpg", layers.rgb[:, :, ::-1], [cv2.IMWRITE_JPEG_QUALITY, JPEG_QUALITY])
+        rgb = cv2.imdecode(jpg, cv2.IMREAD_COLOR)[:, :, ::-1]
+        out.append((rgb, *patch_targets(scene, layers, pos, yaw, patch)))
+    return out
+
+
+def render_dense_set(episodes: Sequence[dict[str, Any]], cfg: VisionConfig, image_size: int, patch: int) -> DenseSet:
+    """Render `cfg.frames` jittered reference views of `episodes` (export records with poses)."""
+    if not episodes:
+        raise VisionPretrainError("vision pre-training needs exported episodes with reference poses")
+    poses = sorted(_poses(episodes, cfg.frames, cfg), key=lambda p: p[0])  # group by scene: renderer reuse
+    chunks = [poses[i:i + 200] for i in range(0, len(poses), 200)]
+    rows: list[tuple[np.ndarray, ...]] = []
+    with ProcessPoolExecutor(max(1, cfg.workers)) as pool, tqdm(total=len(poses), desc="render dense labels",
+                                                               unit="frame") as bar:
+        for chunk, got in zip(chunks, pool.map(_render_chunk, [(c, image_size, patch) for c in chunks])):
+            rows += got
+            bar.update(len(chunk))
+    order = np.random.default_rng(cfg.seed + 1).permutation(len(rows))  # held-out part spans all scenes
+    return DenseSet(*(np.stack([rows[i][k] for i in order]) for k in range(4)))
+
+
+class DenseHead(torch.nn.Module):
+    """Linear read-out of each patch token: surface logits, colour logits, depth."""
+
+    def __init__(self, hidden: int) -> None:
+        super().__init__()
+        self.proj = torch.nn.Linear(hidden, len(SURFACES) + len(COLOURS) + 1)
+
+    def forward(self, tokens: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+        out = self.proj(tokens)
+        ns = len(SURFACES)
+        return out[..., :ns], out[..., ns:ns + len(COLOURS)], out[..., -1]
+
+
+def dense_loss(outputs: tuple[torch.Tensor, ...], surface: torch.Tensor, colour: torch.Tensor,
+               depth: torch.Tensor) -> torch.Tensor:
+    """Soft-target CE on surface and colour fractions plus squared error on depth."""
+    s_logits, c_logits, d_pred = outputs
+    ce_s = -(surface * F.log_softmax(s_logits, -1)).sum(-1).mean()
+    ce_c = -(colour * F.log_softmax(c_logits, -1)).sum(-1).mean()
+    return ce_s + ce_c + 10.0 * F.mse_loss(d_pred, depth)
+
+
+def _batches(data: DenseSet, idx: np.ndarray, image_size: int) -> tuple[torch.Tensor, ...]:
+    from aeroact_ros.policy.processing import preprocess_frames
+
+    return (preprocess_frames(list(data.frames[idx]), image_size), torch.from_numpy(data.surface[idx]),
+            torch.from_numpy(data.colour[idx]), torch.from_numpy(data.depth[idx]))
+
+
+@torch.no_grad()
+def dense_accuracy(tower: torch.nn.Module, head: DenseHead, data: DenseSet, idx: np.ndarray,
+                   image_size: int) -> dict[str, float]:
+    """Held-out patch accuracy: majority surface, majority colour of patches at least half box, depth error."""
+    tower.eval()
+    hits_s = hits_c = n_c = 0
+    err = []
+    for start in range(0, len(idx), 128):
+        px, surface, colour, depth = _batches(data, idx[start:start + 128], image_size)
+        s, c, d = head(tower(pixel_values=px).last_hidden_state)
+        hits_s += int((s.argmax(-1) == surface.argmax(-1)).sum())
+        boxed = colour[..., 0] <= 0.5
+        hits_c += int((c[..., 1:].argmax(-1) == colour[..., 1:].argmax(-1))[boxed].sum())
+        n_c += int(boxed.sum())
+        err.append((d - depth).abs().flatten() * math.log1p(MAX_DEPTH))
+    tower.train()
+    n = len(idx) * data.surface.shape[1]
+    return {"surface_acc": round(hits_s / max(n, 1), 4), "colour_acc": round(hits_c / max(n_c, 1), 4),
+            "log_depth_mae": round(float(torch.cat(err).mean()), 4), "patches": n, "box_patches": n_c}
+
+
+def pretrain_tower(tower: torch.nn.Module, data: DenseSet, cfg: VisionConfig, image_size: int,
+                   probe: bool = False) -> dict[str, Any]:
+    """Train `tower` (a SiglipVisionModel, in place) with a linear dense head; returns a summary.
+
+    `probe` trains only the head: a linear probe of what a frozen tower already encodes."""
+    started = time.time()
+    gen = torch.Generator().manual_seed(cfg.seed)
+    n_val = max(1, len(data.frames) // 10)
+    val, train = np.arange(n_val), np.arange(n_val, len(data.frames))
+    if len(train) < cfg.batch_size:
+        raise VisionPretrainError(f"{len(data.frames)} frames are too few for batch size {cfg.batch_size}")
+    head = DenseHead(tower.config.hidden_size)
+    params = [*head.parameters()] if probe else [*tower.parameters(), *head.parameters()]
+    opt = torch.optim.AdamW(params, lr=cfg.learning_rate, weight_decay=cfg.weight_decay)
+    warm = max(1, int(cfg.warmup_ratio * cfg.steps))
+    sched = torch.optim.lr_scheduler.LambdaLR(
+        opt, lambda s: min(1.0, (s + 1) / warm) * 0.5 * (1 + math.cos(math.pi * min(s, cfg.steps) / cfg.steps)))
+    before = dense_accuracy(tower, head, data, val, image_size)
+    tower.train()
+    losses = []
+    for _ in tqdm(range(cfg.steps), desc="probe vision tower" if probe else "pretrain vision tower", unit="step"):
+        idx = train[torch.randint(len(train), (cfg.batch_size,), generator=gen).numpy()]
+        px, surface, colour, depth = _batches(data, idx, image_size)
+        with torch.set_grad_enabled(not probe):
+            tokens = tower(pixel_values=px).last_hidden_state
+        loss = dense_loss(head(tokens), surface, colour, depth)
+        opt.zero_grad()
+        loss.backward()
+        torch.nn.utils.clip_grad_norm_(params, 1.0)
+        opt.step()
+        sched.step()
+        losses.append(loss.item())
+    return {"config": asdict(cfg), "probe": probe, "frames": len(data.frames), "held_out": n_val, "before": before,
+            "after": dense_accuracy(tower, head, data, val, image_size),
+            "first_loss": round(float(np.mean(losses[:20])), 4), "final_loss": round(float(np.mean(losses[-20:])), 4),
+            "wall_time_s": round(time.time() - started, 1)}
+
+
+def pretrain_vision(model: Any, data_dir: Path, split: str, cfg: VisionConfig, image_size: int,
+                    summary_path: Path | None = None, probe: bool = False) -> dict[str, Any]:
+    """Render dense labels for the episodes in `data_dir/<split>.json` and pre-train (or probe)
+    `model.vision_tower`."""
+    split_json = data_dir / f"{split}.json"
+    try:
+        episodes = [e for e in json.loads(split_json.read_text())["episodes"] if e.get("reference_path")]
+    except (OSError, KeyError, ValueError) as exc:
+        raise VisionPretrainError(f"vision pre-training reads poses from {split_json}: {exc}") from exc
+    patch = model.config.vision_config.patch_size
+    data = render_dense_set(episodes, cfg, image_size, patch)
+    summary = pretrain_tower(model.vision_tower, data, cfg, image_size, probe)
+    if summary_path is not None:
+        summary_path.write_text(json.dumps(summary, indent=2) + "\n")
+    return summary
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    """Linear probe of a checkpoint's tower: how well its patch tokens encode surface, colour and depth."""
+    import argparse
+
+    from aeroact_ros.policy.modeling import AeroActForCausalLM
+    from aeroact_ros.training.evaluate import policy_dir
+
+    p = argparse.ArgumentParser(prog="python -m aeroact_ros.training.vision_pretrain",
+                                description="Linear probe of an AeroAct checkpoint's vision tower on dense simulator "
+                                            "labels (held-out patch accuracy of a head trained on frozen tokens).")
+    p.add_argument("--policy", required=True, help='"embedded" or an AeroAct checkpoint directory')
+    p.add_argument("--data", required=True, help="an export directory with <split>.json (reference poses)")
+    p.add_argument("--split", default="train")
+    p.add_argument("--frames", type=int, default=3000)
+    p.add_argument("--steps", type=int, default=600)
+    p.add_argument("--threads", type=int, default=2)
+    args = p.parse_args(argv)
+    torch.set_num_threads(args.threads)
+    directory = policy_dir(args.policy)
+    if directory is None or not (directory / "config.json").is_file():
+        raise SystemExit(f"vision probe: {args.policy} is not an AeroAct checkpoint directory")
+    model = AeroActForCausalLM.from_pretrained(directory)
+    cfg = VisionConfig(frames=args.frames, steps=args.steps)
+    try:
+        summary = pretrain_vision(model, Path(args.data), args.split, cfg, model.config.vision_config.image_size,
+                                  probe=True)
+    except VisionPretrainError as exc:
+        raise SystemExit(f"vision probe: {exc}") from exc
+    print(json.dumps({k: summary[k] for k in ("frames", "before", "after")}, indent=2))
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

@@ -1,0 +1,83 @@
+"""Dense vision pre-training: patch targets from the renderer's layers, and a tower that learns them."""
+from __future__ import annotations
+
+import json
+import math
+
+import numpy as np
+import pytest
+import torch
+
+from aeroact_ros.training.vision_pretrain import (
+    COLOURS,
+    MAX_DEPTH,
+    SURFACES,
+    VisionConfig,
+    VisionPretrainError,
+    patch_targets,
+    pretrain_tower,
+    render_dense_set,
+)
+from sim_bridge.render import Camera, Renderer
+from sim_bridge.world import Box, Patch, Scene
+
+torch.set_num_threads(1)
+
+
+def _names(fractions: np.ndarray, vocab: tuple[str, ...]) -> np.ndarray:
+    return np.array(vocab)[fractions.argmax(1)].reshape(4, 4)
+
+
+def test_patch_targets_follow_the_geometry():
+    # Looking east from 10 m: a wide red tower 30 m ahead, water on the left (north), bare ground on the right.
+    tower = Box((35.0, 0.0), (10.0, 32.0), 0.0, 100.0, "red", "tower", "the tall red tower")
+    scene = Scene(0, (-200.0, -200.0, 200.0, 200.0), [tower], [Patch("water", 0, 8, 200, 200)], [])
+    pos, yaw = (0.0, 0.0, 10.0), 0.0
+    layers = Renderer(scene, Camera(64, 64)).render_layers(pos, yaw)
+    surface, colour, depth = patch_targets(scene, layers, pos, yaw, patch=16)
+    assert surface.shape == (16, len(SURFACES)) and colour.shape == (16, len(COLOURS))
+    np.testing.assert_allclose(surface.sum(1), 1.0, atol=1e-6)
+    np.testing.assert_allclose(colour.sum(1), 1.0, atol=1e-6)
+    kinds, colours = _names(surface, SURFACES), _names(colour, COLOURS)
+    assert kinds[0, 0] == "sky" and colours[0, 0] == "none"
+    assert set(kinds[:3, 1:3].ravel()) == {"tower"} and set(colours[:3, 1:3].ravel()) == {"red"}
+    assert kinds[3, 0] == "water" and kinds[3, 3] == "ground"
+    # The tower's face is 30 m ahead: 30-37 m along the rays of a patch just right of centre.
+    ahead = depth.reshape(4, 4)[1, 2] * math.log1p(MAX_DEPTH)
+    assert math.log1p(30.0) <= ahead <= math.log1p(37.0)
+    assert depth.reshape(4, 4)[0, 0] > 0.9  # mostly sky: the depth cap
+
+
+@pytest.fixture(scope="module")
+def episodes(tmp_path_factory):
+    from sim_bridge.export import export
+
+    out = tmp_path_factory.mktemp("export")
+    export("train", 2, out, seed=3, workers=1, image_size=32)
+    return json.loads((out / "train.json").read_text())["episodes"]
+
+
+def test_dense_set_is_deterministic_and_skips_views_inside_buildings(episodes):
+    cfg = VisionConfig(frames=40, workers=1, seed=5)
+    a, b = render_dense_set(episodes, cfg, 32, 16), render_dense_set(episodes, cfg, 32, 16)
+    assert 0 < len(a.frames) <= 40 and a.frames.shape[1:] == (32, 32, 3) and a.surface.shape[1] == 4
+    np.testing.assert_array_equal(a.frames, b.frames)
+    with pytest.raises(VisionPretrainError):
+        render_dense_set([], cfg, 32, 16)
+
+
+def test_tower_learns_the_patch_labels(episodes):
+    from transformers import SiglipVisionConfig, SiglipVisionModel
+
+    torch.manual_seed(0)
+    tower = SiglipVisionModel(SiglipVisionConfig(hidden_size=32, num_hidden_layers=1, num_attention_heads=2,
+                                                 intermediate_size=64, image_size=32, patch_size=16))
+    cfg = VisionConfig(frames=400, steps=120, batch_size=32, learning_rate=3e-3, workers=1)
+    summary = pretrain_tower(tower, render_dense_set(episodes, cfg, 32, 16), cfg, 32)
+    before, after = summary["before"], summary["after"]
+    assert summary["final_loss"] < 0.6 * summary["first_loss"]
+    assert after["surface_acc"] > before["surface_acc"] + 0.3
+    assert after["colour_acc"] > before["colour_acc"] + 0.1
+    assert after["log_depth_mae"] < 0.5 * before["log_depth_mae"]
+    with pytest.raises(VisionPretrainError, match="too few"):
+        pretrain_tower(tower, render_dense_set(episodes, VisionConfig(frames=8, workers=1), 32, 16), cfg, 32)
