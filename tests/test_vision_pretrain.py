@@ -81,3 +81,30 @@ def test_tower_learns_the_patch_labels(episodes):
     assert after["log_depth_mae"] < 0.5 * before["log_depth_mae"]
     with pytest.raises(VisionPretrainError, match="too few"):
         pretrain_tower(tower, render_dense_set(episodes, VisionConfig(frames=8, workers=1), 32, 16), cfg, 32)
+
+
+def test_probe_trains_only_the_head(episodes, tmp_path):
+    from aeroact_ros.policy.configuration import make_config
+    from aeroact_ros.policy.modeling import AeroActForCausalLM
+    from aeroact_ros.training.vision_pretrain import main
+
+    torch.manual_seed(0)
+    config = make_config("tiny", vocab_size=64)
+    model = AeroActForCausalLM(config)
+    model.save_pretrained(tmp_path / "ckpt")
+    data = tmp_path / "data"
+    data.mkdir()
+    (data / "train.json").write_text(json.dumps({"episodes": episodes}))
+    before = {k: v.clone() for k, v in model.vision_tower.state_dict().items()}
+    cfg = VisionConfig(frames=200, steps=40, batch_size=16, learning_rate=3e-3, workers=1)
+    summary = pretrain_tower(model.vision_tower, render_dense_set(episodes, cfg, config.vision_config.image_size,
+                                                                  config.vision_config.patch_size),
+                             cfg, config.vision_config.image_size, probe=True)
+    assert summary["probe"] and summary["after"]["surface_acc"] > summary["before"]["surface_acc"]
+    for k, v in model.vision_tower.state_dict().items():
+        assert torch.equal(v, before[k]), k
+    for extra in ([], ["--random-init"]):
+        assert main(["--policy", str(tmp_path / "ckpt"), "--data", str(data), "--frames", "120", "--steps", "2",
+                     "--threads", "1", *extra]) == 0
+    with pytest.raises(SystemExit, match="not an AeroAct checkpoint"):
+        main(["--policy", str(data), "--data", str(data)])

@@ -276,23 +276,30 @@ def main(argv: Sequence[str] | None = None) -> int:
                                             "labels (held-out patch accuracy of a head trained on frozen tokens).")
     p.add_argument("--policy", required=True, help='"embedded" or an AeroAct checkpoint directory')
     p.add_argument("--data", required=True, help="an export directory with <split>.json (reference poses)")
-    p.add_argument("--split", default="train")
-    p.add_argument("--frames", type=int, default=3000)
-    p.add_argument("--steps", type=int, default=600)
-    p.add_argument("--threads", type=int, default=2)
+    p.add_argument("--split", default="train", help="which <split>.json of --data gives the poses")
+    p.add_argument("--frames", type=int, default=3000, help="rendered views (10 %% held out for the accuracy)")
+    p.add_argument("--steps", type=int, default=600, help="head training steps (batch 64)")
+    p.add_argument("--threads", type=int, default=2, help="torch threads")
+    p.add_argument("--random-init", action="store_true",
+                   help="probe a freshly initialised tower of the checkpoint's size instead (the baseline)")
+    p.add_argument("--seed", type=int, default=0, help="frame sampling, training and --random-init seed")
     args = p.parse_args(argv)
     torch.set_num_threads(args.threads)
     directory = policy_dir(args.policy)
     if directory is None or not (directory / "config.json").is_file():
         raise SystemExit(f"vision probe: {args.policy} is not an AeroAct checkpoint directory")
     model = AeroActForCausalLM.from_pretrained(directory)
-    cfg = VisionConfig(frames=args.frames, steps=args.steps)
+    if args.random_init:
+        torch.manual_seed(args.seed)
+        model = AeroActForCausalLM(model.config)
+    cfg = VisionConfig(frames=args.frames, steps=args.steps, seed=args.seed)
     try:
         summary = pretrain_vision(model, Path(args.data), args.split, cfg, model.config.vision_config.image_size,
                                   probe=True)
     except VisionPretrainError as exc:
         raise SystemExit(f"vision probe: {exc}") from exc
-    print(json.dumps({k: summary[k] for k in ("frames", "before", "after")}, indent=2))
+    print(json.dumps({"policy": args.policy, "random_init": args.random_init,
+                      **{k: summary[k] for k in ("frames", "before", "after")}}, indent=2))
     return 0
 
 
