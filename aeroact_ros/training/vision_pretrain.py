@@ -26,6 +26,7 @@ import torch
 import torch.nn.functional as F
 from tqdm import tqdm
 
+from sim_bridge.episodes import MAX_ALT, START_Z
 from sim_bridge.world import PALETTE, PATCH_KINDS
 
 #: Per-patch classes: sky, untextured ground, ground patch kinds, box kinds.
@@ -120,7 +121,7 @@ def _poses(episodes: Sequence[dict[str, Any]], n: int, cfg: VisionConfig) -> lis
         path, yaws = e["reference_path"], e["reference_yaw"]
         i = int(rng.integers(len(path)))
         p = np.asarray(path[i], np.float64) + rng.normal(0, [cfg.jitter_xy, cfg.jitter_xy, cfg.jitter_z])
-        p[2] = float(np.clip(p[2], 1.5, 90.0))
+        p[2] = float(np.clip(p[2], START_Z, MAX_ALT))  # the altitudes episodes fly at
         yaw = float(rng.uniform(-math.pi, math.pi)) if rng.random() < cfg.random_yaw else float(yaws[i] + rng.normal(0, 0.3))
         out.append((int(e["scene_id"]), p.tolist(), yaw))
     return out
@@ -137,7 +138,7 @@ def _render_chunk(args: tuple[list[tuple[int, list[float], float]], int, int]) -
         if scene.collides(pos, 1.0):
             continue  # inside a building: a view the UAV never has
         layers = renderer_for(seed, size).render_layers(pos, yaw)
-        ok, jpg = cv2.imencode(".jpg", layers.rgb[:, :, ::-1], [cv2.IMWRITE_JPEG_QUALITY, JPEG_QUALITY])
+        _, jpg = cv2.imencode(".jpg", layers.rgb[:, :, ::-1], [cv2.IMWRITE_JPEG_QUALITY, JPEG_QUALITY])
         rgb = cv2.imdecode(jpg, cv2.IMREAD_COLOR)[:, :, ::-1]
         out.append((rgb, *patch_targets(scene, layers, pos, yaw, patch)))
     return out
