@@ -225,6 +225,14 @@ class Renderer:
     def render(self, position: Sequence[float], yaw: float, pitch: float = 0.0) -> np.ndarray:
         return self.render_layers(position, yaw, pitch).rgb
 
+    def ray_directions(self, yaw: float, pitch: float = 0.0) -> np.ndarray:
+        """(H*W, 3) ENU unit vectors of the pixel rays, row-major like `RenderLayers`: position +
+        depth * direction is the point each pixel shows."""
+        rays = self._pitch_rays(float(pitch))
+        cy, sy = math.cos(yaw), math.sin(yaw)
+        d = np.stack([cy * rays.fwd - sy * rays.left, sy * rays.fwd + cy * rays.left, rays.up], axis=1)
+        return d / rays.norm[:, None]
+
     def render_layers(self, position: Sequence[float], yaw: float, pitch: float = 0.0) -> RenderLayers:
         """Frame at ENU `position` looking along `yaw` (rad, 0 = east, CCW positive), `pitch` (rad, + = down)."""
         pos = np.asarray(position, dtype=np.float64).reshape(-1)

@@ -156,3 +156,18 @@ def test_ground_under_a_downward_camera_is_the_patch_below():
     # looking east from above the water's west edge: water ahead-below, pavement behind
     edge = r.render_layers((15, 0, 20), 0.0, pitch=math.radians(45))
     assert edge.box_index[CENTER] == -1 and edge.rgb[CENTER][2] > edge.rgb[CENTER][0] + 30
+
+
+def test_ray_directions_with_depth_give_the_hit_point():
+    r = Renderer(_scene(_box(30, 0, "red")), CAM)
+    pos = np.array([0.0, 0.0, 10.0])
+    layers = r.render_layers(pos, 0.0)
+    dirs = r.ray_directions(0.0)
+    assert dirs.shape == (64 * 64, 3)
+    np.testing.assert_allclose(np.linalg.norm(dirs, axis=1), 1.0, atol=1e-5)
+    centre = CENTER[0] * 64 + CENTER[1]
+    hit = pos + layers.depth.ravel()[centre] * dirs[centre]
+    assert hit[0] == pytest.approx(27.0, abs=0.05)  # the box's -x face
+    # Facing north (yaw 90 deg), a ray to the right of centre points east.
+    right = r.ray_directions(math.pi / 2)[CENTER[0] * 64 + 60]
+    assert right[0] > 0.5 and right[1] > 0

@@ -33,8 +33,9 @@ def test_patch_targets_follow_the_geometry():
     tower = Box((35.0, 0.0), (10.0, 32.0), 0.0, 100.0, "red", "tower", "the tall red tower")
     scene = Scene(0, (-200.0, -200.0, 200.0, 200.0), [tower], [Patch("water", 0, 8, 200, 200)], [])
     pos, yaw = (0.0, 0.0, 10.0), 0.0
-    layers = Renderer(scene, Camera(64, 64)).render_layers(pos, yaw)
-    surface, colour, depth = patch_targets(scene, layers, pos, yaw, patch=16)
+    renderer = Renderer(scene, Camera(64, 64))
+    layers = renderer.render_layers(pos, yaw)
+    surface, colour, depth = patch_targets(renderer, layers, pos, yaw, patch=16)
     assert surface.shape == (16, len(SURFACES)) and colour.shape == (16, len(COLOURS))
     np.testing.assert_allclose(surface.sum(1), 1.0, atol=1e-6)
     np.testing.assert_allclose(colour.sum(1), 1.0, atol=1e-6)

@@ -442,7 +442,6 @@ def _since(start: float) -> float:
     return round(time.time() - start, 1)
 
 
-
 def build_parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(
         prog="aeroact-train",

@@ -69,21 +69,13 @@ class DenseSet:
     depth: np.ndarray  # (N, P) float32 normalised mean log depth
 
 
-def _ray_dirs(size: int, hfov_deg: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """Per-pixel unit ray components (right, down, forward) of a level pinhole camera."""
-    f = (size / 2) / math.tan(math.radians(hfov_deg) / 2)
-    c = (np.arange(size) + 0.5 - size / 2) / f
-    right, down = np.meshgrid(c, c)
-    norm = np.sqrt(1 + right**2 + down**2)
-    return (right / norm).ravel(), (down / norm).ravel(), (1 / norm).ravel()
-
-
-def patch_targets(scene: Any, layers: Any, position: Sequence[float], yaw: float, patch: int,
-                  hfov_deg: float = 90.0) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """Surface and colour pixel fractions and mean log depth of each patch of a level frame."""
+def patch_targets(renderer: Any, layers: Any, position: Sequence[float], yaw: float,
+                  patch: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Surface and colour pixel fractions and mean log depth of each patch of a level frame that
+    `renderer` (a `sim_bridge.render.Renderer`) drew at `position`, `yaw` as `layers`."""
+    scene = renderer.scene
     size = layers.box_index.shape[0]
     box = layers.box_index.ravel()
-    depth = np.minimum(layers.depth.ravel(), MAX_DEPTH)
     surface = np.where(box == -2, 0, 1)
     colour = np.zeros(box.shape, np.int64)
     boxed = np.flatnonzero(box >= 0)
@@ -93,10 +85,8 @@ def patch_targets(scene: Any, layers: Any, position: Sequence[float], yaw: float
         surface[boxed], colour[boxed] = kinds[box[boxed]], colours[box[boxed]]
     ground = np.flatnonzero(box == -1)
     if ground.size:
-        right, down, fwd = (a[ground] for a in _ray_dirs(size, hfov_deg))
-        cy, sy = math.cos(yaw), math.sin(yaw)
-        gx = position[0] + depth[ground] * (fwd * cy + right * sy)
-        gy = position[1] + depth[ground] * (fwd * sy - right * cy)
+        hit = layers.depth.ravel()[ground, None] * renderer.ray_directions(yaw)[ground]
+        gx, gy = position[0] + hit[:, 0], position[1] + hit[:, 1]
         for p in scene.patches:  # later patches are drawn over earlier ones, as in the texture
             inside = (gx >= p.xmin) & (gx <= p.xmax) & (gy >= p.ymin) & (gy <= p.ymax)
             surface[ground[inside]] = 2 + PATCH_KINDS.index(p.kind)
@@ -109,6 +99,7 @@ def patch_targets(scene: Any, layers: Any, position: Sequence[float], yaw: float
     np.add.at(s, (cell, surface), 1.0)
     c = np.zeros((n, len(COLOURS)), np.float32)
     np.add.at(c, (cell, colour), 1.0)
+    depth = np.minimum(layers.depth.ravel(), MAX_DEPTH)
     d = np.bincount(cell, np.log1p(depth), minlength=n) / counts[:, 0] / math.log1p(MAX_DEPTH)
     return s / counts, c / counts, d.astype(np.float32)
 
@@ -128,19 +119,18 @@ def _poses(episodes: Sequence[dict[str, Any]], n: int, cfg: VisionConfig) -> lis
 
 
 def _render_chunk(args: tuple[list[tuple[int, list[float], float]], int, int]) -> list[tuple[np.ndarray, ...]]:
-    from sim_bridge.episodes import scene_for
     from sim_bridge.export import renderer_for
 
     poses, size, patch = args
     out = []
     for seed, pos, yaw in poses:
-        scene = scene_for(seed)
-        if scene.collides(pos, 1.0):
+        renderer = renderer_for(seed, size)
+        if renderer.scene.collides(pos, 1.0):
             continue  # inside a building: a view the UAV never has
-        layers = renderer_for(seed, size).render_layers(pos, yaw)
+        layers = renderer.render_layers(pos, yaw)
         _, jpg = cv2.imencode(".jpg", layers.rgb[:, :, ::-1], [cv2.IMWRITE_JPEG_QUALITY, JPEG_QUALITY])
         rgb = cv2.imdecode(jpg, cv2.IMREAD_COLOR)[:, :, ::-1]
-        out.append((rgb, *patch_targets(scene, layers, pos, yaw, patch)))
+        out.append((rgb, *patch_targets(renderer, layers, pos, yaw, patch)))
     return out
 
 
