@@ -158,6 +158,22 @@ def episode_metrics(
     }
 
 
+#: Difficulty levels of the paper's OpenFly analysis, by the reference's primitive count.
+LEVELS = ("easy", "moderate", "hard")
+
+
+def difficulty(primitives: int) -> str:
+    """"easy" below 30 primitives, "moderate" 30-60, "hard" above 60."""
+    return "easy" if primitives < 30 else "moderate" if primitives <= 60 else "hard"
+
+
+def aggregate_by_difficulty(episodes: Sequence[Mapping[str, float]], levels: Sequence[str]) -> dict[str, dict]:
+    """`aggregate` per level (`levels[i]` is episode i's); levels without episodes are left out."""
+    if len(levels) != len(episodes):
+        raise MetricsError(f"{len(levels)} levels for {len(episodes)} episodes")
+    return {lv: aggregate([ep for ep, l in zip(episodes, levels) if l == lv]) for lv in LEVELS if lv in levels}
+
+
 _PERCENT = {"sr": "success", "osr": "oracle_success", "ndtw": "ndtw", "sdtw": "sdtw", "spl": "spl"}
 
 

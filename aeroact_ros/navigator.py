@@ -25,7 +25,7 @@ from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy, qos_profi
 from sensor_msgs.msg import CompressedImage, Image
 from std_msgs.msg import Empty, String
 
-from aeroact_ros.actions import ActionParseError, get_space, parse_action
+from aeroact_ros.actions import ActionParseError, action_text, get_space, parse_action
 from aeroact_ros.executor import PrimitiveExecutor, Speeds, primitives_to_segments
 from aeroact_ros.instruction import InstructionError, decode_instruction
 from aeroact_ros.keyframes import KeyframeBuffer
@@ -60,7 +60,7 @@ LATCHED_QOS = QoSProfile(depth=1, reliability=ReliabilityPolicy.RELIABLE, durabi
 class Policy(Protocol):
     """What the navigator needs from `aeroact_ros.policy.Policy`."""
 
-    def decide(self, frames: list[np.ndarray], instruction: str) -> str: ...
+    def decide(self, frames: list[np.ndarray], instruction: str, previous: Sequence[str] = ()) -> str: ...
 
     def reset(self) -> None: ...
 
@@ -233,6 +233,7 @@ class Navigator(Node):
         self._origin = self._pose
         self._origin_from_odom = False  # the fence origin still waits for the first odometry
         self._plan: list = []
+        self._executed: list[str] = []  # merged actions flown this episode: the policy's `previous`
         self._motion: PrimitiveExecutor | None = None
         self._call: Call | None = None  # the policy call whose result the pending decision waits for
         self._reset_pending = False  # run policy.reset() before the next decide (on the worker thread)
@@ -373,6 +374,7 @@ class Navigator(Node):
         self._buffer.clear()
         self._repetition.reset()
         self._reset_pending = True
+        self._executed = []
         self._instruction = instruction
         self._invalid_streak = 0
         self._pose = self._odom or Pose(0.0, 0.0, self.start_altitude, 0.0)
@@ -515,15 +517,16 @@ class Navigator(Node):
 
     def _start_call(self) -> None:
         """Hand the decision to the worker; it stays pending while an abandoned call still runs."""
-        self._call = self._worker.submit(self._decide, self._frames, self._instruction, self._reset_pending)
+        self._call = self._worker.submit(self._decide, self._frames, self._instruction, list(self._executed),
+                                         self._reset_pending)
         if self._call is not None:
             self._reset_pending = False
 
-    def _decide(self, frames: list[np.ndarray], instruction: str, reset: bool) -> Any:
+    def _decide(self, frames: list[np.ndarray], instruction: str, previous: list[str], reset: bool) -> Any:
         """Runs on the worker thread: reset and decide can never overlap."""
         if reset:
             self.policy.reset()
-        return self.policy.decide(frames, instruction)
+        return self.policy.decide(frames, instruction, previous)
 
     def _poll_decision(self, now: float) -> None:
         if self._call is None:
@@ -598,6 +601,8 @@ class Navigator(Node):
             self._pose = predict(self._pose, primitive)
         self._motion = None
         self.status.episode_step += len(moving)
+        if moving:  # as `aeroact-eval` records it, so the prompt matches training's
+            self._executed.append(action_text(moving[0].name, len(moving), self.space))
         if len(moving) < len(self._plan):
             self._end_episode(NavState.STOPPED, "policy chose stop")
             return

@@ -6,6 +6,10 @@ frames followed by the current one (AeroAct always samples the first and the cur
 """
 from __future__ import annotations
 
+from collections.abc import Sequence
+
+from aeroact_ros.actions import LABEL_PREFIX, parse_action
+
 IMAGE_TOKEN = "<image>"
 MAX_INSTRUCTION_CHARS = 2000
 
@@ -40,15 +44,46 @@ def _observations(num_frames: int) -> str:
     return f"a video of historical observations {history} and current observation {IMAGE_TOKEN}"
 
 
-def navigation_prompt(instruction: str, num_frames: int) -> str:
-    """Embodied-navigation prompt: the model answers "The next action is ..."."""
+PROMPT_STYLES = ("paper", "short")
+
+
+def navigation_prompt(instruction: str, num_frames: int, previous: Sequence[str] | None = None,
+                      style: str = "paper", history: int = 6) -> str:
+    """Embodied-navigation prompt: the model answers "The next action is ...".
+
+    style "paper" is AeroAct's prompt; "short" drops its constant boilerplate (76 of ~216 tokens).
+    `previous` (None: the paper's prompt, which never says what the drone has done) is the
+    merged actions executed so far this episode, oldest first; the prompt then states the last
+    `history` of them and the odometry they add up to (`progress_text`), which a drone knows
+    without any extra sensor.
+    """
+    if style not in PROMPT_STYLES:
+        raise PromptError(f"prompt style must be one of {PROMPT_STYLES}, got {style!r}")
+    progress = "" if previous is None else progress_text(previous, history) + " "
+    if style == "short":
+        return f"Frames {_observations(num_frames)}. Task: \"{clean_text(instruction)}\". {progress}Next action?"
     return (
         f"{_PREAMBLE}{_observations(num_frames)}. "
-        f'Your assigned task is: "{clean_text(instruction)}". '
+        f'Your assigned task is: "{clean_text(instruction)}". {progress}'
         "Analyze this series of images to decide your next action, which could be turning left or "
         "right by a specific degree, moving forward a certain distance, ascend or descend a certain "
         "distance, or stop if the task is completed."
     )
+
+
+def progress_text(previous: Sequence[str], history: int) -> str:
+    """What the drone has done: its last `history` merged actions (newest last), the height it has
+    gained since take-off and the distance flown since its last turn or climb."""
+    if not previous:
+        return "You have not moved yet."
+    climbed = straight = 0.0
+    for text in previous:
+        for p in parse_action(text):
+            climbed += p.amount if p.name == "ascend" else -p.amount if p.name == "descend" else 0.0
+            straight = straight + p.amount if p.name == "forward" else 0.0
+    last = "; ".join(t.removeprefix(LABEL_PREFIX).rstrip(".") for t in previous[-history:]) if history > 0 else ""
+    done = f"Last actions: {last}. " if last else ""
+    return f"{done}Climbed {climbed:g} m; {straight:g} m forward since the last turn or climb."
 
 
 def spatial_prompt(question: str) -> str:

@@ -19,6 +19,8 @@ decision). This is a load generator, not navigation.
 """
 from __future__ import annotations
 
+from collections.abc import Sequence
+
 import argparse
 import os
 import signal
@@ -91,7 +93,7 @@ class KeepFlying:
     def reset(self) -> None:
         self.policy.reset()
 
-    def decide(self, frames: list, instruction: str) -> str:
+    def decide(self, frames: list, instruction: str, previous: Sequence[str] = ()) -> str:
         text = self.policy.decide(frames, instruction)
         if parse_action(text)[0].name != "stop":
             return text

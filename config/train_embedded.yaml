@@ -1,55 +1,60 @@
 # The shipped embedded model: `aeroact-train --config config/train_embedded.yaml`
-# (scripts/train_embedded.sh runs it in the background with a log).
-# Stage 2 of 2. It fine-tunes stage 1 (config/train_embedded_base.yaml: behaviour cloning from
-# scratch, trained first when runs/embedded_base is missing) on 1000 new demonstrations, with
-# trajectory-reasoning prompts that quote the instruction, then runs DAgger rounds in which the
-# model flies and the expert relabels what it sees, and ships the round that flies best on
-# val_seen. PROVENANCE.json records both stages, every round, the selection and the wall time.
+# (scripts/train_embedded.sh runs it in the background with a log; `--resume` continues it).
+# One stage from scratch, on the camera-solvable episodes (every stop / pass point stated):
+# 1. the SigLIP tower is pre-trained on dense per-patch simulator labels (surface, colour, depth)
+#    and then frozen;
+# 2. the VLM learns navigation with its own progress in the prompt (the last 6 merged actions
+#    and the odometry they add up to), on the short prompt (no constant boilerplate), with the
+#    paper's label weights rescaled to average 1 per navigation sample and the auxiliary tasks
+#    subsampled, so that navigation carries ~2/3 of the loss weight (printed at start).
 export:
-  dir: data/sim_train_s2q
+  dir: data/sim_train_v4
   split: train
-  episodes: 1000
-  seed: 2027            # new episodes: stage 1 used seed 2026
-  image_size: 96
+  episodes: 800
+  seed: 2028            # the data seed recorded in PROVENANCE.json
+  image_size: 96        # = the model's frame size, so frames are never resized twice
   workers: 2
+vision:
+  frames: 12000         # jittered views of the training episodes, 10 % held out
+  steps: 2000           # batch 64: ~6 min on 2 cores
+  learning_rate: 1.0e-3
+  freeze: true          # the VLM then trains only the projector and the language model
 data:
-  max_merge: 3
-  keyframe_selection: true
-  reweight: true
-  history: uniform
-  num_frames: 8
-  spatial: true
-  trajectory: true
-  tr_instruction: true  # "which part of this instruction is done?": makes the model read the instruction
+  max_merge: 3          # action merging (AM)
+  keyframe_selection: true   # keyframes at merged boundaries (KS)
+  reweight: true        # label reweighting w(a) (LR) ...
+  normalize_weights: true    # ... scaled so navigation samples average weight 1
+  history: uniform      # long-horizon uniform sampling
+  num_frames: 8         # K
+  prompt_style: short   # "paper": AeroAct's exact navigation prompt
+  action_history: 6     # null: the paper's prompt, which never says what the drone has done
+  spatial: true         # SP auxiliary task, lambda_sp
+  trajectory: true      # TR auxiliary task, lambda_tr
+  tr_instruction: true
   lambda_sp: 1.0
   lambda_tr: 0.5
+  sp_fraction: 0.25
+  tr_fraction: 0.5
   max_compose: 3
+tokenizer:
+  vocab_size: 2048
+  min_frequency: 2
 model:
-  preset: embedded      # unused: the architecture and tokenizer come from init_from
+  preset: embedded      # ~7M parameters, 96 px frames, 9 visual tokens per frame
 train:
-  init_from: config/train_embedded_base.yaml
-  output_dir: aeroact_ros/policy/embedded
-  work_dir: runs/embedded_s2
-  learning_rate: 5.0e-4
-  max_steps: 1000
+  output_dir: runs/embedded_v4
+  work_dir: runs/embedded_v4_work
+  learning_rate: 1.0e-3 # from scratch; fine-tuning a pretrained VLM wants 2e-5 (the paper's)
+  max_steps: 3000
   batch_size: 8
   grad_accum: 2
   warmup_ratio: 0.03
   weight_decay: 0.01
   max_grad_norm: 1.0
   logging_steps: 20
-  save_steps: 250
+  save_steps: 200
   save_total_limit: 2
   num_threads: 2
   seed: 0
 dagger:
-  rounds: 2
-  episodes: 100         # training episodes the model flies per round (seed 17 + round)
-  beta: 0.5             # round r flies the expert's action with probability 0.5 ** r
-  max_steps: 200
-  steps: 400            # fine-tuning steps per round on relabelled + replayed demonstrations
-  learning_rate: 3.0e-4
-  replay: 1.0
-  workers: 2
-  select: val_seen      # ship the round with the best closed loop on 20 val_seen episodes (SR, then nDTW)
-  select_episodes: 20
+  rounds: 0

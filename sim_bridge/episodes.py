@@ -1,11 +1,16 @@
 """Grounded navigation episodes: landmark-anchored routes, expert reference paths, text and QA.
 
-An episode starts on a street, a few metres above the ground. Each of its 2-5 segments is
+An episode starts on a street, a few metres above the ground. Each of its 1-5 segments is
 anchored on a landmark that is in the camera's field of view, unoccluded, when the segment
 starts (after climbing and turning towards it): climb to a named height, turn towards Y,
-fly to / past / along Y, and the last one stops above or near W. Every segment is flown by
-the greedy expert (`sim_bridge.expert`) as it is planned, so the reference path is exactly
-what the closed-loop expert does from the start, and is collision-free by construction.
+fly to / past / along Y, and the last one stops above or near W. Every point the route stops
+at or passes is stated in the text (a stand-off in metres, a distance to fly, "above Y"), and
+each segment's `spec` records what its text states, for the perception oracle. Every segment
+is flown by the greedy expert (`sim_bridge.expert`) as it is planned, so the reference path is
+exactly what the closed-loop expert does from the start, and is collision-free by construction.
+
+Episode i of a split has difficulty level `LEVELS[i % 3]` (the paper's OpenFly analysis: Easy
+< 30 primitives, Moderate 30-60, Hard > 60), so every split holds a third of each.
 """
 from __future__ import annotations
 
@@ -18,6 +23,7 @@ from typing import Any, Sequence
 import numpy as np
 
 from aeroact_ros.actions import ACTION_SPACES
+from aeroact_ros.metrics import LEVELS, difficulty
 from sim_bridge import instructions as ins
 from sim_bridge.expert import fly_leg
 from sim_bridge.uav import UAV, UAVState, wrap_angle
@@ -30,8 +36,15 @@ MAX_ALT = 90.0  # towers (95-120 m) are flown around, never over
 CRUISE_MIN = 10.0
 CLEARANCE = 4.0  # metres above the highest obstacle near a leg's corridor
 CORRIDOR = 6.0  # lateral half-width of a leg's corridor: the greedy path stays within ~7.5 deg of the line
-MIN_STEPS, MAX_STEPS = 20, 200
-_PLAN_BUDGET = 160  # aerialvln primitives; openfly (3 m forward steps) needs ~1.2x as many, within MAX_STEPS
+MIN_STEPS, MAX_STEPS = 10, 200
+PASS_CLEARANCE = 12.0  # a "past" leg passes this far from the landmark's side
+STANDOFFS = (10, 15, 20, 25, 30)  # stand-off / pass distances: values the text states exactly
+# Per level: segment counts [lo, hi) and the aerialvln primitive budget the planner aims at
+# (openfly, with 3 m forward steps, needs ~1.2x as many, within MAX_STEPS).
+_LEVEL_PLAN = {"easy": ((1, 3), 29), "moderate": ((2, 4), 60), "hard": ((3, 6), 160)}
+
+
+ATTEMPTS = 400  # fresh draws per episode before giving up
 
 
 class EpisodeError(ValueError):
@@ -40,12 +53,14 @@ class EpisodeError(ValueError):
 
 @dataclass(frozen=True)
 class SubInstruction:
-    """One segment's text, its primitive-index range [start, end) and the landmark it is anchored on."""
+    """One segment's text, its primitive-index range [start, end), the landmark it is anchored on,
+    and what its text states (`spec`: altitude, turn and move clauses with their stated slots)."""
 
     text: str
     start: int
     end: int
     landmark: str = ""
+    spec: dict[str, Any] = field(default_factory=dict)
 
 
 @dataclass
@@ -64,6 +79,11 @@ class Episode:
     waypoints: list[tuple[float, float, float]]  # one per segment; the last is the goal
     qa: list[dict[str, Any]] = field(default_factory=list)
     space: str = "aerialvln"
+
+    @property
+    def difficulty(self) -> str:
+        """"easy" | "moderate" | "hard" by reference primitives (the final stop not counted)."""
+        return difficulty(len(self.actions) - 1)
 
     def to_json(self) -> dict:
         return asdict(self)
@@ -103,9 +123,13 @@ def landmark_rect(scene: Scene, lm: Landmark) -> tuple[np.ndarray, np.ndarray]:
 
 def anchor_point(scene: Scene, lm: Landmark, from_xy: np.ndarray) -> np.ndarray:
     """The point of `lm` one flies to: its centre, or for the (long) river the nearest centre-line point."""
-    lo, hi = landmark_rect(scene, lm)
+    return rect_anchor(*landmark_rect(scene, lm), lm.kind == "river", from_xy)
+
+
+def rect_anchor(lo: np.ndarray, hi: np.ndarray, river: bool, from_xy: np.ndarray) -> np.ndarray:
+    """`anchor_point` for a landmark seen as the xy rectangle (lo, hi)."""
     centre = (lo + hi) / 2
-    if lm.kind == "river":
+    if river:
         return np.array([float(np.clip(from_xy[0], lo[0] + 40, hi[0] - 40)), centre[1]])
     return centre
 
@@ -204,9 +228,15 @@ class _Leg:
     lead: list[str]  # climb / turn clauses; the move clause is phrased last (see `text`)
     kind: str
     slots: dict[str, object]
+    altitude: dict[str, object] | None  # what the climb clause states (None: keep the altitude)
+    turn: dict[str, object]
 
-    def text(self, rng: np.random.Generator) -> str:
-        return ins.sentence([*self.lead, ins.clause(rng, self.kind, **self.slots)], rng)
+    def text(self, rng: np.random.Generator) -> tuple[str, dict[str, Any]]:
+        """The segment's sentence and its spec (everything the sentence states)."""
+        move, stated = ins.stated_clause(rng, self.kind, **self.slots)
+        spec = {"kind": self.kind, "landmark": self.slots["y"], "stated": stated,
+                "altitude": self.altitude, "turn": self.turn}
+        return ins.sentence([*self.lead, move], rng), spec
 
 
 def _rect_exit(lo: np.ndarray, hi: np.ndarray, u: np.ndarray) -> float:
@@ -215,10 +245,12 @@ def _rect_exit(lo: np.ndarray, hi: np.ndarray, u: np.ndarray) -> float:
     return float(min(half[i] / abs(u[i]) if abs(u[i]) > 1e-9 else math.inf for i in range(2)))
 
 
-def _leg_waypoint(scene: Scene, lm: Landmark, pos: np.ndarray, kind: str, side: str, gap: float) -> np.ndarray | None:
-    """Horizontal waypoint for a leg of `kind` anchored on `lm`, or None if it does not fit."""
-    anchor = anchor_point(scene, lm, pos[:2])
-    lo, hi = landmark_rect(scene, lm)
+def leg_waypoint(lo: np.ndarray, hi: np.ndarray, river: bool, pos: np.ndarray, kind: str, side: str,
+                 gap: float) -> np.ndarray | None:
+    """Horizontal waypoint for a leg of `kind` from `pos`, anchored on a landmark whose xy rectangle
+    is (lo, hi), or None if it does not fit. The planner passes the true rectangle, the
+    perception oracle the one it has seen."""
+    anchor = rect_anchor(lo, hi, river, pos[:2])
     d = anchor - pos[:2]
     if np.linalg.norm(d) < 1e-6:
         return None
@@ -230,45 +262,51 @@ def _leg_waypoint(scene: Scene, lm: Landmark, pos: np.ndarray, kind: str, side: 
     if kind == "past":
         right = np.array([u[1], -u[0]])
         sign = 1.0 if side == "left" else -1.0  # landmark on the left -> pass on its right
-        return anchor + sign * right * (_rect_exit(lo, hi, right) + 12.0) + u * (_rect_exit(lo, hi, u) + gap)
+        return anchor + sign * right * (_rect_exit(lo, hi, right) + PASS_CLEARANCE) + u * (_rect_exit(lo, hi, u) + gap)
     if kind == "along":
         return np.array([float(np.clip(pos[0] + gap, lo[0] + 30, hi[0] - 30)), anchor[1]])
     raise EpisodeError(f"unknown leg kind {kind!r}")
 
 
-def _altitude_clause(rng: np.random.Generator, scene: Scene, pos: np.ndarray, yaw: float,
-                     need: float, first: bool, used: set[str]) -> tuple[float, str | None]:
-    """Leg altitude >= `need` and the clause that asks for it (None: keep the current altitude)."""
+ROOF_MARGIN = 2.0  # "climb to the roof height of X" flies this far above X's roof
+
+
+def _altitude_clause(rng: np.random.Generator, scene: Scene, pos: np.ndarray, yaw: float, need: float,
+                     first: bool, used: set[str]) -> tuple[float, str | None, dict[str, object] | None]:
+    """Leg altitude >= `need`, the clause that asks for it and what the clause states
+    (None, None: keep the current altitude)."""
     z = float(pos[2])
     if need <= z and not (z - need > 20 and rng.random() < 0.4):
-        return z, None
+        return z, None, None
     if need <= z:
         alt = 5.0 * math.ceil(need / 5.0)
-        return alt, ins.clause(rng, "descend", h=int(alt))
+        return alt, ins.clause(rng, "descend", h=int(alt)), {"kind": "descend", "h": int(alt)}
     prefix = ins.pick(rng, ins.TAKEOFF) if first else ""
     roofs = [lm for lm in local_landmarks(scene, pos[:2])
-             if lm.box_ids and lm.name not in used and need <= lm.height + 2.0 <= min(need + 25.0, MAX_ALT)
+             if lm.box_ids and lm.name not in used and need <= lm.height + ROOF_MARGIN <= min(need + 25.0, MAX_ALT)
              and visible(scene, pos, yaw, lm)]
     if roofs and rng.random() < 0.6:
         lm = roofs[int(rng.integers(len(roofs)))]
-        return lm.height + 2.0, prefix + ins.clause(rng, "climb_roof", x=lm.name)
+        return (lm.height + ROOF_MARGIN, prefix + ins.clause(rng, "climb_roof", x=lm.name),
+                {"kind": "climb_roof", "x": lm.name})
     if rng.random() < 0.5:
         h = 5.0 * math.ceil((need - z) / 5.0)
-        return z + h, prefix + ins.clause(rng, "climb_by", h=int(h))
+        return z + h, prefix + ins.clause(rng, "climb_by", h=int(h)), {"kind": "climb_by", "h": int(h)}
     alt = 5.0 * math.ceil(need / 5.0)
-    return alt, prefix + ins.clause(rng, "climb_to", h=int(alt))
+    return alt, prefix + ins.clause(rng, "climb_to", h=int(alt)), {"kind": "climb_to", "h": int(alt)}
 
 
-def _turn_clause(rng: np.random.Generator, relative_deg: float, name: str) -> str:
+def _turn_clause(rng: np.random.Generator, relative_deg: float, name: str) -> tuple[str, dict[str, object]]:
+    """The turn clause and what it states: its kind and the side to turn to."""
     if abs(relative_deg) < 10:
-        return ins.clause(rng, "ahead", y=name)
-    if abs(relative_deg) > 150:
-        return ins.clause(rng, "turn_around", y=name)
+        return ins.clause(rng, "ahead", y=name), {"kind": "ahead", "side": ""}
     direction, side = ins.turn_words(relative_deg)
+    if abs(relative_deg) > 150:  # the side still matters: it decides which way round the turn goes
+        return ins.clause(rng, "turn_around", y=name, side=side), {"kind": "turn_around", "side": side}
     slots: dict[str, object] = {"dir": direction, "y": name}
     if rng.random() < 0.5:
         slots.update(side=side, deg=int(15 * round(abs(relative_deg) / 15)))
-    return ins.clause(rng, "turn", **slots)
+    return ins.clause(rng, "turn", **slots), {"kind": "turn", "side": side}
 
 
 def _plan_leg(rng: np.random.Generator, scene: Scene, uav: UAV, final: bool, first: bool,
@@ -294,9 +332,9 @@ def _plan_leg(rng: np.random.Generator, scene: Scene, uav: UAV, final: bool, fir
         side = "left" if rng.random() < 0.5 else "right"
         if kind == "along":  # signed run along the (east-west) river, in the direction faced
             gap = float(rng.uniform(60, 150)) * (1.0 if math.cos(yaw) >= 0 else -1.0)
-        else:  # stand-off in front of / beyond the landmark
-            gap = float(rng.uniform(10, 30))
-        w = _leg_waypoint(scene, lm, pos, kind, side, gap)
+        else:  # stand-off in front of / beyond the landmark, stated exactly in the text
+            gap = float(STANDOFFS[int(rng.integers(len(STANDOFFS)))])
+        w = leg_waypoint(*landmark_rect(scene, lm), lm.kind == "river", pos, kind, side, gap)
         if w is None:
             continue
         dist = float(np.hypot(*(w - pos[:2])))
@@ -305,7 +343,7 @@ def _plan_leg(rng: np.random.Generator, scene: Scene, uav: UAV, final: bool, fir
         need = max(corridor_height(scene, pos[:2], w) + CLEARANCE, CRUISE_MIN)
         if need > MAX_ALT:
             continue
-        alt, climb = _altitude_clause(rng, scene, pos, yaw, need, first, used)
+        alt, climb, altitude = _altitude_clause(rng, scene, pos, yaw, need, first, used)
         if revisits(route, np.array([w[0], w[1], alt])):
             continue
         heading = math.atan2(w[1] - pos[1], w[0] - pos[0])
@@ -316,11 +354,11 @@ def _plan_leg(rng: np.random.Generator, scene: Scene, uav: UAV, final: bool, fir
         steps = fly_leg(trial, (w[0], w[1], alt), space, budget)
         if steps is None:
             continue
-        lead = [climb] if climb else []
-        lead.append(_turn_clause(rng, math.degrees(wrap_angle(heading - yaw)), lm.name))
+        turn, turn_spec = _turn_clause(rng, math.degrees(wrap_angle(heading - yaw)), lm.name)
+        lead = [climb, turn] if climb else [turn]
         slots = {"y": lm.name, "side": side, "d": ins.round_metres(dist), "gap": ins.round_metres(abs(gap))}
         uav.state = trial.state
-        return _Leg(np.array([w[0], w[1], alt]), lead, kind, slots), steps
+        return _Leg(np.array([w[0], w[1], alt]), lead, kind, slots, altitude, turn_spec), steps
     return None
 
 
@@ -359,7 +397,7 @@ def _episode_rng(split: str, seed: int, index: int, attempt: int) -> np.random.G
     return np.random.default_rng([zlib.crc32(split.encode()), seed, index, attempt])
 
 
-def _try_episode(rng: np.random.Generator, scene_seed: int) -> tuple[UAVState, list[_Leg]] | None:
+def _try_episode(rng: np.random.Generator, scene_seed: int, level: str) -> tuple[UAVState, list[_Leg]] | None:
     scene = scene_for(scene_seed)
     start = _start_state(rng, scene)
     if start is None:
@@ -367,15 +405,16 @@ def _try_episode(rng: np.random.Generator, scene_seed: int) -> tuple[UAVState, l
     uav = UAV(scene, start, RADIUS)
     legs: list[_Leg] = []
     steps = 0
-    n_segments = int(rng.integers(2, 6))
+    (lo, hi), plan_budget = _LEVEL_PLAN[level]
+    n_segments = int(rng.integers(lo, hi))
     used: set[str] = set()
     while len(legs) < n_segments:
         remaining = n_segments - len(legs)
         planned = _plan_leg(rng, scene, uav, final=remaining == 1, first=not legs, used=used,
-                            budget=(_PLAN_BUDGET - steps) // remaining,
+                            budget=(plan_budget - steps) // remaining,
                             route=[start.position, *(leg.waypoint for leg in legs)])
         if planned is None:
-            if len(legs) >= 2 and legs[-1].kind == "approach":
+            if len(legs) >= max(1, lo) and legs[-1].kind == "approach":
                 legs[-1].kind = "stop_near"  # same waypoint: "stop N metres before Y"
                 break
             if remaining == 1 or not legs:
@@ -397,15 +436,16 @@ def generate_episodes(split: str, n: int, seed: int, space: str = "aerialvln") -
 
 
 def generate_episode(split: str, seed: int, index: int, space: str = "aerialvln") -> Episode:
-    """Episode `index` of (split, seed): independent of how many are generated, so workers can
-    generate disjoint indices in parallel."""
+    """Episode `index` of (split, seed), of level `LEVELS[index % 3]`: independent of how many are
+    generated, so workers can generate disjoint indices in parallel."""
     if space not in ACTION_SPACES:
         raise EpisodeError(f"unknown action space {space!r}; expected one of {sorted(ACTION_SPACES)}")
     seeds = scene_seeds(split)
-    for attempt in range(200):
+    level = LEVELS[index % len(LEVELS)]
+    for attempt in range(ATTEMPTS):
         rng = _episode_rng(split, seed, index, attempt)
         scene_seed = seeds[int(rng.integers(len(seeds)))]
-        planned = _try_episode(rng, scene_seed)
+        planned = _try_episode(rng, scene_seed, level)
         if planned is None:
             continue
         start, legs = planned
@@ -414,20 +454,23 @@ def generate_episode(split: str, seed: int, index: int, space: str = "aerialvln"
         rollouts = {s: _rollout(scene, start, waypoints, s) for s in ("aerialvln", "openfly")}
         if any(r is None or not MIN_STEPS <= len(r[0]) <= MAX_STEPS for r in rollouts.values()):
             continue
+        if difficulty(len(rollouts["aerialvln"][0]) - 1) != level:
+            continue
         names, path, yaws, starts = rollouts[space]
         ends = [*starts[1:], len(names)]
         texts = [leg.text(rng) for leg in legs]
-        subs = [SubInstruction(t, s, e, str(leg.slots["y"])) for t, leg, s, e in zip(texts, legs, starts, ends)]
+        subs = [SubInstruction(t, s, e, str(leg.slots["y"]), spec)
+                for (t, spec), leg, s, e in zip(texts, legs, starts, ends)]
         episode = Episode(
             episode_id=f"{split}-{seed}-{index:05d}", scene_seed=scene_seed, split=split,
-            instruction=" ".join(texts), actions=names, reference_path=path,
+            instruction=" ".join(t for t, _ in texts), actions=names, reference_path=path,
             reference_yaw=yaws, goal=tuple(float(v) for v in waypoints[-1]),
             start_position=tuple(float(v) for v in start.position), start_yaw=start.yaw,
             sub_instructions=subs, waypoints=[tuple(float(v) for v in w) for w in waypoints], space=space,
         )
         episode.qa = spatial_qa(scene, episode, rng)
         return episode
-    raise EpisodeError(f"could not generate episode {index} of {split} (seed {seed}) in 200 attempts")
+    raise EpisodeError(f"could not generate {level} episode {index} of {split} (seed {seed}) in {ATTEMPTS} attempts")
 
 
 # ---------------------------------------------------------------- spatial-perception QA

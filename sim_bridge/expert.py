@@ -27,10 +27,11 @@ class Route(Protocol):
 def tolerances(space: ActionSpace) -> tuple[float, float]:
     """(horizontal, vertical) distance at which a waypoint counts as reached.
 
-    0.6 of a forward step horizontally so that, with the heading within 0.6 of a turn step,
-    one forward step from just outside always lands inside (no oscillation around the point).
+    0.8 of a forward step horizontally: `greedy_action` flies forward while the waypoint is within
+    half a step of the heading line, and then one of its forward steps always lands within
+    sqrt(0.5^2 + 0.5^2) = 0.71 of a step of it (no turn-forward-turn zigzag near the point).
     """
-    return 0.6 * space.steps["forward"], 0.5 * space.steps["ascend"]
+    return 0.8 * space.steps["forward"], 0.5 * space.steps["ascend"]
 
 
 def reached(position: np.ndarray, waypoint: np.ndarray, space: ActionSpace) -> bool:
@@ -49,10 +50,15 @@ def greedy_action(position: np.ndarray, yaw: float, waypoint: np.ndarray, space:
         return "ascend" if dz > 0 else "descend"
     if np.hypot(*(waypoint[:2] - position[:2])) <= tolerances(space)[0]:
         return "ascend" if dz > 0 else "descend"
-    err = wrap_angle(math.atan2(waypoint[1] - position[1], waypoint[0] - position[0]) - yaw)
+    dx, dy = waypoint[0] - position[0], waypoint[1] - position[1]
+    err = wrap_angle(math.atan2(dy, dx) - yaw)
+    ahead = dx * math.cos(yaw) + dy * math.sin(yaw)
+    lateral = -dx * math.sin(yaw) + dy * math.cos(yaw)
+    on_line = ahead > 0 and abs(lateral) <= 0.5 * space.steps["forward"]
     # 0.6 (not 0.5) of a turn step: the bands of neighbouring headings overlap, so a target
-    # bearing halfway between two of them does not make the expert zigzag.
-    if abs(math.degrees(err)) > 0.6 * space.steps["turn_left"]:
+    # bearing halfway between two of them does not make the expert zigzag; near the waypoint a
+    # large bearing error with a small lateral miss is flown through, not turned for.
+    if not on_line and abs(math.degrees(err)) > 0.6 * space.steps["turn_left"]:
         return "turn_left" if err > 0 else "turn_right"
     return "forward"
 
@@ -155,7 +161,7 @@ class ExpertPolicy:
         self._situation = situation
         self._space = space
 
-    def decide(self, frames: Sequence[np.ndarray], instruction: str) -> str:
+    def decide(self, frames: Sequence[np.ndarray], instruction: str, previous: Sequence[str] = ()) -> str:
         known = self._situation()
         if known is None:
             raise RuntimeError("expert policy has no UAV state yet (no odometry received)")

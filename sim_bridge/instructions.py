@@ -48,27 +48,30 @@ TEMPLATES: dict[str, tuple[str, ...]] = {
         "turn {side} about {deg} degrees to face {y}",
     ),
     "turn_around": (
-        "turn around to face {y}",
-        "make a u-turn towards {y}",
-        "turn back until you see {y} ahead",
+        "turn around to your {side} to face {y}",
+        "make a u-turn to the {side} towards {y}",
+        "turn back over your {side} until you see {y} ahead",
     ),
     "ahead": (
         "{y} should be right in front of you",
         "keep {y} ahead of you",
         "look for {y} straight ahead",
     ),
+    # Every stop / pass point is stated: as the stand-off {gap} from the landmark's near side, or
+    # as the distance {d} to fly (a camera policy cannot guess an unstated 10-30 m stand-off).
     "approach": (
         "fly towards {y} and stop about {gap} metres before it",
-        "head to {y}",
-        "move forward about {d} metres until you reach {y}",
-        "go straight towards {y}",
+        "head to {y} until it is about {gap} metres away",
+        "move forward about {d} metres towards {y}",
+        "go straight towards {y}, halting about {gap} metres in front of it",
         "proceed towards {y} for roughly {d} metres",
+        "approach {y} and hold about {gap} metres short of it",
     ),
     "past": (
-        "fly past {y}, keeping it on your {side}",
-        "go forward past {y} with it on your {side}",
-        "continue beyond {y}, which will be on your {side}",
-        "pass {y} on your {side}",
+        "fly past {y}, keeping it on your {side}, until you are about {gap} metres beyond it",
+        "go forward past {y} with it on your {side} and continue about {gap} metres",
+        "continue about {gap} metres beyond {y}, which will be on your {side}",
+        "pass {y} on your {side} and go on for about {gap} metres after it",
     ),
     "along": (
         "fly along {y} for about {d} metres",
@@ -82,10 +85,10 @@ TEMPLATES: dict[str, tuple[str, ...]] = {
         "halt when you are over {y}",
     ),
     "stop_near": (
-        "stop near {y}",
-        "stop in front of {y}",
-        "wait next to {y}",
-        "your destination is just before {y}",
+        "stop about {gap} metres before {y}",
+        "stop in front of {y}, about {gap} metres from it",
+        "wait about {gap} metres short of {y}",
+        "your destination is about {gap} metres before {y}",
         "fly about {d} metres and stop roughly {gap} metres short of {y}",
     ),
 }
@@ -122,12 +125,18 @@ def template_count() -> int:
 
 def clause(rng: np.random.Generator, kind: str, **slots: object) -> str:
     """One clause of kind `kind`, phrased by a template whose slots are all in `slots`."""
+    return stated_clause(rng, kind, **slots)[0]
+
+
+def stated_clause(rng: np.random.Generator, kind: str, **slots: object) -> tuple[str, dict[str, object]]:
+    """`clause`, plus the slots its phrasing states (what a reader of the text can know)."""
     if kind not in TEMPLATES:
         raise TemplateError(f"no templates for clause kind {kind!r}")
     options = tuple(t for t in TEMPLATES[kind] if set(re.findall(r"{(\w+)}", t)) <= set(slots))
     if not options:
         raise TemplateError(f"no {kind!r} template can be filled from slots {sorted(slots)}")
-    return pick(rng, options).format(**slots)
+    template = pick(rng, options)
+    return template.format(**slots), {k: slots[k] for k in re.findall(r"{(\w+)}", template)}
 
 
 def turn_words(relative_deg: float) -> tuple[str, str]:

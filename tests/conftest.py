@@ -8,6 +8,8 @@ two runs on one machine (a developer's and CI's) walk the domains out of step an
 """
 from __future__ import annotations
 
+from collections.abc import Sequence
+
 import itertools
 import json
 import os
@@ -128,7 +130,7 @@ class ImagePolicy:
     def reset(self) -> None:
         self.decisions = 0
 
-    def decide(self, frames: list, instruction: str) -> str:
+    def decide(self, frames: list, instruction: str, previous: Sequence[str] = ()) -> str:
         assert frames and instruction
         frame = frames[-1].astype(float)
         half = frame.shape[1] // 2
@@ -212,7 +214,7 @@ class TextPolicy:
     def reset(self) -> None:
         self.calls = 0
 
-    def decide(self, frames: list, instruction: str) -> str:
+    def decide(self, frames: list, instruction: str, previous: Sequence[str] = ()) -> str:
         self.calls += 1
         return self.texts[min(self.calls, len(self.texts)) - 1]
 

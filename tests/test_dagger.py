@@ -32,7 +32,7 @@ class _Scripted:
     def __init__(self) -> None:
         self.calls = 0
 
-    def decide(self, frames, instruction):
+    def decide(self, frames, instruction, previous=()):
         self.calls += 1
         return "The next action is turn left 15 degrees."
 
@@ -54,12 +54,16 @@ def test_pilot_records_expert_labels_and_flies_the_learner_when_beta_is_zero():
 
 def test_dagger_samples_use_the_demonstration_weights(tmp_path):
     rec = DaggerRecord("d-1", "fly to the red tower", [tmp_path / "a.jpg"] * 3,
-                       [((0,), "The next action is ascend 6 units."), ((0, 1, 2), "The next action is stop.")])
+                       [((0,), "The next action is ascend 6 units.", []),
+                        ((0, 1, 2), "The next action is stop.", ["The next action is ascend 6 units."])])
     weights = {"The next action is stop.": 2.5}
     samples = dagger_samples([rec], weights, DataConfig())
     assert [s.weight for s in samples] == [1.0, 2.5]
     assert samples[1].frames == (0, 1, 2) and samples[1].prompt.count("<image>") == 3
     assert [s.weight for s in dagger_samples([rec], weights, DataConfig(reweight=False))] == [1.0, 1.0]
+    # With the drone's progress in the prompt, each relabelled state shows the actions flown before it.
+    shown = dagger_samples([rec], weights, DataConfig(action_history=4))
+    assert "not moved yet" in shown[0].prompt and "Last actions: ascend 6 units." in shown[1].prompt
 
 
 def test_one_dagger_round_collects_relabels_and_fine_tunes(tmp_path):
@@ -82,8 +86,8 @@ def test_one_dagger_round_collects_relabels_and_fine_tunes(tmp_path):
     assert r1["relabelled_samples"] > 0 and r1["collection"]["episodes"] == 2
     collected = json.loads((tmp_path / "run1" / "dagger-1" / "dagger.json").read_text())
     for flown in collected["episodes"]:
-        assert flown["decisions"] and all(label.startswith("The next action is ") for _, label in flown["decisions"])
-        assert all(max(frames) < flown["frames"] for frames, _ in flown["decisions"])
+        assert flown["decisions"] and all(label.startswith("The next action is ") for _, label, _ in flown["decisions"])
+        assert all(max(frames) < flown["frames"] for frames, _, _ in flown["decisions"])
     assert (tmp_path / "run1" / "round-1" / "model.safetensors").is_file()
     # A round directory is evaluated with the frame size and history it was trained with.
     from aeroact_ros.training.evaluate import EvalConfig, config_from_training, read_provenance

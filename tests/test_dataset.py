@@ -177,3 +177,26 @@ def test_torch_dataset_and_collate(export_dir):
     assert batch["image_mask"][sp].sum() == 1
     supervised = batch["labels"][sp][batch["labels"][sp] != -100]
     assert processor.tokenizer.decode(supervised[:-1]) == built.samples[sp].answer
+
+
+def test_navigation_gets_its_weight_and_the_prompt_states_the_drones_progress(export_dir):
+    from sim_bridge.export import load_dataset
+
+    records = load_dataset(export_dir, "train")
+    cfg = DataConfig(normalize_weights=True, sp_fraction=0.25, tr_fraction=0.5, action_history=2, prompt_style="short")
+    built = build_samples(records, cfg)
+    nav = [s for s in built.samples if s.task == "nav"]
+    assert np.mean([s.weight for s in nav]) == pytest.approx(1.0)
+    paper = build_samples(records, DataConfig())
+    assert built.task_counts["sp"] < paper.task_counts["sp"] and built.task_counts["tr"] < paper.task_counts["tr"]
+    shares = built.weight_shares()
+    assert sum(shares.values()) == pytest.approx(1.0) and shares["nav"] > paper.weight_shares()["nav"]
+    # Relative label weights stay the paper's.
+    a, b = sorted(built.label_weights)[:2]
+    assert built.label_weights[a] / built.label_weights[b] == pytest.approx(paper.label_weights[a] / paper.label_weights[b])
+    merged = merge_actions(records[0].actions)
+    first, third = nav[0], nav[2]
+    assert "You have not moved yet." in first.prompt and first.prompt.startswith("Frames ")
+    last = merged[1].text.removeprefix("The next action is ").rstrip(".")
+    assert f"Last actions: {merged[0].text.removeprefix('The next action is ').rstrip('.')}; {last}." in third.prompt
+    assert all("Last actions" not in s.prompt and "not moved" not in s.prompt for s in paper.samples if s.task == "nav")

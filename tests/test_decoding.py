@@ -96,7 +96,7 @@ def test_load_policy_local_dir_and_registry(tiny, tmp_path, monkeypatch):
     assert parse_action(pol.decide(frames(2), INSTRUCTION))
 
     class Fixed(Policy):
-        def decide(self, frames, instruction):
+        def decide(self, frames, instruction, previous=()):
             return action_text("stop")
 
     register_policy("fixed-test", Fixed)

@@ -6,7 +6,7 @@ import pytest
 
 from aeroact_ros.actions import ACTION_SPACES
 from sim_bridge import instructions as ins
-from sim_bridge.episodes import (RADIUS, Episode, EpisodeError, target_point, first_box_ahead,
+from sim_bridge.episodes import (MIN_STEPS, RADIUS, STANDOFFS, Episode, EpisodeError, target_point, first_box_ahead,
                                  generate_episode, generate_episodes, line_of_sight, local_landmarks,
                                  relative_bearing, scene_for, visible, where_answer)
 from sim_bridge.uav import UAV, UAVState, wrap_angle
@@ -35,8 +35,8 @@ def test_json_round_trip(episodes):
 
 def test_route_constraints(episodes):
     for e in episodes:
-        assert 20 <= len(e.actions) <= 200 and e.actions[-1] == "stop" and "stop" not in e.actions[:-1]
-        assert 2 <= len(e.sub_instructions) <= 5
+        assert MIN_STEPS <= len(e.actions) <= 200 and e.actions[-1] == "stop" and "stop" not in e.actions[:-1]
+        assert 1 <= len(e.sub_instructions) <= 5
         assert len(e.reference_path) == len(e.reference_yaw) == len(e.actions)
         assert e.start_position[2] <= 2.0  # starts on the street
         bounds = [(s.start, s.end) for s in e.sub_instructions]
@@ -60,13 +60,51 @@ def test_openfly_replans_the_same_waypoints():
     fly = generate_episode("train", 5, 0, space="openfly")
     assert fly.waypoints == aerial.waypoints and fly.instruction == aerial.instruction
     assert set(fly.actions) <= set(ACTION_SPACES["openfly"].names)
-    assert fly.actions != aerial.actions and 20 <= len(fly.actions) <= 200
+    assert fly.actions != aerial.actions and MIN_STEPS <= len(fly.actions) <= 200
     with pytest.raises(EpisodeError):
         generate_episodes("train", 1, 0, space="airsim")
 
 
+def test_levels_by_index_and_one_segment_episodes(episodes):
+    eps = generate_episodes("val_unseen", 9, 0)
+    assert [e.difficulty for e in eps] == ["easy", "moderate", "hard"] * 3
+    assert all(len(e.actions) - 1 < 30 for e in eps[::3])
+    assert any(len(e.sub_instructions) == 1 for e in eps)
+
+
+def test_text_states_every_stop_and_pass_point(episodes):
+    """What a camera policy cannot see must be in the text: the stand-off or the distance of every
+    approach / stop / pass leg, the side of every pass and of every u-turn."""
+    for e in episodes:
+        for s in e.sub_instructions:
+            spec, stated = s.spec, s.spec["stated"]
+            assert spec["landmark"] == s.landmark
+            if spec["kind"] in ("approach", "stop_near", "past"):
+                assert "gap" in stated or "d" in stated, s.text
+            if "gap" in stated:
+                assert stated["gap"] in STANDOFFS and f"{stated['gap']} metres" in s.text
+            if spec["kind"] == "past":
+                assert f"your {stated['side']}" in s.text
+            if spec["turn"]["kind"] == "turn_around":
+                assert spec["turn"]["side"] in s.text
+            if spec["altitude"] and "h" in spec["altitude"]:
+                assert f"{spec['altitude']['h']} metres" in s.text
+    for kind in ("approach", "past", "stop_near"):
+        assert all("{gap}" in t or "{d}" in t for t in ins.TEMPLATES[kind])
+    assert all("{side}" in t for t in ins.TEMPLATES["turn_around"])
+
+
+def test_reference_paths_do_not_zigzag(episodes):
+    """No turn -> forward -> opposite turn: the expert accepts a waypoint within tolerance."""
+    opposite = {"turn_left": "turn_right", "turn_right": "turn_left"}
+    for e in episodes:
+        a = e.actions
+        assert not any(a[i] in opposite and a[i + 1] == "forward" and a[i + 2] == opposite[a[i]]
+                       for i in range(len(a) - 2)), e.episode_id
+
+
 def test_instructions_name_landmarks_and_vary(episodes):
-    assert ins.template_count() >= 30
+    assert ins.template_count() >= 51
     assert len({e.instruction for e in episodes}) == len(episodes)
     first_words = {s.text.split()[0] for e in episodes for s in e.sub_instructions}
     assert len(first_words) >= 6

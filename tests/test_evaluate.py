@@ -44,7 +44,7 @@ def test_baselines_in_spawned_workers(tmp_path):
 class Babbler:
     """A policy whose output never names an action."""
 
-    def decide(self, frames, instruction):
+    def decide(self, frames, instruction, previous=()):
         assert 1 <= len(frames) <= 8
         return "I am not sure."
 

@@ -140,3 +140,16 @@ def test_aggregate():
         aggregate([])
     with pytest.raises(MetricsError):
         aggregate([{"ne": 1.0}])
+
+
+def test_difficulty_levels_and_per_level_aggregate():
+    from aeroact_ros.metrics import aggregate_by_difficulty, difficulty
+
+    assert [difficulty(n) for n in (1, 29, 30, 60, 61, 200)] == ["easy", "easy", "moderate", "moderate", "hard", "hard"]
+    eps = [{"ne": 1.0, "success": 1.0, "oracle_success": 1.0, "ndtw": 1.0, "sdtw": 1.0, "spl": 1.0, "collision": 0.0},
+           {"ne": 9.0, "success": 0.0, "oracle_success": 1.0, "ndtw": 0.5, "sdtw": 0.0, "spl": 0.0, "collision": 1.0}]
+    by = aggregate_by_difficulty(eps, ["easy", "hard"])
+    assert set(by) == {"easy", "hard"} and by["easy"]["sr"] == 100.0 and by["hard"]["sr"] == 0.0
+    assert by["hard"]["collision_rate"] == 100.0 and by["easy"]["episodes"] == 1
+    with pytest.raises(MetricsError):
+        aggregate_by_difficulty(eps, ["easy"])

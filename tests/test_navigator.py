@@ -2,6 +2,8 @@
 limits; plus the pure safety and state code it relies on."""
 from __future__ import annotations
 
+from collections.abc import Sequence
+
 import math
 from pathlib import Path
 from typing import Any
@@ -50,7 +52,7 @@ def test_paper_fallback_turns_right_on_garbage(harness: Any) -> None:
 
 def test_policy_exception_is_counted_and_retried(harness: Any) -> None:
     class Flaky(TextPolicy):
-        def decide(self, frames: list, instruction: str) -> str:
+        def decide(self, frames: list, instruction: str, previous: Sequence[str] = ()) -> str:
             if self.calls == 0:
                 self.calls += 1
                 raise RuntimeError("CUDA out of memory")

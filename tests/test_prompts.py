@@ -66,3 +66,17 @@ def test_user_text_cannot_add_image_tokens(text, k):
     except PromptError:
         return
     assert count_image_tokens(prompt) == k
+
+
+def test_navigation_prompt_with_the_drones_progress():
+    previous = ["The next action is ascend 6 units.", "The next action is turn left 30 degrees.",
+                "The next action is move forward 15 units.", "The next action is move forward 10 units."]
+    text = navigation_prompt("fly to the red tower", 2, previous, "paper", history=2)
+    assert "Last actions: move forward 15 units; move forward 10 units." in text
+    assert "Climbed 6 m; 25 m forward since the last turn or climb." in text
+    assert count_image_tokens(text) == 2
+    short = navigation_prompt("fly to the red tower", 2, [], "short")
+    assert "You have not moved yet." in short and len(short) < len(navigation_prompt("fly to the red tower", 2))
+    assert navigation_prompt("x", 1) == navigation_prompt("x", 1, None, "paper")
+    with pytest.raises(PromptError):
+        navigation_prompt("x", 1, style="long")

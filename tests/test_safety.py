@@ -9,6 +9,8 @@ it was sent, and /aeroact/state carries the time the navigator handled the event
 """
 from __future__ import annotations
 
+from collections.abc import Sequence
+
 import math
 import struct
 import threading
@@ -56,7 +58,7 @@ class SequencePolicy:
     def reset(self) -> None:
         self.resets += 1
 
-    def decide(self, frames: list, instruction: str) -> str:
+    def decide(self, frames: list, instruction: str, previous: Sequence[str] = ()) -> str:
         self.frames_seen.append(len(frames))
         return self.texts[min(len(self.frames_seen), len(self.texts)) - 1]
 
@@ -137,7 +139,7 @@ def test_hung_policy_holds_counts_and_never_piles_up_threads(harness: Any) -> No
     release = threading.Event()
 
     class Hung(TextPolicy):
-        def decide(self, frames: list, instruction: str) -> str:
+        def decide(self, frames: list, instruction: str, previous: Sequence[str] = ()) -> str:
             if self.calls == 0:
                 self.calls += 1
                 release.wait(20.0)  # e.g. a wedged GPU driver call

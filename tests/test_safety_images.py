@@ -3,6 +3,8 @@ frames, into two real navigators (raw and compressed transport) over loopback DD
 RSS stays bounded, both keep deciding on the valid frames only, and every reject is counted."""
 from __future__ import annotations
 
+from collections.abc import Sequence
+
 import io
 import struct
 from typing import Any, Callable
@@ -131,7 +133,7 @@ class Deciding:
     def reset(self) -> None:
         """Stateless."""
 
-    def decide(self, frames: list, instruction: str) -> str:
+    def decide(self, frames: list, instruction: str, previous: Sequence[str] = ()) -> str:
         self.decisions += 1
         self.bad_frames += sum(f.shape != SHAPE or f.dtype != np.uint8 for f in frames)
         return "The next action is turn left 15 degrees."

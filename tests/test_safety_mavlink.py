@@ -4,6 +4,8 @@ node streams to the sim's MAVLink vehicle endpoint (sim_bridge.mavlink_vehicle) 
 silent past the link timeout and comes back."""
 from __future__ import annotations
 
+from collections.abc import Sequence
+
 import threading
 import time
 from typing import Any
@@ -28,7 +30,7 @@ class SlowPolicy:
     def reset(self) -> None:
         """Stateless."""
 
-    def decide(self, frames: list, instruction: str) -> str:
+    def decide(self, frames: list, instruction: str, previous: Sequence[str] = ()) -> str:
         end = time.perf_counter() + 0.3
         while time.perf_counter() < end:
             sum(range(2000))

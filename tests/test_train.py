@@ -78,20 +78,20 @@ def test_tiny_training_run_learns_saves_and_loads(tmp_path):
     from aeroact_ros.policy.modeling import AeroActForCausalLM
     from aeroact_ros.policy.processing import AeroActProcessor
 
-    cfg = RunConfig.from_dict(tiny_recipe(tmp_path, 3, max_steps=30, logging_steps=5, save_steps=15))
+    cfg = RunConfig.from_dict(tiny_recipe(tmp_path, 4, max_steps=40, logging_steps=5, save_steps=20))
     provenance = train(cfg)
     assert provenance["final_logged_loss"] < 0.8 * provenance["first_logged_loss"]
     saved = json.loads((tmp_path / "model" / PROVENANCE).read_text())
-    assert saved["data_seed"] == 1 and saved["steps"] == 30 and saved["samples"]["nav"] > 0
+    assert saved["data_seed"] == 1 and saved["steps"] == 40 and saved["samples"]["nav"] > 0
     assert saved["config"]["data"]["num_frames"] == 4
     assert list((tmp_path / "model").glob("*.safetensors"))
     model = AeroActForCausalLM.from_pretrained(tmp_path / "model")
     processor = AeroActProcessor.from_pretrained(tmp_path / "model")
     assert processor.image_size == 32 and model.config.vision_config.image_size == 32
-    # Resuming from the last checkpoint with a larger budget continues at step 30.
+    # Resuming from the last checkpoint with a larger budget continues at step 40.
     longer = RunConfig.from_dict({**yaml.safe_load(yaml.safe_dump(cfg.to_dict())),
-                                  "train": {**cfg.to_dict()["train"], "max_steps": 32}})
-    assert train(longer, resume=True)["steps"] == 32
+                                  "train": {**cfg.to_dict()["train"], "max_steps": 42}})
+    assert train(longer, resume=True)["steps"] == 42
 
 
 def test_export_is_reused_only_with_matching_settings(tmp_path):

@@ -3,7 +3,9 @@
 spec is "embedded" (the checkpoint shipped in `policy/embedded/`), a local checkpoint directory
 (our AeroAct model when its config.json says model_type "aeroact", otherwise any transformers
 image-text-to-text VLM), "expert" (the simulator's privileged planner, for tests and evaluation:
-imported from sim_bridge only when asked for), or a name registered with `register_policy`.
+imported from sim_bridge only when asked for), "perception-oracle" (simulator-only as well: decides
+from the current frame's exact layers and its own actions, the upper bound for a camera policy),
+or a name registered with `register_policy`.
 """
 from __future__ import annotations
 
@@ -21,10 +23,14 @@ TRAIN_HINT = "aeroact-train --config config/train_embedded.yaml"
 
 
 class Policy(ABC):
-    """Maps the sampled keyframes (H x W x 3 uint8 RGB, oldest first) and the instruction to action text."""
+    """Maps the sampled keyframes (H x W x 3 uint8 RGB, oldest first) and the instruction to action text.
+
+    `previous` is the merged actions the episode loop has executed so far, oldest first, as
+    canonical label texts ("The next action is move forward 15 units."); a policy trained
+    with its own progress in the prompt reads them, others ignore them."""
 
     @abstractmethod
-    def decide(self, frames: Sequence[np.ndarray], instruction: str) -> str: ...
+    def decide(self, frames: Sequence[np.ndarray], instruction: str, previous: Sequence[str] = ()) -> str: ...
 
     def reset(self) -> None:
         """Forget per-episode state (none for the model policies: each decision is self-contained)."""
@@ -58,12 +64,12 @@ class AeroActPolicy(Policy):
         self.max_new_tokens = max_new_tokens
         self.caches = make_caches(self.model, self.processor, cache, prefix_cache, cache_frames)
 
-    def decide(self, frames: Sequence[np.ndarray], instruction: str) -> str:
+    def decide(self, frames: Sequence[np.ndarray], instruction: str, previous: Sequence[str] = ()) -> str:
         from aeroact_ros.policy.decoding import generate
 
         return generate(self.model, self.processor, frames, instruction, self.max_new_tokens,
                         constrained=self.constrained, space=self.space, caches=self.caches,
-                        selection=self.selection)
+                        selection=self.selection, previous=previous)
 
     def reset(self) -> None:
         """Drop cached visual tokens and prefix KV (a new episode shares no frames with the last)."""
@@ -117,6 +123,11 @@ def load_policy(spec: str, **kw: Any) -> Policy:
         from sim_bridge.expert import ExpertPolicy
 
         return ExpertPolicy(**kw)
+    if spec == "perception-oracle":
+        # Simulator-only too: reads the rendered frame's layers; needs situation= (see sim_bridge.oracle).
+        from sim_bridge.oracle import PerceptionOraclePolicy
+
+        return PerceptionOraclePolicy(**kw)
     if spec == "embedded":
         if _model_type(EMBEDDED_DIR) is None:
             raise FileNotFoundError(

@@ -113,7 +113,7 @@ class HFVisionLanguagePolicy(Policy):
     def reset(self) -> None:
         """Stateless: every decision sees its frames and instruction afresh."""
 
-    def decide(self, frames: Sequence[np.ndarray], instruction: str) -> str:
+    def decide(self, frames: Sequence[np.ndarray], instruction: str, previous: Sequence[str] = ()) -> str:
         if not frames:
             raise FrameError("decide needs at least one frame (the current view)")
         images = [Image.fromarray(check_frame(f)) for f in frames]

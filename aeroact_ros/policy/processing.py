@@ -17,7 +17,7 @@ import numpy as np
 import torch
 from transformers import AutoTokenizer, PreTrainedTokenizerBase
 
-from aeroact_ros.prompts import IMAGE_TOKEN
+from aeroact_ros.prompts import IMAGE_TOKEN, navigation_prompt
 
 PROCESSOR_FILE = "aeroact_processor.json"
 IGNORE_INDEX = -100
@@ -61,11 +61,16 @@ class AeroActProcessor:
     """Turns (prompt, frames, answer) into input_ids / attention_mask / pixel_values / labels."""
 
     def __init__(self, tokenizer: PreTrainedTokenizerBase, image_size: int = 96, patch_size: int = 16,
-                 stc_grid: int = 2) -> None:
+                 stc_grid: int = 2, prompt_style: str = "paper", action_history: int | None = None) -> None:
+        """prompt_style / action_history: the navigation prompt the model was trained on
+        (`prompts.navigation_prompt`; action_history None = the paper's prompt without the
+        drone's own actions)."""
         self.tokenizer = tokenizer
         self.image_size = image_size
         self.patch_size = patch_size
         self.stc_grid = stc_grid
+        self.prompt_style = prompt_style
+        self.action_history = action_history
         self.image_token_id = tokenizer.convert_tokens_to_ids(IMAGE_TOKEN)
         if self.image_token_id is None or self.image_token_id == tokenizer.unk_token_id:
             raise ValueError(f"tokenizer has no {IMAGE_TOKEN!r} token; build it with build_tokenizer")
@@ -80,6 +85,13 @@ class AeroActProcessor:
         """A processor matching an `AeroActConfig` (frame size, patch size, STC grid)."""
         vision = config.vision_config
         return cls(tokenizer, vision.image_size, vision.patch_size, config.stc_grid)
+
+    def navigation_prompt(self, instruction: str, num_frames: int, previous: Sequence[str] = ()) -> str:
+        """The navigation prompt in this model's training format; `previous` are the merged
+        actions executed so far this episode (ignored by a model trained without them)."""
+        if self.action_history is None:
+            return navigation_prompt(instruction, num_frames, style=self.prompt_style)
+        return navigation_prompt(instruction, num_frames, list(previous), self.prompt_style, self.action_history)
 
     def encode_answer(self, answer: str) -> list[int]:
         """Answer token ids as supervised (and as scored by constrained decoding): text + eos."""
@@ -143,7 +155,8 @@ class AeroActProcessor:
         directory = Path(directory)
         directory.mkdir(parents=True, exist_ok=True)
         self.tokenizer.save_pretrained(directory)
-        settings = {"image_size": self.image_size, "patch_size": self.patch_size, "stc_grid": self.stc_grid}
+        settings = {"image_size": self.image_size, "patch_size": self.patch_size, "stc_grid": self.stc_grid,
+                    "prompt_style": self.prompt_style, "action_history": self.action_history}
         (directory / PROCESSOR_FILE).write_text(json.dumps(settings, indent=2) + "\n")
 
     @classmethod

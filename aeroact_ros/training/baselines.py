@@ -24,7 +24,7 @@ class RandomPolicy:
         self.names = ACTION_SPACES[space].names
         self.rng = np.random.default_rng(seed)
 
-    def decide(self, frames: Sequence[np.ndarray], instruction: str) -> str:
+    def decide(self, frames: Sequence[np.ndarray], instruction: str, previous: Sequence[str] = ()) -> str:
         return action_text(str(self.rng.choice(self.names)), 1, space=self.space)
 
     def reset(self) -> None:
@@ -43,7 +43,7 @@ class ActionSamplingPolicy:
         self.probs = counts / counts.sum()
         self.rng = np.random.default_rng(seed)
 
-    def decide(self, frames: Sequence[np.ndarray], instruction: str) -> str:
+    def decide(self, frames: Sequence[np.ndarray], instruction: str, previous: Sequence[str] = ()) -> str:
         return self.labels[int(self.rng.choice(len(self.labels), p=self.probs))]
 
     def reset(self) -> None:

@@ -22,8 +22,7 @@ from PIL import Image
 from tqdm import tqdm
 
 from aeroact_ros.actions import ACTION_SPACES, action_text
-from aeroact_ros.prompts import navigation_prompt
-from aeroact_ros.training.dataset import DataConfig, Sample, instruction_for, reweight
+from aeroact_ros.training.dataset import DataConfig, Sample, instruction_for, nav_prompt, reweight
 from sim_bridge.export import FRAME_DIR, frame_name
 
 DAGGER_FILE = "dagger.json"
@@ -84,10 +83,10 @@ class DaggerPilot:
         self.learner_texts: list[str] = []
         self.expert_flown = 0
 
-    def decide(self, frames: Sequence[np.ndarray], instruction: str) -> str:
+    def decide(self, frames: Sequence[np.ndarray], instruction: str, previous: Sequence[str] = ()) -> str:
         env = self.env
         label = expert_label(env.scene, env.episode, env.uav.state, self.max_merge, env.radius)
-        learned = self.learner.decide(frames, instruction)
+        learned = self.learner.decide(frames, instruction, previous)
         self.labels.append(label)
         self.learner_texts.append(learned)
         if self.rng.random() < self.beta:
@@ -106,7 +105,7 @@ class DaggerRecord:
     episode_id: str
     instruction: str
     frames: list[Path]
-    decisions: list[tuple[tuple[int, ...], str]]
+    decisions: list[tuple[tuple[int, ...], str, list[str]]]  # frames shown, label, actions executed before
 
 
 @dataclass
@@ -117,9 +116,9 @@ class Collected:
 
 def dagger_samples(records: Sequence[DaggerRecord], weights: dict[str, float], cfg: DataConfig) -> list[Sample]:
     """Navigation samples of relabelled states, weighted w(a) with the demonstrations' label weights."""
-    samples = [Sample("nav", rec.episode_id, tuple(frames), navigation_prompt(instruction_for(rec, cfg), len(frames)),
+    samples = [Sample("nav", rec.episode_id, tuple(frames), nav_prompt(instruction_for(rec, cfg), len(frames), previous, cfg),
                       answer)
-               for rec in records for frames, answer in rec.decisions]
+               for rec in records for frames, answer, previous in rec.decisions]
     return reweight(samples, weights) if cfg.reweight else samples
 
 
@@ -155,7 +154,7 @@ def _fly(job: tuple[int, Any, str]) -> dict[str, Any]:
         Image.fromarray(frame).save(rgb / frame_name(i), quality=95)
     agree = [a.strip() == b.strip() for a, b in zip(pilot.learner_texts, pilot.labels)]
     return {"episode_id": episode_id, "instruction": episode.instruction, "frames": len(keyframes),
-            "decisions": [[d["frames"], label] for d, label in zip(result["actions"], pilot.labels)],
+            "decisions": [[d["frames"], label, d["previous"]] for d, label in zip(result["actions"], pilot.labels)],
             "agreement": float(np.mean(agree)) if agree else 0.0, "expert_flown": pilot.expert_flown,
             "success": result.get("success", 0.0), "collision": bool(result.get("collision")),
             "ne": result.get("ne")}
@@ -164,7 +163,7 @@ def _fly(job: tuple[int, Any, str]) -> dict[str, Any]:
 def _records(out: Path, flown: Sequence[dict[str, Any]]) -> list[DaggerRecord]:
     return [DaggerRecord(f["episode_id"], f["instruction"],
                          [out / f["episode_id"] / FRAME_DIR / frame_name(i) for i in range(f["frames"])],
-                         [(tuple(frames), label) for frames, label in f["decisions"]])
+                         [(tuple(frames), label, list(previous)) for frames, label, previous in f["decisions"]])
             for f in flown]
 
 
@@ -209,6 +208,7 @@ def flight_config(data: DataConfig, image_size: int, **fields: Any) -> Any:
     from aeroact_ros.training.evaluate import EvalConfig
 
     return EvalConfig(image_size=image_size, num_frames=data.num_frames, history=data.history,
+                      action_history=data.action_history,
                       keyframe_selection=data.keyframe_selection, blind=data.blind, deaf=data.deaf, **fields)
 
 

@@ -26,7 +26,7 @@ from PIL import Image
 
 from aeroact_ros.actions import action_weights, merge_actions
 from aeroact_ros.keyframes import sample_keyframe_indices
-from aeroact_ros.prompts import navigation_prompt, spatial_prompt, trajectory_prompt
+from aeroact_ros.prompts import PROMPT_STYLES, navigation_prompt, spatial_prompt, trajectory_prompt
 
 TASKS = ("nav", "sp", "tr")
 HISTORY_STRATEGIES = ("uniform", "fifo", "current")
@@ -77,6 +77,11 @@ class DataConfig:
     tr_instruction: bool = False  # TR prompts quote the instruction: the answer is a span of it
     blind: bool = False  # control: frames blacked out
     deaf: bool = False  # control: instruction replaced by DEAF_INSTRUCTION
+    prompt_style: str = "paper"  # navigation prompt: "paper" (AeroAct's) | "short" (no boilerplate)
+    action_history: int | None = None  # None: the paper's prompt; N: it states the last N actions flown
+    normalize_weights: bool = False  # scale w(a_t) so navigation samples average weight 1
+    sp_fraction: float = 1.0  # keep this share of the spatial-perception samples
+    tr_fraction: float = 1.0  # keep this share of the trajectory-reasoning samples
 
     def __post_init__(self) -> None:
         if self.max_merge < 1:
@@ -87,6 +92,12 @@ class DataConfig:
             raise DatasetError(f"history must be one of {HISTORY_STRATEGIES}, got {self.history!r}")
         if self.max_compose < 1:
             raise DatasetError(f"max_compose must be >= 1, got {self.max_compose}")
+        if self.prompt_style not in PROMPT_STYLES:
+            raise DatasetError(f"prompt_style must be one of {PROMPT_STYLES}, got {self.prompt_style!r}")
+        if self.action_history is not None and self.action_history < 0:
+            raise DatasetError(f"action_history must be None or >= 0, got {self.action_history}")
+        if not (0.0 <= self.sp_fraction <= 1.0 and 0.0 <= self.tr_fraction <= 1.0):
+            raise DatasetError("sp_fraction and tr_fraction must be within [0, 1]")
 
 
 @dataclass(frozen=True)
@@ -118,6 +129,13 @@ def instruction_for(record: EpisodeRecord, cfg: DataConfig) -> str:
     return DEAF_INSTRUCTION if cfg.deaf else record.instruction
 
 
+def nav_prompt(instruction: str, num_frames: int, previous: Sequence[str], cfg: DataConfig) -> str:
+    """The navigation prompt in `cfg`'s format (`AeroActProcessor.navigation_prompt` at run time)."""
+    if cfg.action_history is None:
+        return navigation_prompt(instruction, num_frames, style=cfg.prompt_style)
+    return navigation_prompt(instruction, num_frames, list(previous), cfg.prompt_style, cfg.action_history)
+
+
 def navigation_samples(record: EpisodeRecord, cfg: DataConfig) -> list[Sample]:
     """Step-wise tuples (tau_t, I, a_t) of one episode; weights are set later by `reweight`."""
     merged = merge_actions(list(record.actions), max_merge=cfg.max_merge)
@@ -127,8 +145,9 @@ def navigation_samples(record: EpisodeRecord, cfg: DataConfig) -> list[Sample]:
     for t, step in enumerate(merged):
         pool = boundaries[: t + 1] if cfg.keyframe_selection else list(range(step.start + 1))
         frames = select_history(pool, cfg.history, cfg.num_frames)
+        previous = [m.text for m in merged[:t]]
         samples.append(Sample("nav", record.episode_id, tuple(frames),
-                              navigation_prompt(instruction, len(frames)), step.text))
+                              nav_prompt(instruction, len(frames), previous, cfg), step.text))
     return samples
 
 
@@ -187,17 +206,32 @@ class BuiltDataset:
     label_weights: dict[str, float]
     task_counts: dict[str, int] = field(default_factory=dict)
 
+    def weight_shares(self) -> dict[str, float]:
+        """Each task's share of the total sample weight (its share of the loss, per epoch)."""
+        total = sum(s.weight for s in self.samples) or 1.0
+        return {t: sum(s.weight for s in self.samples if s.task == t) / total for t in TASKS}
+
+
+def _subsample(samples: list[Sample], fraction: float, seed: int) -> list[Sample]:
+    if fraction >= 1.0:
+        return samples
+    keep = np.random.default_rng(seed).random(len(samples)) < fraction
+    return [s for s, k in zip(samples, keep) if k]
+
 
 def build_samples(records: Sequence[EpisodeRecord], cfg: DataConfig) -> BuiltDataset:
     """The full multi-task mixture of `records`; every sample's frames exist in its record."""
     nav = [s for r in records for s in navigation_samples(r, cfg)]
     counts = label_counts(nav)
     weights = action_weights(counts) if cfg.reweight and counts else {}
+    if weights and cfg.normalize_weights:  # the paper's relative weights, averaging 1 per sample
+        mean = sum(weights[a] * n for a, n in counts.items()) / sum(counts.values())
+        weights = {a: w / mean for a, w in weights.items()}
     samples = reweight(nav, weights)
     if cfg.spatial:
-        samples += [s for r in records for s in spatial_samples(r, cfg.lambda_sp)]
+        samples += _subsample([s for r in records for s in spatial_samples(r, cfg.lambda_sp)], cfg.sp_fraction, 1)
     if cfg.trajectory:
-        samples += [s for r in records for s in trajectory_samples(r, cfg)]
+        samples += _subsample([s for r in records for s in trajectory_samples(r, cfg)], cfg.tr_fraction, 2)
     n_frames = {r.episode_id: len(r.frames) for r in records}
     for s in samples:
         if max(s.frames) >= n_frames[s.episode_id] or min(s.frames) < 0:

@@ -23,8 +23,8 @@ import numpy as np
 import yaml
 from tqdm import tqdm
 
-from aeroact_ros.actions import ACTION_SPACES, ActionParseError, parse_action
-from aeroact_ros.metrics import aggregate
+from aeroact_ros.actions import ACTION_SPACES, ActionParseError, action_text, parse_action
+from aeroact_ros.metrics import aggregate, aggregate_by_difficulty
 from aeroact_ros.training.baselines import ActionSamplingPolicy, RandomPolicy
 from aeroact_ros.training.dataset import DEAF_INSTRUCTION, config_from_dict, select_history
 
@@ -52,6 +52,7 @@ class EvalConfig:
     keyframe_selection: bool = True  # False: every primitive's frame enters the history
     fallback: str = "turn_right"
     max_primitives: int = 12
+    action_history: int | None = None  # recorded from training: the prompt states the drone's actions
     blind: bool = False
     deaf: bool = False
     label_counts: str = ""  # PROVENANCE.json / label-count JSON for "action-sampling"
@@ -87,7 +88,7 @@ def config_from_training(cfg: EvalConfig, provenance: dict[str, Any]) -> EvalCon
     """Fly the policy with the history, keyframe and control settings it was trained with."""
     data = provenance.get("config", {}).get("data", {})
     export = provenance.get("config", {}).get("export", {})
-    keys = {"num_frames", "history", "keyframe_selection", "blind", "deaf"}
+    keys = {"num_frames", "history", "keyframe_selection", "blind", "deaf", "action_history"}
     updates = {k: data[k] for k in keys if k in data}
     if "image_size" in export:
         updates["image_size"] = int(export["image_size"])
@@ -118,6 +119,10 @@ def policy_factory(spec: str, cfg: EvalConfig) -> PolicyFactory:
     if spec == "expert":
         return lambda env, seed: load_policy(
             "expert", situation=lambda: (env.scene, env.episode, env.uav.state), space=cfg.space)
+    if spec == "perception-oracle":
+        return lambda env, seed: load_policy(
+            spec, situation=lambda: (env.renderer(env.episode.scene_seed), env.scene, env.episode, env.uav.state),
+            space=cfg.space)
     if spec == "random":
         return lambda env, seed: RandomPolicy(seed, cfg.space)
     if spec == "action-sampling":
@@ -145,34 +150,41 @@ def run_episode(episode: Any, policy: Any, env: Any, cfg: EvalConfig,
     keyframes = [] if keyframes is None else keyframes
     keyframes.append(obs.rgb)
     decisions: list[dict[str, Any]] = []
+    executed: list[str] = []  # canonical texts of the merged actions flown, for `previous`
     parse_failures = 0
     budget = cfg.max_steps
     fallback = ACTION_SPACES[cfg.space].primitive("turn_right")
     while not obs.done and budget > 0:
         chosen = select_history(range(len(keyframes)), cfg.history, cfg.num_frames)
         frames = [np.zeros_like(keyframes[i]) if cfg.blind else keyframes[i] for i in chosen]
-        text = policy.decide(frames, instruction)
+        previous = list(executed)
+        text = policy.decide(frames, instruction, previous)
         try:
             primitives = parse_action(text, cfg.space, cfg.max_primitives)
         except ActionParseError:
             parse_failures += 1
             if cfg.fallback == "hold":
                 budget -= 1
-                decisions.append({"text": text, "primitives": [], "frames": chosen})
+                decisions.append({"text": text, "primitives": [], "frames": chosen, "previous": previous})
                 continue
             primitives = [fallback]
-        decisions.append({"text": text, "primitives": [p.name for p in primitives], "frames": chosen})
+        decisions.append({"text": text, "primitives": [p.name for p in primitives], "frames": chosen,
+                          "previous": previous})
+        flown = 0
         for primitive in primitives[:budget]:
             obs = env.step(primitive)
             budget -= 1
+            flown += 1
             if not cfg.keyframe_selection:
                 keyframes.append(obs.rgb)
             if obs.done:
                 break
+        if flown and primitives[0].name != "stop":
+            executed.append(action_text(primitives[0].name, flown, cfg.space))
         if cfg.keyframe_selection:
             keyframes.append(obs.rgb)  # the frame after a decision's primitives is a keyframe
     result = dict(env.metrics())
-    result.update(episode_id=episode.episode_id, instruction=episode.instruction,
+    result.update(episode_id=episode.episode_id, instruction=episode.instruction, difficulty=episode.difficulty,
                   decisions=len(decisions), parse_failures=parse_failures,
                   actions=decisions, path=[list(p) for p in env.path])
     return result
@@ -235,7 +247,7 @@ def evaluate(spec: str, cfg: EvalConfig, out_dir: str | Path, workers: int = 1,
         _plot_episodes(episodes, finished, out / "plots")
     summary = summarize(spec, cfg, finished)
     (out / "metrics.json").write_text(json.dumps(summary, indent=2))
-    (out / "metrics.md").write_text(metrics_markdown([summary]))
+    (out / "metrics.md").write_text(metrics_markdown(with_levels(summary)))
     return summary
 
 
@@ -266,7 +278,7 @@ def stepwise_accuracy(spec: str, cfg: EvalConfig, max_merge: int = 3) -> dict[st
             pool = range(t + 1) if cfg.keyframe_selection else range(step.start + 1)
             frames = [np.zeros_like(keyframes[i]) if cfg.blind else keyframes[i]
                       for i in select_history(pool, cfg.history, cfg.num_frames)]
-            text = policy.decide(frames, instruction).strip()
+            text = policy.decide(frames, instruction, [m.text for m in steps[:t]]).strip()
             try:
                 first = parse_action(text, cfg.space, cfg.max_primitives)[0].name
             except ActionParseError:
@@ -315,8 +327,9 @@ def spatial_accuracy(spec: str, cfg: EvalConfig) -> dict[str, Any]:
 
 def summarize(spec: str, cfg: EvalConfig, results: Sequence[dict[str, Any]]) -> dict[str, Any]:
     metric_keys = ("ne", "success", "oracle_success", "ndtw", "sdtw", "spl", "path_length", "collision")
-    summary = aggregate([{k: r[k] for k in metric_keys if k in r} for r in results])
-    summary.setdefault("collision_rate", 100.0 * float(np.mean([bool(r.get("collision")) for r in results])))
+    rows = [{k: r[k] for k in metric_keys if k in r} for r in results]
+    summary = aggregate(rows)
+    summary["by_difficulty"] = aggregate_by_difficulty(rows, [r["difficulty"] for r in results])
     decisions = sum(r["decisions"] for r in results)
     summary.update(
         episodes=len(results),
@@ -333,6 +346,12 @@ def summarize(spec: str, cfg: EvalConfig, results: Sequence[dict[str, Any]]) -> 
 
 TABLE_COLUMNS = (("sr", "SR↑"), ("osr", "OSR↑"), ("ne", "NE↓"), ("ndtw", "nDTW↑"),
                  ("sdtw", "SDTW↑"), ("spl", "SPL↑"), ("collision_rate", "Coll.↓"))
+
+
+def with_levels(summary: dict[str, Any]) -> list[dict[str, Any]]:
+    """The summary's row followed by one row per difficulty level."""
+    return [summary] + [{**v, "policy": f"{summary['policy']} · {level}", "split": summary["split"]}
+                        for level, v in summary.get("by_difficulty", {}).items()]
 
 
 def metrics_markdown(rows: Sequence[dict[str, Any]], label_key: str = "policy") -> str:
@@ -413,7 +432,7 @@ def main(argv: Sequence[str] | None = None) -> int:
         summary = evaluate(args.policy, cfg, args.out, args.workers, args.plots, args.threads)
     except (EvalError, FileNotFoundError) as exc:
         raise SystemExit(f"aeroact-eval: {exc}") from exc
-    print(metrics_markdown([summary]), end="")
+    print(metrics_markdown(with_levels(summary)), end="")
     return 0
 
 

@@ -373,6 +373,11 @@ def train(cfg: RunConfig, resume: bool | str = False, config_path: str | None = 
     data_dir, records, built = build_training_set(cfg)
     source = init_dir(cfg.optim.init_from) if cfg.optim.init_from else None
     model, processor = _model_and_processor(cfg, built, work_dir, bool(resume), source)
+    # The checkpoint carries its navigation prompt format, so every loop that flies it builds the same prompt.
+    processor.prompt_style, processor.action_history = cfg.data.prompt_style, cfg.data.action_history
+    shares = built.weight_shares()
+    print("loss-weight share per task: " + ", ".join(f"{t} {100 * v:.1f} %" for t, v in shares.items())
+          + f" ({built.task_counts})", flush=True)
     vision = _vision_stage(cfg, model, data_dir, processor.image_size, work_dir, source is None, resume)
     frames = FrameStore(records, processor.image_size, blind=cfg.data.blind)
     rounds: list[dict[str, Any]] = []
@@ -416,6 +421,7 @@ def train(cfg: RunConfig, resume: bool | str = False, config_path: str | None = 
         "data_seed": cfg.export.seed,
         "git_commit": git_commit(),
         "samples": built.task_counts,
+        "loss_weight_shares": shares,
         "label_counts": built.label_counts,
         "label_weights": built.label_weights,
         "parameters": sum(p.numel() for p in model.parameters()),

@@ -1,0 +1,226 @@
+"""Perception oracle: the benchmark's upper bound for a camera policy (`load_policy("perception-oracle")`).
+
+It decides from what the current frame shows and from what it has done, never from the route:
+- the frame, read perfectly: which pixels show each landmark the instruction names (exact
+  segmentation) and how far away they are (the depth layer), and whether something is within a
+  forward step ahead;
+- its own state: the altimeter and compass at take-off, then dead reckoning of the primitives it
+  has chosen (exact, as they run open loop);
+- the instruction as `Episode.sub_instructions[*].spec`: what each segment's text states (the
+  climb, the turn side, the landmark, the stated stand-off or distance), i.e. perfect parsing.
+
+Each segment is flown like the planner's expert, but to a waypoint rebuilt at every decision from
+the landmark's extent *as seen so far* (`episodes.leg_waypoint` on the seen rectangle). If this
+policy cannot reach the goals, the episodes cannot be solved from the camera and the fault is the
+benchmark's, not the learner's.
+"""
+from __future__ import annotations
+
+import math
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass
+from typing import Any
+
+import numpy as np
+
+from aeroact_ros.actions import ACTION_SPACES, action_text
+from aeroact_ros.policy import Policy
+from sim_bridge.episodes import ROOF_MARGIN, RADIUS, Episode, leg_waypoint, local_landmarks, rect_anchor
+from sim_bridge.expert import greedy_action, tolerances
+from sim_bridge.render import Renderer
+from sim_bridge.uav import UAV, UAVState
+from sim_bridge.world import Landmark, Scene
+
+_FAR = 1e9  # the river's seen rectangle is unbounded along it: its ends are rarely in view
+
+
+@dataclass(frozen=True)
+class Sight:
+    """What one frame shows: body-frame (forward, left, up) points of each named landmark's
+    pixels, and whether an obstacle is within a forward step ahead."""
+
+    points: dict[str, np.ndarray]
+    blocked: bool
+
+
+def _in_patches(scene: Scene, lm: Landmark, xy: np.ndarray) -> np.ndarray:
+    inside = np.zeros(len(xy), bool)
+    for i in lm.patch_ids:
+        p = scene.patches[i]
+        inside |= (p.xmin <= xy[:, 0]) & (xy[:, 0] <= p.xmax) & (p.ymin <= xy[:, 1]) & (xy[:, 1] <= p.ymax)
+    return inside
+
+
+def perceive(renderer: Renderer, scene: Scene, position: np.ndarray, yaw: float, names: Sequence[str],
+             reach: float, stride: int = 2) -> Sight:
+    """Read the frame at the camera pose: the pose only renders the view, it is not returned."""
+    layers = renderer.render_layers(position, yaw)
+    h, w = layers.depth.shape
+    keep = (np.arange(h)[:, None] % stride == 0) & (np.arange(w)[None] % stride == 0)
+    keep &= np.isfinite(layers.depth)
+    depth = layers.depth[keep]
+    ids = layers.box_index[keep]
+    rays = renderer.ray_directions(yaw)[keep.ravel()]
+    offset = depth[:, None] * rays  # ENU, camera to pixel point
+    c, s = math.cos(yaw), math.sin(yaw)
+    body = np.column_stack([c * offset[:, 0] + s * offset[:, 1], -s * offset[:, 0] + c * offset[:, 1], offset[:, 2]])
+    known = {lm.name: lm for lm in local_landmarks(scene, np.asarray(position)[:2])}
+    points = {}
+    for name in names:
+        lm = known.get(name)
+        if lm is None:
+            continue
+        mask = np.isin(ids, lm.box_ids)
+        if lm.patch_ids:
+            ground = ids == -1
+            mask[ground] |= _in_patches(scene, lm, position[:2] + offset[ground, :2])
+        if mask.any():
+            points[name] = body[mask]
+    margin = RADIUS + 1.0
+    ahead = (body[:, 0] > 0) & (body[:, 0] <= reach + margin) & (np.abs(body[:, 1]) <= margin) & (np.abs(body[:, 2]) <= margin)
+    return Sight(points, bool(ahead.any()))
+
+
+class _NoObstacles:
+    """Dead reckoning integrates the primitives without a world to collide with."""
+
+    def collides(self, p: Any, radius: float) -> bool:
+        return False
+
+    def segment_collides(self, a: Any, b: Any, radius: float) -> bool:
+        return False
+
+
+@dataclass
+class _Seen:
+    """A landmark's extent seen so far, in the dead-reckoning frame (xy rectangle and top)."""
+
+    lo: np.ndarray
+    hi: np.ndarray
+    top: float
+
+    def add(self, pts: np.ndarray) -> None:
+        self.lo = np.minimum(self.lo, pts[:, :2].min(axis=0))
+        self.hi = np.maximum(self.hi, pts[:, :2].max(axis=0))
+        self.top = max(self.top, float(pts[:, 2].max()))
+
+
+Situation = Callable[[], "tuple[Renderer, Scene, Episode, UAVState] | None"]
+
+
+class PerceptionOraclePolicy(Policy):
+    """One primitive per decision. `situation()` gives the renderer, scene, episode and true state:
+    the state only places the camera and, at the first decision, reads the altimeter and compass."""
+
+    def __init__(self, situation: Situation, space: str = "aerialvln") -> None:
+        self._situation = situation
+        self._space = ACTION_SPACES[space]
+        self._space_name = space
+        self.reset()
+
+    def reset(self) -> None:
+        self._uav: UAV | None = None
+        self._segment = 0
+        self._leg_start = np.zeros(2)
+        self._leg_z = 0.0
+        self._leg_yaw = 0.0
+        self._floor = -math.inf
+        self._seen: dict[str, _Seen] = {}
+
+    def decide(self, frames: Sequence[np.ndarray], instruction: str, previous: Sequence[str] = ()) -> str:
+        known = self._situation()
+        if known is None:
+            raise RuntimeError("perception oracle has no camera pose yet")
+        renderer, scene, episode, state = known
+        if self._uav is None:  # take-off: altimeter and compass; horizontal position is the origin
+            self._uav = UAV(_NoObstacles(), UAVState(np.array([0.0, 0.0, state.position[2]]), state.yaw), RADIUS)
+            self._begin_segment()
+        specs = [s.spec for s in episode.sub_instructions]
+        if not all(specs):
+            raise ValueError(f"episode {episode.episode_id} has no segment specs (generated by an older version)")
+        names = {specs[self._segment]["landmark"]}
+        altitude = specs[self._segment]["altitude"] or {}
+        if altitude.get("kind") == "climb_roof":
+            names.add(altitude["x"])
+        sight = perceive(renderer, scene, state.position, state.yaw, sorted(names), self._space.steps["forward"])
+        self._remember(sight)
+        name = self._next(specs)
+        if name == "forward" and sight.blocked:
+            # Something is within a step ahead: climb over it, as a pilot would, and stay above
+            # the height it was seen at for the rest of the segment.
+            name = "ascend"
+            self._floor = float(self._uav.state.position[2]) + self._space.steps["ascend"]
+        if name != "stop":
+            self._uav.apply(self._space.primitive(name))
+        return action_text(name, 1, self._space_name)
+
+    # ------------------------------------------------------------------ internals
+
+    def _begin_segment(self) -> None:
+        st = self._uav.state
+        self._leg_start, self._leg_z, self._leg_yaw = st.position[:2].copy(), float(st.position[2]), st.yaw
+        self._floor = -math.inf
+
+    def _remember(self, sight: Sight) -> None:
+        st = self._uav.state
+        c, s = math.cos(st.yaw), math.sin(st.yaw)
+        for name, body in sight.points.items():
+            world = np.column_stack([st.position[0] + c * body[:, 0] - s * body[:, 1],
+                                     st.position[1] + s * body[:, 0] + c * body[:, 1],
+                                     st.position[2] + body[:, 2]])
+            if name in self._seen:
+                self._seen[name].add(world)
+            else:
+                self._seen[name] = _Seen(world[:, :2].min(axis=0), world[:, :2].max(axis=0), float(world[:, 2].max()))
+
+    def _target_altitude(self, altitude: dict[str, Any] | None) -> float | None:
+        """The altitude the segment's climb clause asks for (None: its roof is not seen yet)."""
+        if not altitude:
+            return self._leg_z
+        if altitude["kind"] == "climb_by":
+            return self._leg_z + float(altitude["h"])
+        if altitude["kind"] in ("climb_to", "descend"):
+            return float(altitude["h"])
+        seen = self._seen.get(altitude["x"])
+        return None if seen is None else seen.top + ROOF_MARGIN
+
+    def _waypoint(self, spec: dict[str, Any]) -> np.ndarray | None:
+        """The segment's horizontal waypoint from the seen landmark (None: not seen yet)."""
+        seen = self._seen.get(spec["landmark"])
+        if seen is None:
+            return None
+        stated, kind, start = spec["stated"], spec["kind"], self._leg_start
+        river = spec["landmark"] == "the river"
+        lo, hi = seen.lo.copy(), seen.hi.copy()
+        if river:
+            lo[0], hi[0] = -_FAR, _FAR
+        if kind == "along":  # on the centre line, the stated distance away, in the x direction faced
+            dy = (lo[1] + hi[1]) / 2 - start[1]
+            dx = math.sqrt(max(float(stated["d"]) ** 2 - dy ** 2, 0.0))
+            return np.array([start[0] + (dx if math.cos(self._leg_yaw) >= 0 else -dx), start[1] + dy])
+        if "gap" not in stated and "d" in stated:  # "move forward about d metres towards Y"
+            anchor = rect_anchor(lo, hi, river, start)
+            u = (anchor - start) / max(float(np.linalg.norm(anchor - start)), 1e-6)
+            return start + float(stated["d"]) * u
+        return leg_waypoint(lo, hi, river, start, kind, stated.get("side", "left"), float(stated.get("gap", 0.0)))
+
+    def _next(self, specs: list[dict[str, Any]]) -> str:
+        st = self._uav.state
+        while True:
+            spec = specs[self._segment]
+            z = self._target_altitude(spec["altitude"])
+            if z is None:
+                return "ascend"  # the roof to climb to is above the view
+            z = max(z, self._floor)
+            if abs(z - st.position[2]) > tolerances(self._space)[1]:
+                return "ascend" if z > st.position[2] else "descend"
+            w = self._waypoint(spec)
+            if w is None:  # look for the landmark on the side the instruction names
+                return "turn_right" if spec["turn"].get("side") == "right" else "turn_left"
+            name = greedy_action(st.position, st.yaw, np.array([w[0], w[1], z]), self._space)
+            if name is not None:
+                return name
+            if self._segment == len(specs) - 1:
+                return "stop"
+            self._segment += 1
+            self._begin_segment()

@@ -1,0 +1,57 @@
+"""Perception oracle: the episodes can be solved from what the camera shows plus one's own actions."""
+from dataclasses import replace
+
+import numpy as np
+import pytest
+
+from aeroact_ros.policy import load_policy
+from aeroact_ros.training.evaluate import EvalConfig, policy_factory, run_episode
+from sim_bridge.env import NavEnv
+from sim_bridge.episodes import generate_episodes
+
+
+@pytest.fixture(scope="module")
+def episodes():
+    return generate_episodes("val_unseen", 6, 5)
+
+
+def _fly(env, episode, shown):
+    """Fly `episode` with the oracle, which is handed `shown` as its episode."""
+    policy = load_policy("perception-oracle", situation=lambda: (env.renderer(episode.scene_seed), env.scene,
+                                                                 shown, env.uav.state))
+    return run_episode(episode, policy, env, EvalConfig(max_steps=300))
+
+
+def test_oracle_reaches_the_goals_without_collisions(episodes):
+    env = NavEnv(split="val_unseen", image_size=128)
+    cfg = EvalConfig(split="val_unseen", max_steps=300)
+    make = policy_factory("perception-oracle", cfg)
+    results = [run_episode(e, make(env, i), env, cfg) for i, e in enumerate(episodes)]
+    assert sum(r["success"] for r in results) >= 5
+    assert not any(r["collision"] for r in results)
+    assert {r["difficulty"] for r in results} == {"easy", "moderate", "hard"}
+
+
+def test_oracle_reads_no_route_geometry(episodes):
+    """Scrambling everything but the text (waypoints, goal, reference) changes none of its actions."""
+    env = NavEnv(split="val_unseen", image_size=128)
+    for episode in episodes[:3]:
+        n = len(episode.reference_path)
+        scrambled = replace(episode, waypoints=[(0.0, 0.0, 0.0)] * len(episode.waypoints), goal=(0.0, 0.0, 0.0),
+                            reference_path=[(0.0, 0.0, 0.0)] * n, reference_yaw=[0.0] * n, actions=["stop"] * n,
+                            start_position=(1e3, 1e3, 0.0))
+        honest = _fly(env, episode, episode)
+        assert [d["text"] for d in _fly(env, episode, scrambled)["actions"]] == [d["text"] for d in honest["actions"]]
+
+
+def test_oracle_looks_for_an_unseen_landmark_on_the_named_side(episodes):
+    env = NavEnv(split="val_unseen", image_size=128)
+    episode = next(e for e in episodes if e.sub_instructions[0].spec["turn"]["side"])
+    spec = episode.sub_instructions[0].spec
+    hidden = replace(episode, sub_instructions=[replace(episode.sub_instructions[0],
+                                                        spec={**spec, "landmark": "no such landmark", "altitude": None})])
+    policy = load_policy("perception-oracle", situation=lambda: (env.renderer(episode.scene_seed), env.scene,
+                                                                 hidden, env.uav.state))
+    env.reset(episode)
+    assert policy.decide([np.zeros((8, 8, 3), np.uint8)], episode.instruction).endswith(
+        f"turn {spec['turn']['side']} 15 degrees.")
