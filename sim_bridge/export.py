@@ -19,6 +19,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, Sequence
 
+import numpy as np
 from PIL import Image
 from tqdm import tqdm
 
@@ -81,12 +82,30 @@ def renderer_for(seed: int, size: int) -> Renderer:
     return _RENDERERS[(seed, size)]
 
 
-def write_frames(ep: Episode, out: Path, image_size: int) -> None:
+def write_frames(ep: Episode, out: Path, image_size: int) -> list[np.ndarray]:
+    """Render and write the frame before each reference primitive; returns the frames."""
     frames = out / ep.episode_id / FRAME_DIR
     frames.mkdir(parents=True, exist_ok=True)
     renderer = renderer_for(ep.scene_seed, image_size)
+    rendered = []
     for i, (pos, yaw) in enumerate(zip(ep.reference_path, ep.reference_yaw)):
-        Image.fromarray(renderer.render(pos, yaw)).save(frames / frame_name(i), quality=90)
+        rendered.append(renderer.render(pos, yaw))
+        Image.fromarray(rendered[-1]).save(frames / frame_name(i), quality=90)
+    return rendered
+
+
+NEAR_IDENTICAL = 2.0  # mean absolute difference, in grey levels, below which two frames look the same
+
+
+def ambiguous_steps(ep: Episode, frames: Sequence[np.ndarray]) -> tuple[int, int]:
+    """(ambiguous, all) merged navigation steps: a step is ambiguous when its keyframe looks the same
+    as the previous step's but its label differs (from the frames alone, the two cannot be told apart)."""
+    steps = merge_actions(list(ep.actions))
+    bad = 0
+    for prev, step in zip(steps, steps[1:]):
+        diff = float(np.abs(frames[step.start].astype(np.int16) - frames[prev.start].astype(np.int16)).mean())
+        bad += diff < NEAR_IDENTICAL and step.text != prev.text
+    return bad, len(steps)
 
 
 @dataclass(frozen=True)
@@ -99,11 +118,11 @@ class _Job:
     space: str
 
 
-def _export_one(job: _Job) -> tuple[dict, list[dict], list[dict]]:
+def _export_one(job: _Job) -> tuple[dict, list[dict], list[dict], tuple[int, int]]:
     ep = generate_episode(job.split, job.seed, job.index, job.space)
-    write_frames(ep, job.out, job.image_size)
+    ambiguity = ambiguous_steps(ep, write_frames(ep, job.out, job.image_size))
     qa = [{"episode_id": ep.episode_id, **q} for q in ep.qa]
-    return episode_record(ep), labeled_segments(ep), qa
+    return episode_record(ep), labeled_segments(ep), qa, ambiguity
 
 
 def export(split: str, n: int, out: str | Path, seed: int = 0, workers: int = 1,
@@ -123,6 +142,10 @@ def export(split: str, n: int, out: str | Path, seed: int = 0, workers: int = 1,
     episodes = [r[0] for r in results]
     segments = {r[0]["episode_id"]: r[1] for r in results}
     qa = [q for r in results for q in r[2]]
+    bad, steps = (sum(r[3][i] for r in results) for i in (0, 1))
+    if progress:
+        print(f"ambiguity: {bad} of {steps} navigation steps ({100.0 * bad / max(1, steps):.2f} %) look the same "
+              f"as the previous step (mean |diff| < {NEAR_IDENTICAL:g} grey levels) with another label")
     path = out / f"{split}.json"
     path.write_text(json.dumps({"episodes": episodes}))
     # Several splits may be exported into one DIR: keep the other episodes' segments and QA.

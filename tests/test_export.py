@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 from PIL import Image
 
-from aeroact_ros.actions import AIRVLN_ACTION_IDS
+from aeroact_ros.actions import AIRVLN_ACTION_IDS, merge_actions
 from sim_bridge.episodes import generate_episodes
 from sim_bridge.export import DatasetError, load_dataset, main, quaternion_to_yaw, yaw_to_quaternion
 
@@ -104,3 +104,16 @@ def test_second_split_keeps_the_first(exported):
     qa_after = json.loads((exported / "spatial_qa.json").read_text())
     assert [q for q in qa_after if q["episode_id"] in before] == qa_before
     assert len(load_dataset(exported, "val_seen")) == 1 and len(load_dataset(exported, "val_unseen")) == 2
+
+
+def test_ambiguity_counts_look_alike_steps_with_other_labels():
+    from sim_bridge.export import ambiguous_steps
+
+    ep = generate_episodes("train", 1, 0)[0]
+    n = len(ep.actions)
+    same = [np.full((8, 8, 3), 100, np.uint8)] * n
+    bad, steps = ambiguous_steps(ep, same)
+    labels = [m.text for m in merge_actions(ep.actions)]
+    assert steps == len(labels) and bad == sum(a != b for a, b in zip(labels, labels[1:])) > 0
+    distinct = [np.full((8, 8, 3), 10 * (i % 20), np.uint8) for i in range(n)]
+    assert ambiguous_steps(ep, distinct)[0] < bad
