@@ -1,6 +1,7 @@
 """Training throughput of the AeroAct model: samples/s of forward + backward + AdamW step.
 
     .venv/bin/python bench/train_throughput.py [--preset embedded] [--batch 8] [--steps 10] [--threads 2]
+        [--prompt paper|short] [--history N] [--frozen-tower]
 
 A synthetic batch (K random 224x224 frames per sample, the navigation prompt, an action answer)
 is collated by AeroActProcessor exactly as training batches are; the model is randomly
@@ -21,7 +22,7 @@ from tqdm import tqdm
 from aeroact_ros.policy.decoding import action_candidates
 from aeroact_ros.policy.modeling import AeroActForCausalLM
 from aeroact_ros.policy.processing import AeroActProcessor
-from aeroact_ros.prompts import navigation_prompt
+from aeroact_ros.prompts import PROMPT_STYLES, navigation_prompt
 from bench_model import INSTRUCTION, random_checkpoint
 
 
@@ -32,6 +33,10 @@ def main() -> None:
     ap.add_argument("--k", type=int, default=8, help="frames per sample")
     ap.add_argument("--steps", type=int, default=10, help="timed optimizer steps (after 2 warm-up steps)")
     ap.add_argument("--threads", type=int, default=2, help="torch threads")
+    ap.add_argument("--prompt", choices=PROMPT_STYLES, default="paper", help="navigation prompt style")
+    ap.add_argument("--history", type=int, default=None,
+                    help="state the last N of 6 synthetic flown actions in the prompt (default: the paper's prompt)")
+    ap.add_argument("--frozen-tower", action="store_true", help="no gradients for the vision tower (vision.freeze)")
     args = ap.parse_args()
     torch.set_num_threads(args.threads)
 
@@ -39,13 +44,17 @@ def main() -> None:
         random_checkpoint(Path(tmp), args.preset)
         processor = AeroActProcessor.from_pretrained(tmp)
         model = AeroActForCausalLM.from_pretrained(tmp).train()
+    if args.frozen_tower:
+        model.vision_tower.requires_grad_(False)
     rng = np.random.default_rng(0)
     answers = action_candidates()
-    samples = [processor(navigation_prompt(INSTRUCTION, args.k),
+    flown = None if args.history is None else answers[:6]
+    prompt = navigation_prompt(INSTRUCTION, args.k, flown, args.prompt, args.history or 0)
+    samples = [processor(prompt,
                          [rng.integers(0, 256, (224, 224, 3), dtype=np.uint8) for _ in range(args.k)],
                          answer=answers[i % len(answers)]) for i in range(args.batch)]
     batch = processor.collate(samples)
-    optimizer = torch.optim.AdamW(model.parameters(), lr=1e-4)
+    optimizer = torch.optim.AdamW([p for p in model.parameters() if p.requires_grad], lr=1e-4)
 
     def step() -> float:
         loss = model(**batch).loss
@@ -62,7 +71,8 @@ def main() -> None:
     elapsed = time.perf_counter() - start
     n_params = sum(p.numel() for p in model.parameters())
     print(f"preset {args.preset} ({n_params / 1e6:.1f} M parameters), batch {args.batch} x K={args.k} frames, "
-          f"{batch['input_ids'].shape[1]} tokens/sample, {args.threads} torch threads, load average "
+          f"{batch['input_ids'].shape[1]} tokens/sample ({args.prompt} prompt, history {args.history}, "
+          f"{'frozen' if args.frozen_tower else 'trained'} tower), {args.threads} torch threads, load average "
           f"{'/'.join(f'{x:.2f}' for x in os.getloadavg())} on {os.cpu_count()} CPUs")
     print(f"{args.batch * args.steps / elapsed:.2f} samples/s ({elapsed / args.steps * 1e3:.0f} ms per optimizer step)")
 

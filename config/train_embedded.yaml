@@ -45,7 +45,7 @@ train:
   output_dir: runs/embedded_v4
   work_dir: runs/embedded_v4_work
   learning_rate: 1.0e-3 # from scratch; fine-tuning a pretrained VLM wants 2e-5 (the paper's)
-  max_steps: 1700        # ~1.1 epochs of the navigation samples; ~33 min at 1.15 s/step on 2 cores
+  max_steps: 3400        # ~2.1 epochs of the navigation samples; ~1.15 s/step on 2 cores
   batch_size: 8
   grad_accum: 2
   warmup_ratio: 0.03
