@@ -152,3 +152,33 @@ def test_packed_label_scoring_agrees_across_attention_implementations(tiny):
     assert model.language_model.config._attn_implementation == "sdpa" != eager.language_model.config._attn_implementation
     torch.testing.assert_close(candidate_logprobs(eager, proc, frames, INSTRUCTION, cands),
                                candidate_logprobs(model, proc, frames, INSTRUCTION, cands), rtol=0, atol=1e-4)
+
+
+def test_frozen_tower_cache_gives_the_same_loss_and_projector_gradients(tiny):
+    from aeroact_ros.policy.cache import FrozenTowerCache
+    from aeroact_ros.prompts import navigation_prompt
+    from tiny_model import random_frames
+
+    model, proc = copy.deepcopy(tiny[0]).train(), tiny[1]
+    batch = proc.collate([proc(navigation_prompt(INSTRUCTION, 3), random_frames(3), action_candidates()[i])
+                          for i in range(2)])
+    cache = FrozenTowerCache(model)
+    model.tower_cache = cache
+    with pytest.raises(RuntimeError, match="frozen"):
+        model(**batch)
+    model.vision_tower.requires_grad_(False)
+
+    def loss_and_grad():
+        model.zero_grad()
+        loss = model(**batch).loss
+        loss.backward()
+        return float(loss.detach()), model.projector.linear_1.weight.grad.clone()
+
+    cached = loss_and_grad()
+    assert len(cache) == 3 and cache.misses == 3  # the two samples share their three frames
+    again = loss_and_grad()
+    assert cache.hits == 3 and again[0] == pytest.approx(cached[0])
+    model.tower_cache = None
+    plain = loss_and_grad()
+    assert plain[0] == pytest.approx(cached[0], rel=1e-5)
+    torch.testing.assert_close(plain[1], cached[1], rtol=1e-4, atol=1e-6)

@@ -70,6 +70,34 @@ class _LRU:
             self._items.popitem(last=False)
 
 
+class FrozenTowerCache(_LRU):
+    """Training with a frozen vision tower (`vision.freeze`): each frame's tower -> STC features,
+    keyed by the pixels. The frozen tower's output depends only on the frame, so a training frame
+    goes through it once per run rather than once per sample that shows it (K = 8 frames a sample,
+    most shared with the episode's other samples); the projector after it still trains.
+
+    Valid only while the tower's weights do not change: `features` refuses a tower with gradients.
+    """
+
+    def __init__(self, model: Any, max_entries: int = 200_000) -> None:
+        super().__init__(max_entries)
+        self.model = model
+
+    def features(self, frames: torch.Tensor) -> torch.Tensor:
+        """(M, 3, H, W) normalised frames -> (M, tokens_per_image, C) STC features."""
+        if any(p.requires_grad for p in self.model.vision_tower.parameters()):
+            raise RuntimeError("FrozenTowerCache needs a frozen vision tower (vision.freeze: true)")
+        keys = [frame_key(f) for f in frames.detach().cpu().numpy()]
+        first = {k: i for i, k in reversed(list(enumerate(keys)))}  # one forward per distinct frame
+        missing = [k for k in first if self.get(k) is None]
+        if missing:
+            with torch.no_grad():
+                patches = self.model.vision_tower(pixel_values=frames[[first[k] for k in missing]]).last_hidden_state
+                for k, feature in zip(missing, self.model.stc(patches)):
+                    self.put(k, feature)
+        return torch.stack([self._items[k] for k in keys])
+
+
 class VisualTokenCache(_LRU):
     """Visual tokens of the frames `model` has seen, at most `max_entries` frames (LRU).
 

@@ -106,8 +106,14 @@ class AeroActForCausalLM(AeroActPreTrainedModel):
     def get_output_embeddings(self) -> nn.Module:
         return self.language_model.get_output_embeddings()
 
+    #: Set by training with a frozen tower (`policy.cache.FrozenTowerCache`): tower -> STC features
+    #: are then looked up by frame instead of recomputed.
+    tower_cache: Any = None
+
     def encode_images(self, pixel_values: torch.Tensor) -> torch.Tensor:
         """(M, 3, H, W) normalised frames -> (M, tokens_per_image, D) visual tokens (Eqs. 1-3)."""
+        if self.tower_cache is not None:
+            return self.projector(self.tower_cache.features(pixel_values))
         patches = self.vision_tower(pixel_values=pixel_values).last_hidden_state
         return self.projector(self.stc(patches))
 

@@ -5,7 +5,7 @@ KS, label reweighting LR), auxiliary tasks (SP, TR), history strategies (current
 last 8, long-horizon uniform K=8), plus the blind / deaf controls that show the benchmark
 needs both the frames and the instruction. "full" is the base config (uniform K=8, all on).
 
-    python -m aeroact_ros.training.ablations --config config/train_embedded_base.yaml \
+    python -m aeroact_ros.training.ablations --config config/train_embedded.yaml \
         --out runs/ablations --episodes 50 --set train.epochs=1
 
 Finished variants are skipped on a rerun (their metrics.json is reused), so an interrupted
@@ -43,6 +43,8 @@ VARIANTS: dict[str, tuple[str, list[str]]] = {
     "no-SP-TR": ("auxiliary", ["data.spatial=false", "data.trajectory=false"]),
     "current-only": ("history", ["data.history=current"]),
     "fifo-8": ("history", ["data.history=fifo"]),
+    # Issue #12: AeroAct's exact navigation prompt, which never states the drone's own actions.
+    "paper-prompt": ("prompt", ["data.prompt_style=paper", "data.action_history=null"]),
     "blind": ("controls", ["data.blind=true"]),
     "deaf": ("controls", ["data.deaf=true"]),
 }
@@ -82,7 +84,7 @@ def ablation_table(rows: Sequence[dict[str, Any]]) -> str:
 
 def build_parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(description="Train and evaluate the AeroAct ablation variants into one table.")
-    p.add_argument("--config", default="config/train_embedded_base.yaml",
+    p.add_argument("--config", default="config/train_embedded.yaml",
                    help="base training config (from scratch; default config/train_embedded_base.yaml)")
     p.add_argument("--out", required=True, help="output directory (one subdirectory per variant)")
     p.add_argument("--variants", nargs="+", choices=list(VARIANTS), default=list(VARIANTS))

@@ -29,6 +29,7 @@ import torch
 import torch.nn.functional as F
 import yaml
 
+from aeroact_ros.policy.cache import FrozenTowerCache
 from aeroact_ros.training.dagger import DaggerConfig, collect_round, dagger_samples, select_round
 from aeroact_ros.training.dataset import (
     AeroActDataset,
@@ -379,6 +380,8 @@ def train(cfg: RunConfig, resume: bool | str = False, config_path: str | None = 
     print("loss-weight share per task: " + ", ".join(f"{t} {100 * v:.1f} %" for t, v in shares.items())
           + f" ({built.task_counts})", flush=True)
     vision = _vision_stage(cfg, model, data_dir, processor.image_size, work_dir, source is None, resume)
+    if cfg.vision.freeze:  # the frozen tower's features are computed once per frame, not once per sample
+        model.tower_cache = FrozenTowerCache(model)
     frames = FrameStore(records, processor.image_size, blind=cfg.data.blind)
     rounds: list[dict[str, Any]] = []
     config = cfg.to_dict()
