@@ -85,7 +85,7 @@ def ablation_table(rows: Sequence[dict[str, Any]]) -> str:
 def build_parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(description="Train and evaluate the AeroAct ablation variants into one table.")
     p.add_argument("--config", default="config/train_embedded.yaml",
-                   help="base training config (from scratch; default config/train_embedded_base.yaml)")
+                   help="base training config (from scratch; default config/train_embedded.yaml)")
     p.add_argument("--out", required=True, help="output directory (one subdirectory per variant)")
     p.add_argument("--variants", nargs="+", choices=list(VARIANTS), default=list(VARIANTS))
     p.add_argument("--episodes", type=int, default=50, help="evaluation episodes per split")
