@@ -86,6 +86,9 @@ PARAMETERS: dict[str, tuple[Any, str]] = {
                            "or 'expert' (privileged sim planner, tests only; needs odom and expert_* parameters)"),
     "action_space": ("aerialvln", "Action space the model's text is parsed in: aerialvln | openfly"),
     "num_frames": (8, "K: keyframes sampled per decision (first and current always kept)"),
+    "num_threads": (1, "torch threads for inference (0 = torch's default). 1: measured on 2 cores, an embedded "
+                       "decision took p50 44 ms idle, 1.5 s with 2 threads next to two busy processes, 65 ms "
+                       "with 1 thread under the same load (a companion computer is rarely idle)"),
     "output": ("twist", "Motion output: twist (TwistStamped on cmd_vel) | mavlink (setpoints to mavlink_url)"),
     "mavlink_url": ("udpout:127.0.0.1:14550", "pymavlink connection string of the vehicle when output=mavlink"),
     "mavlink_rate": (20.0, "Hz (wall) of the MAVLink setpoint stream; >= 2 for PX4"),
@@ -274,8 +277,12 @@ class Navigator(Node):
     # ---------------------------------------------------------------- construction helpers
 
     def _load_policy(self, p: dict[str, Any]) -> Policy:
+        import torch
+
         from aeroact_ros.policy import load_policy
 
+        if p["num_threads"] > 0:
+            torch.set_num_threads(p["num_threads"])
         if p["policy"] == "expert":
             # Tests/evaluation only: the sim's planner on the true pose from odom, so a closed
             # loop through ROS is checked (timing, frames of reference) independently of a model.

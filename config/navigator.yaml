@@ -8,6 +8,8 @@ navigator:
     action_space: aerialvln
     # K: keyframes sampled per decision (first and current always kept)
     num_frames: 8
+    # torch threads for inference (0 = torch's default). 1: measured on 2 cores, an embedded decision took p50 44 ms idle, 1.5 s with 2 threads next to two busy processes, 65 ms with 1 thread under the same load (a companion computer is rarely idle)
+    num_threads: 1
     # Motion output: twist (TwistStamped on cmd_vel) | mavlink (setpoints to mavlink_url)
     output: twist
     # pymavlink connection string of the vehicle when output=mavlink

@@ -174,3 +174,20 @@ def test_status_json_round_trip() -> None:
     assert set(back.to_dict()) >= {"state", "episode_step", "last_action", "decision_latency_ms", "counters"}
     with pytest.raises(ValueError):
         NavigatorStatus.from_json('{"state": "FLYING"}')
+
+
+def test_num_threads_sets_torch_threads_before_the_policy_loads(ros_context) -> None:
+    import torch
+    from rclpy.parameter import Parameter
+
+    from aeroact_ros.navigator import Navigator
+
+    before = torch.get_num_threads()
+    try:
+        torch.set_num_threads(2)
+        nav = Navigator(context=ros_context, parameter_overrides=[Parameter("policy", value="expert"),
+                                                                  Parameter("num_threads", value=1)])
+        assert torch.get_num_threads() == 1
+        nav.destroy_node()
+    finally:
+        torch.set_num_threads(before)
