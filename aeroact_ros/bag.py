@@ -100,7 +100,8 @@ def _absolute(topic: str) -> str:
 
 def record(out: Path, topics: Sequence[str], duration: float | None = None, storage: str = "sqlite3",
            use_sim_time: bool = False, discovery_timeout: float = 5.0, context: Any = None) -> dict[str, int]:
-    """Record `topics` into a new bag at `out` until `duration` (node-clock s) or Ctrl-C.
+    """Record `topics` into a new bag at `out` for `duration` node-clock seconds from the start of
+    recording (sim time with `use_sim_time`), or until Ctrl-C.
 
     Timestamps are the receipt time on the node clock (sim time with `use_sim_time`).
     Returns message counts per topic.
@@ -128,7 +129,7 @@ def record(out: Path, topics: Sequence[str], duration: float | None = None, stor
                 node.create_subscription(message_class(msgtype), topic, write,
                                          qos_profile(reliable, latched, 100), raw=True)
             node.get_logger().info(f"recording {sorted(types)} to {out}")
-            start = time.monotonic()
+            start = node.get_clock().now().nanoseconds * 1e-9
             with tqdm(desc="recorded", unit="msg", disable=None) as bar:
                 while rclpy.ok(context=context):
                     before = sum(counts.values())
@@ -137,8 +138,7 @@ def record(out: Path, topics: Sequence[str], duration: float | None = None, stor
                     except (KeyboardInterrupt, ExternalShutdownException):
                         break  # Ctrl-C ends a recording normally: the bag is closed, not aborted
                     bar.update(sum(counts.values()) - before)
-                    if duration is not None and node.get_clock().now().nanoseconds * 1e-9 >= duration and (
-                            not use_sim_time or time.monotonic() - start > 0.1):
+                    if duration is not None and node.get_clock().now().nanoseconds * 1e-9 - start >= duration:
                         break
     finally:
         executor.shutdown()
@@ -220,7 +220,7 @@ def build_parser() -> argparse.ArgumentParser:
     rec.add_argument("-o", "--output", type=Path, required=True, help="bag directory to create (must not exist)")
     rec.add_argument("--storage", choices=sorted(STORAGES), default="sqlite3", help="storage plugin")
     rec.add_argument("--duration", type=float, default=None,
-                     help="stop at this node-clock time in seconds (sim time with --use-sim-time)")
+                     help="stop after this many node-clock seconds of recording (sim time with --use-sim-time)")
     rec.add_argument("--use-sim-time", action="store_true", help="stamp messages with /clock time")
     rec.add_argument("--discovery-timeout", type=float, default=5.0, help="seconds to wait for publishers")
     ply = sub.add_parser("play", help="publish a bag's messages with their recorded timing")

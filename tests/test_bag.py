@@ -167,3 +167,35 @@ def test_record_closed_loop_then_replay_same_actions(ros_context: Any, ros_env: 
         rclpy.try_shutdown(context=context)
     assert probe.actions == recorded
     assert [text for _, text in replayed.calls] == [text for _, text in original.calls]
+
+
+def test_record_duration_counts_from_the_start_of_recording(ros_context: Any, tmp_path: Path) -> None:
+    """`--duration 3` records about 3 s, not until node-clock time 3 (which wall time passed long ago)."""
+    import threading
+
+    from rclpy.node import Node
+    from std_msgs.msg import String
+
+    from aeroact_ros.bag import record
+
+    node = Node("duration_publisher", context=ros_context)
+    pub = node.create_publisher(String, "/aeroact/test_duration", 10)
+    stop = threading.Event()
+
+    def publish() -> None:
+        while not stop.is_set():
+            pub.publish(String(data="tick"))
+            time.sleep(0.05)
+
+    thread = threading.Thread(target=publish)
+    thread.start()
+    try:
+        began = time.monotonic()
+        counts = record(tmp_path / "bag", ["/aeroact/test_duration"], duration=3.0, context=ros_context)
+        elapsed = time.monotonic() - began
+    finally:
+        stop.set()
+        thread.join()
+        node.destroy_node()
+    assert 3.0 <= elapsed < 12.0
+    assert counts["/aeroact/test_duration"] >= 20  # ~60 at 20 Hz
