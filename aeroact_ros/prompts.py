@@ -71,16 +71,23 @@ def navigation_prompt(instruction: str, num_frames: int, previous: Sequence[str]
     )
 
 
-def progress_text(previous: Sequence[str], history: int) -> str:
-    """What the drone has done: its last `history` merged actions (newest last), the height it has
-    gained since take-off and the distance flown since its last turn or climb."""
-    if not previous:
-        return "You have not moved yet."
+def odometry(previous: Sequence[str]) -> tuple[float, float]:
+    """(height gained since take-off, metres forward since the last turn or climb) of the merged
+    actions `previous`, oldest first."""
     climbed = straight = 0.0
     for text in previous:
         for p in parse_action(text):
             climbed += p.amount if p.name == "ascend" else -p.amount if p.name == "descend" else 0.0
             straight = straight + p.amount if p.name == "forward" else 0.0
+    return climbed, straight
+
+
+def progress_text(previous: Sequence[str], history: int) -> str:
+    """What the drone has done: its last `history` merged actions (newest last), the height it has
+    gained since take-off and the distance flown since its last turn or climb."""
+    if not previous:
+        return "You have not moved yet."
+    climbed, straight = odometry(previous)
     last = "; ".join(t.removeprefix(LABEL_PREFIX).rstrip(".") for t in previous[-history:]) if history > 0 else ""
     done = f"Last actions: {last}. " if last else ""
     return f"{done}Climbed {climbed:g} m; {straight:g} m forward since the last turn or climb."

@@ -26,6 +26,7 @@ import torch
 
 from aeroact_ros.actions import merge_actions, parse_action
 from aeroact_ros.policy.decoding import action_candidates
+from aeroact_ros.prompts import odometry
 
 INPUT_SETS = ("prior", "instruction", "history", "instruction+history")
 _HASH_DIM = 2048
@@ -49,11 +50,7 @@ def history_features(previous: Sequence[str], labels: Sequence[str], history: in
     v = np.zeros(history * len(labels) + 3, np.float32)
     for pos, text in enumerate(reversed(previous[-history:])):
         v[pos * len(labels) + index[text]] = 1.0
-    climbed = straight = 0.0
-    for text in previous:
-        for p in parse_action(text):
-            climbed += p.amount if p.name == "ascend" else -p.amount if p.name == "descend" else 0.0
-            straight = straight + p.amount if p.name == "forward" else 0.0
+    climbed, straight = odometry(previous)
     v[-3:] = climbed / 50.0, straight / 100.0, len(previous) / 50.0
     return v
 
