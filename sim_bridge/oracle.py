@@ -115,7 +115,6 @@ class PerceptionOraclePolicy(Policy):
     def __init__(self, situation: Situation, space: str = "aerialvln") -> None:
         self._situation = situation
         self._space = ACTION_SPACES[space]
-        self._space_name = space
         self.reset()
 
     def reset(self) -> None:
@@ -152,7 +151,7 @@ class PerceptionOraclePolicy(Policy):
             self._floor = float(self._uav.state.position[2]) + self._space.steps["ascend"]
         if name != "stop":
             self._uav.apply(self._space.primitive(name))
-        return action_text(name, 1, self._space_name)
+        return action_text(name, 1, self._space)
 
     # ------------------------------------------------------------------ internals
 
