@@ -208,7 +208,6 @@ def flight_config(data: DataConfig, image_size: int, **fields: Any) -> Any:
     from aeroact_ros.training.evaluate import EvalConfig
 
     return EvalConfig(image_size=image_size, num_frames=data.num_frames, history=data.history,
-                      action_history=data.action_history,
                       keyframe_selection=data.keyframe_selection, blind=data.blind, deaf=data.deaf, **fields)
 
 

@@ -52,7 +52,6 @@ class EvalConfig:
     keyframe_selection: bool = True  # False: every primitive's frame enters the history
     fallback: str = "turn_right"
     max_primitives: int = 12
-    action_history: int | None = None  # recorded from training: the prompt states the drone's actions
     blind: bool = False
     deaf: bool = False
     label_counts: str = ""  # PROVENANCE.json / label-count JSON for "action-sampling"
@@ -88,7 +87,7 @@ def config_from_training(cfg: EvalConfig, provenance: dict[str, Any]) -> EvalCon
     """Fly the policy with the history, keyframe and control settings it was trained with."""
     data = provenance.get("config", {}).get("data", {})
     export = provenance.get("config", {}).get("export", {})
-    keys = {"num_frames", "history", "keyframe_selection", "blind", "deaf", "action_history"}
+    keys = {"num_frames", "history", "keyframe_selection", "blind", "deaf"}
     updates = {k: data[k] for k in keys if k in data}
     if "image_size" in export:
         updates["image_size"] = int(export["image_size"])
