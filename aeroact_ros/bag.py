@@ -25,6 +25,9 @@ from rosbags.typesys import Stores, get_typestore
 from rosgraph_msgs.msg import Clock
 from tqdm import tqdm
 
+from aeroact_ros.interface import node_seconds
+from msg_adapters.stamps import time_from_ns
+
 TYPESTORE = get_typestore(Stores.ROS2_JAZZY)
 STORAGES = {"sqlite3": StoragePlugin.SQLITE3, "mcap": StoragePlugin.MCAP}
 _NO_TIME = QosTime(sec=0, nsec=0)
@@ -129,7 +132,7 @@ def record(out: Path, topics: Sequence[str], duration: float | None = None, stor
                 node.create_subscription(message_class(msgtype), topic, write,
                                          qos_profile(reliable, latched, 100), raw=True)
             node.get_logger().info(f"recording {sorted(types)} to {out}")
-            start = node.get_clock().now().nanoseconds * 1e-9
+            start = node_seconds(node)
             with tqdm(desc="recorded", unit="msg", disable=None) as bar:
                 while rclpy.ok(context=context):
                     before = sum(counts.values())
@@ -138,7 +141,7 @@ def record(out: Path, topics: Sequence[str], duration: float | None = None, stor
                     except (KeyboardInterrupt, ExternalShutdownException):
                         break  # Ctrl-C ends a recording normally: the bag is closed, not aborted
                     bar.update(sum(counts.values()) - before)
-                    if duration is not None and node.get_clock().now().nanoseconds * 1e-9 - start >= duration:
+                    if duration is not None and node_seconds(node) - start >= duration:
                         break
     finally:
         executor.shutdown()
@@ -184,7 +187,7 @@ def play(bag: Path, rate: float = 1.0, clock_hz: float = 0.0, topics: Sequence[s
                 while True:
                     now = bag_now()
                     if clock_pub is not None:
-                        clock_pub.publish(Clock(clock=_time_msg(min(now, stamp))))
+                        clock_pub.publish(Clock(clock=time_from_ns(min(now, stamp))))
                     if now >= stamp:
                         return
                     step = (stamp - now) / rate * 1e-9
@@ -205,10 +208,6 @@ def play(bag: Path, rate: float = 1.0, clock_hz: float = 0.0, topics: Sequence[s
     return published
 
 
-def _time_msg(ns: int) -> Any:
-    from builtin_interfaces.msg import Time
-
-    return Time(sec=ns // 1_000_000_000, nanosec=ns % 1_000_000_000)
 
 
 def build_parser() -> argparse.ArgumentParser:

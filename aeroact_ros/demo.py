@@ -27,8 +27,9 @@ from sensor_msgs.msg import Image
 from std_msgs.msg import String
 from tqdm import tqdm
 
-from aeroact_ros.navigator import LATCHED_QOS
+from aeroact_ros.interface import ACTION, LATCHED_QOS, SIM_EPISODE
 from msg_adapters.image import ImageError, image_to_rgb
+from msg_adapters.stamps import stamp_seconds
 
 
 class Watcher(Node):
@@ -41,15 +42,15 @@ class Watcher(Node):
         self.result: dict[str, Any] | None = None
         self.sim_time = 0.0
         self.create_subscription(Image, "camera/image_raw", self._on_image, qos_profile_sensor_data)
-        self.create_subscription(String, "/aeroact/action", self._on_action, 10)
-        self.create_subscription(String, "/aeroact/sim/episode", self._on_result, LATCHED_QOS)
+        self.create_subscription(String, ACTION, self._on_action, 10)
+        self.create_subscription(String, SIM_EPISODE, self._on_result, LATCHED_QOS)
 
     def _on_image(self, msg: Image) -> None:
         try:
             self.frames.append((image_to_rgb(msg), self.action))
         except ImageError as exc:
             self.get_logger().warning(f"demo skipped a frame: {exc}")
-        self.sim_time = msg.header.stamp.sec + msg.header.stamp.nanosec * 1e-9
+        self.sim_time = stamp_seconds(msg.header.stamp)
 
     def _on_action(self, msg: String) -> None:
         self.action = msg.data

@@ -14,20 +14,29 @@ from dataclasses import dataclass
 from typing import Any, Callable, Protocol, Sequence
 
 import numpy as np
-import rclpy
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
 from geometry_msgs.msg import TwistStamped
 from nav_msgs.msg import Odometry
 from rcl_interfaces.msg import ParameterDescriptor
-from rclpy.executors import ExternalShutdownException
 from rclpy.node import Node
-from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy, qos_profile_sensor_data
+from rclpy.qos import qos_profile_sensor_data
 from sensor_msgs.msg import CompressedImage, Image
 from std_msgs.msg import Empty, String
 
 from aeroact_ros.actions import ActionParseError, action_text, get_space, parse_action
 from aeroact_ros.executor import PrimitiveExecutor, Speeds, primitives_to_segments
 from aeroact_ros.instruction import InstructionError, decode_instruction
+from aeroact_ros.interface import (
+    ACTION,
+    CANCEL,
+    DIAGNOSTICS,
+    INSTRUCTION,
+    LATCHED_QOS,
+    STATE,
+    node_seconds,
+    run_node,
+    subscribe_latched_or_plain,
+)
 from aeroact_ros.keyframes import KeyframeBuffer
 from aeroact_ros.safety import (
     Limits,
@@ -36,6 +45,7 @@ from aeroact_ros.safety import (
     Watchdog,
     check_plan,
     clamp_command,
+    clock_mismatch,
     clamp_speeds,
     fence_violation,
     flown_so_far,
@@ -45,6 +55,7 @@ from aeroact_ros.state import NavigatorStatus, NavState
 from aeroact_ros.worker import Call, DecisionWorker
 from msg_adapters.frames import quaternion_to_yaw
 from msg_adapters.image import ImageError, compressed_to_rgb, downscale, image_to_rgb
+from msg_adapters.stamps import stamp_seconds
 from msg_adapters.mavlink import MavlinkLink, SetpointStreamer, mode_matches
 from msg_adapters.twist import segment_to_twist
 
@@ -52,9 +63,6 @@ Vec3 = tuple[float, float, float]
 LINK_LOST = "vehicle link lost"
 NOT_ARMED = "vehicle not armed in OFFBOARD yet"
 OUTPUT_NOT_READY = (LINK_LOST, NOT_ARMED)
-
-#: Latched: a navigator started after the publisher still gets the current instruction.
-LATCHED_QOS = QoSProfile(depth=1, reliability=ReliabilityPolicy.RELIABLE, durability=DurabilityPolicy.TRANSIENT_LOCAL)
 
 
 class Policy(Protocol):
@@ -109,6 +117,9 @@ PARAMETERS: dict[str, tuple[Any, str]] = {
                                     "replays are reproducible"),
     "camera_timeout": (2.0, "s without a valid frame before holding in WAITING_FOR_CAMERA (also mid-primitive: "
                             "motion stops and the rest of the plan is re-decided when frames return)"),
+    "max_clock_skew": (5.0, "s a frame stamp may differ from the node clock, either way (0 = no check). Further "
+                            "off (sim-time frames on a wall-clock node, a camera on another clock), frames are "
+                            "not used: the node holds and names the fix in /aeroact/state and /diagnostics"),
     "keyframe_size": (224, "Keyframes are stored with their longer side shrunk to this many pixels (0 = camera "
                            "resolution): bounds memory, e.g. 500 keyframes of 224x224 = 75 MB instead of 460 MB "
                            "at 640x480; keep it >= the policy's input size (embedded: 96)"),
@@ -137,10 +148,6 @@ PARAMETERS: dict[str, tuple[Any, str]] = {
     "expert_seed": (0, "Episode seed for policy=expert (must match sim_bridge)"),
     "expert_episode_index": (0, "Episode index for policy=expert (must match sim_bridge)"),
 }
-
-
-def stamp_seconds(stamp: Any) -> float:
-    return float(stamp.sec) + float(stamp.nanosec) * 1e-9
 
 
 def odom_pose(msg: Odometry) -> Pose:
@@ -219,6 +226,8 @@ class Navigator(Node):
         self.fallback = get_space(self.space).primitive(p["parse_failure_fallback"]) if p["parse_failure_fallback"] else None
         self.max_instruction_chars = p["max_instruction_chars"]
         self.max_image_pixels = p["max_image_pixels"]
+        self.max_clock_skew = p["max_clock_skew"]
+        self._clock_problem = ""  # clock_mismatch() of the last frame ("" = its stamp was usable)
         self.keyframe_size = p["keyframe_size"]
         self.fence_tolerance = p["fence_tolerance"]
         self.start_altitude = p["start_altitude"]
@@ -262,13 +271,13 @@ class Navigator(Node):
         else:
             raise ValueError(f"image_transport must be raw or compressed, got {p['image_transport']!r}")
         # Raw bytes: rclpy would turn invalid UTF-8 into U+FFFD silently (aeroact_ros.instruction).
-        self.create_subscription(String, "/aeroact/instruction", self._on_instruction, LATCHED_QOS, raw=True)
-        self.create_subscription(Empty, "/aeroact/cancel", self._on_cancel, 10)
+        subscribe_latched_or_plain(self, String, INSTRUCTION, self._on_instruction)
+        self.create_subscription(Empty, CANCEL, self._on_cancel, 10)
         if p["odom_topic"]:
             self.create_subscription(Odometry, p["odom_topic"], self._on_odom, 10)
-        self._action_pub = self.create_publisher(String, "/aeroact/action", 10)
-        self._state_pub = self.create_publisher(String, "/aeroact/state", LATCHED_QOS)
-        self._diag_pub = self.create_publisher(DiagnosticArray, "/diagnostics", 10)
+        self._action_pub = self.create_publisher(String, ACTION, 10)
+        self._state_pub = self.create_publisher(String, STATE, LATCHED_QOS)
+        self._diag_pub = self.create_publisher(DiagnosticArray, DIAGNOSTICS, 10)
         self.create_timer(self.period, self._control_tick)
         self.create_timer(1.0 / p["state_rate"], self._report)
         shown = p["policy"] if policy is None else type(policy).__name__
@@ -312,7 +321,7 @@ class Navigator(Node):
         raise ValueError(f"output must be twist or mavlink, got {p['output']!r}")
 
     def now(self) -> float:
-        return self.get_clock().now().nanoseconds * 1e-9
+        return node_seconds(self)
 
     # ---------------------------------------------------------------- callbacks (copy only)
 
@@ -335,9 +344,25 @@ class Navigator(Node):
         stamp = stamp_seconds(msg.header.stamp)
         if stamp > 0:
             self.status.camera_age_ms = 1000.0 * (now - stamp)
+        if self._clock_check(clock_mismatch(now, stamp, self.max_clock_skew) if stamp > 0 else ""):
+            return  # never usable as an observation: the camera watchdog is not fed
         self._frame = Frame(rgb, stamp if stamp > 0 else now)
         self.status.counters.frames += 1
         self._camera_watchdog.feed(now)
+
+    def _clock_check(self, problem: str) -> bool:
+        """Track the frame clock; True while frames are unusable (the reason is then shown)."""
+        if problem and not self._clock_problem:
+            self.status.counters.clock_mismatches += 1
+            self.get_logger().error(f"frames not used: {problem}")
+        elif self._clock_problem and not problem:
+            self.get_logger().info("camera stamps match the node clock again")
+            if self.status.reason == self._clock_problem:
+                self.status.reason = ""
+        self._clock_problem = problem
+        if problem and self.status.state in (NavState.IDLE, NavState.WAITING_FOR_CAMERA):
+            self.status.reason = problem  # what an operator sees before sending, or while held
+        return bool(problem)
 
     def _on_instruction(self, raw: bytes) -> None:
         try:
@@ -482,7 +507,7 @@ class Navigator(Node):
         if self.status.state is not NavState.WAITING_FOR_CAMERA:
             self.status.counters.camera_timeouts += 1
             self._interrupt(now)
-            self.status.set(NavState.WAITING_FOR_CAMERA,
+            self.status.set(NavState.WAITING_FOR_CAMERA, self._clock_problem or
                             f"no valid camera frame for {self._camera_watchdog.timeout:g} s")
             self.get_logger().warning("camera watchdog expired: holding")
         return True
@@ -631,10 +656,13 @@ class Navigator(Node):
         self._state_pub.publish(String(data=self.status.to_json()))
         level = {NavState.ABORTED: DiagnosticStatus.ERROR, NavState.HOLDING: DiagnosticStatus.WARN,
                  NavState.WAITING_FOR_CAMERA: DiagnosticStatus.WARN}.get(self.status.state, DiagnosticStatus.OK)
+        if self._clock_problem:
+            level = max(level, DiagnosticStatus.WARN)
         values = [KeyValue(key=k, value=str(v)) for k, v in vars(self.status.counters).items()]
         values += [KeyValue(key="episode_step", value=str(self.status.episode_step)),
                    KeyValue(key="decision_latency_ms", value=f"{self.status.decision_latency_ms:.1f}"),
-                   KeyValue(key="camera_age_ms", value=f"{self.status.camera_age_ms:.1f}")]
+                   KeyValue(key="camera_age_ms", value=f"{self.status.camera_age_ms:.1f}"),
+                   KeyValue(key="clock", value=self._clock_problem or "ok")]
         diag = DiagnosticArray()
         diag.header.stamp = self.get_clock().now().to_msg()
         diag.status = [DiagnosticStatus(level=level, name="aeroact_ros: navigator", hardware_id="aeroact",
@@ -646,21 +674,6 @@ class Navigator(Node):
         self._worker.shutdown()
         self.output.close()
         super().destroy_node()
-
-
-def run_node(make_node: Callable[[], Node], args: Sequence[str] | None) -> None:
-    """The Jazzy init / spin / destroy / try_shutdown pattern shared by this package's nodes."""
-    rclpy.init(args=args)
-    node = None
-    try:
-        node = make_node()
-        rclpy.spin(node)
-    except (KeyboardInterrupt, ExternalShutdownException):
-        pass
-    finally:
-        if node is not None:
-            node.destroy_node()
-        rclpy.try_shutdown()
 
 
 def main(args: Sequence[str] | None = None) -> None:

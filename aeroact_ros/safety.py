@@ -143,6 +143,32 @@ def clamp_command(linear: Vec3, yaw_rate: float, limits: Limits) -> tuple[Vec3, 
     return (vx, vy, vz), max(-max_rate, min(max_rate, yaw_rate))
 
 
+#: Stamps below this are not wall time (2001-09-09): a sim or boot clock.
+_WALL_EPOCH = 1e9
+
+
+def clock_mismatch(now: float, stamp: float, max_skew: float) -> str:
+    """Why a frame stamped `stamp` cannot be used at node time `now`, with the fix; "" if it can.
+
+    A frame further than `max_skew` seconds from the node clock (either way) can never satisfy
+    "the first frame stamped after the motion ended", so the navigator would wait forever.
+    """
+    skew = now - stamp
+    if max_skew <= 0 or abs(skew) <= max_skew:
+        return ""
+    if now == 0.0:
+        return ("the node clock is 0: use_sim_time is set but nothing publishes /clock "
+                "(start the simulator or replay the bag with its clock)")
+    if skew > 0:
+        hint = ("they look like sim time: start the navigator with use_sim_time:=true"
+                if stamp < _WALL_EPOCH <= now else "fix the camera driver's clock (chrony / PTP) or its stamps")
+        return f"camera stamps are {skew:.0f} s behind the node clock: {hint}"
+    hint = ("the node runs on sim time but the camera stamps wall time: start without use_sim_time, "
+            "or stamp frames on /clock" if now < _WALL_EPOCH <= stamp
+            else "fix the camera driver's clock (chrony / PTP) or its stamps")
+    return f"camera stamps are {-skew:.0f} s ahead of the node clock: {hint}"
+
+
 class Watchdog:
     """Expires when `feed` has not been called for `timeout` seconds of the caller's clock."""
 

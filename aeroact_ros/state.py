@@ -44,6 +44,7 @@ class Counters:
     forced_stops: int = 0  # stops forced by the repetition rule or the step limit
     decisions: int = 0  # completed (parsed and accepted) decisions
     frames: int = 0  # valid camera frames received
+    clock_mismatches: int = 0  # times camera stamps went further than max_clock_skew from the node clock
 
 
 @dataclass

@@ -71,7 +71,7 @@ def navigator_cpu(policy_dir: Path, seconds: float, log: Path) -> dict[str, floa
     from rclpy.node import Node
     from std_msgs.msg import String
 
-    from aeroact_ros.navigator import LATCHED_QOS
+    from aeroact_ros.interface import LATCHED_QOS
     from aeroact_ros.state import TERMINAL_STATES
 
     TERMINAL = {state.value for state in TERMINAL_STATES}

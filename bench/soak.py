@@ -161,7 +161,8 @@ def main(argv: list[str] | None = None) -> None:
     from rclpy.parameter import Parameter
     from std_msgs.msg import String
 
-    from aeroact_ros.navigator import LATCHED_QOS, Navigator
+    from aeroact_ros.interface import LATCHED_QOS
+    from aeroact_ros.navigator import Navigator
     from aeroact_ros.policy import load_policy
     from bench_model import default_policy_spec, resolve_checkpoint
 

@@ -40,6 +40,8 @@ navigator:
     fixed_decision_latency: 0.0
     # s without a valid frame before holding in WAITING_FOR_CAMERA (also mid-primitive: motion stops and the rest of the plan is re-decided when frames return)
     camera_timeout: 2.0
+    # s a frame stamp may differ from the node clock, either way (0 = no check). Further off (sim-time frames on a wall-clock node, a camera on another clock), frames are not used: the node holds and names the fix in /aeroact/state and /diagnostics
+    max_clock_skew: 5.0
     # Keyframes are stored with their longer side shrunk to this many pixels (0 = camera resolution): bounds memory, e.g. 500 keyframes of 224x224 = 75 MB instead of 460 MB at 640x480; keep it >= the policy's input size (embedded: 96)
     keyframe_size: 224
     # Images with more pixels (height x width) are rejected before decoding (compressed: from the header)

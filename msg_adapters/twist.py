@@ -8,21 +8,9 @@ from __future__ import annotations
 import math
 from typing import Any
 
+from msg_adapters.stamps import time_msg
+
 Vec3 = tuple[float, float, float]
-
-
-def _stamp_msg(stamp: Any) -> Any:
-    """Accept a builtin_interfaces/Time (e.g. `clock.now().to_msg()`) or float seconds."""
-    from builtin_interfaces.msg import Time
-
-    if isinstance(stamp, Time):
-        return stamp
-    seconds = float(stamp)
-    if not math.isfinite(seconds) or seconds < 0:
-        raise ValueError(f"stamp must be a finite non-negative time in seconds, got {stamp!r}")
-    sec = int(seconds)
-    nanosec = min(int(round((seconds - sec) * 1e9)), 999_999_999)
-    return Time(sec=sec, nanosec=nanosec)
 
 
 def segment_to_twist(linear: Vec3, yaw_rate: float, stamp: Any, frame_id: str = "base_link") -> Any:
@@ -36,7 +24,7 @@ def segment_to_twist(linear: Vec3, yaw_rate: float, stamp: Any, frame_id: str = 
     if len(values) != 4 or not all(math.isfinite(v) for v in values):
         raise ValueError(f"twist needs three finite linear components and a finite yaw rate, got {linear!r}, {yaw_rate!r}")
     msg = TwistStamped()
-    msg.header.stamp = _stamp_msg(stamp)
+    msg.header.stamp = time_msg(stamp)
     msg.header.frame_id = frame_id
     msg.twist.linear.x, msg.twist.linear.y, msg.twist.linear.z = (float(v) for v in linear)
     msg.twist.angular.z = float(yaw_rate)

@@ -1,6 +1,6 @@
 #!/usr/bin/env bash
 # Can a model fit its own training data? Scores MODEL step-wise on the first 8 training episodes of
-# config/train_embedded_vision.yaml's export (seed 2027 regenerates them), fine-tunes it 300 steps
+# CONFIG's export (default config/train_embedded.yaml; SEED, its export seed, regenerates them), fine-tunes it 300 steps
 # (about 10 epochs) on only those episodes' navigation samples, and scores it again. A learner that
 # stays near the label prior here cannot be fixed by more data or DAgger.
 #
@@ -15,12 +15,13 @@ shift 3  # the rest goes to aeroact-train
 PY=${PY:-.venv/bin/python}
 export ROS_AUTOMATIC_DISCOVERY_RANGE=LOCALHOST ROS_DOMAIN_ID=${ROS_DOMAIN_ID:-80} OMP_NUM_THREADS=2 TOKENIZERS_PARALLELISM=false
 out=runs/fit8
+config=${CONFIG:-config/train_embedded.yaml} seed=${SEED:-2028}
 score() {  # score POLICY DIR
-  "$PY" -m aeroact_ros.training.evaluate --policy "$1" --split train --seed 2027 --episodes 8 --workers 2 \
+  "$PY" -m aeroact_ros.training.evaluate --policy "$1" --split train --seed "$seed" --episodes 8 --workers 2 \
     --stepwise --out "$2"
 }
 score "$model" "$out/${name}_before"
-"$PY" -m aeroact_ros.training.train --config config/train_embedded_vision.yaml \
+"$PY" -m aeroact_ros.training.train --config "$config" --set export.seed="$seed" \
   --set export.dir=data/fit8 --set export.episodes=8 --set vision.frames=0 --set vision.freeze="$freeze" \
   --set train.init_from="$model" --set train.max_steps=300 --set train.learning_rate=5.0e-4 \
   --set train.batch_size=8 --set train.grad_accum=1 --set train.save_steps=1000 \

@@ -25,10 +25,11 @@ from rosgraph_msgs.msg import Clock
 from sensor_msgs.msg import Image
 from std_msgs.msg import String
 
+from aeroact_ros.interface import INSTRUCTION, LATCHED_QOS, SIM_EPISODE, SIM_PATH, STATE, run_node
 from aeroact_ros.metrics import episode_metrics
 from msg_adapters.frames import yaw_to_quaternion
-from aeroact_ros.navigator import LATCHED_QOS, run_node
 from msg_adapters.image import rgb_to_image
+from msg_adapters.stamps import time_msg
 from msg_adapters.twist import twist_to_command
 from sim_bridge.episodes import Episode, generate_episodes, scene_for
 from sim_bridge.render import Camera, Renderer
@@ -68,13 +69,6 @@ def load_episode(split: str, seed: int, index: int) -> tuple[Scene, Episode]:
         raise ValueError(f"episode_index must be >= 0, got {index}")
     episode = generate_episodes(split, index + 1, seed)[index]
     return scene_for(episode.scene_seed), episode
-
-
-def time_msg(t: float) -> Any:
-    from builtin_interfaces.msg import Time
-
-    sec = int(t)
-    return Time(sec=sec, nanosec=min(int(round((t - sec) * 1e9)), 999_999_999))
 
 
 @dataclass
@@ -157,11 +151,11 @@ class SimBridge(Node):
         self._clock_pub = self.create_publisher(Clock, "/clock", 10)
         self._image_pub = self.create_publisher(Image, "camera/image_raw", qos_profile_sensor_data)
         self._odom_pub = self.create_publisher(Odometry, "odom", 10)
-        self._path_pub = self.create_publisher(Path, "/aeroact/sim/path", 10)
-        self._episode_pub = self.create_publisher(String, "/aeroact/sim/episode", LATCHED_QOS)
-        self._instruction_pub = self.create_publisher(String, "/aeroact/instruction", LATCHED_QOS)
+        self._path_pub = self.create_publisher(Path, SIM_PATH, 10)
+        self._episode_pub = self.create_publisher(String, SIM_EPISODE, LATCHED_QOS)
+        self._instruction_pub = self.create_publisher(String, INSTRUCTION, LATCHED_QOS)
         self.create_subscription(TwistStamped, "cmd_vel", self._on_cmd_vel, 10)
-        self.create_subscription(String, "/aeroact/state", self._on_navigator_state, 10)
+        self.create_subscription(String, STATE, self._on_navigator_state, 10)
         self.vehicle = self._make_vehicle(p["mavlink_url"], p["mavlink_require_offboard"])
         self.add_on_set_parameters_callback(self._on_set_parameters)
         # Wall-clock timer: this node is the clock source, so it must not follow /clock itself.

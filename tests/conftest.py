@@ -158,7 +158,7 @@ class TopicProbe:
         from rclpy.node import Node
         from std_msgs.msg import String
 
-        from aeroact_ros.navigator import LATCHED_QOS
+        from aeroact_ros.interface import LATCHED_QOS
 
         self.node = Node("probe", context=context)
         self.actions: list[str] = []
@@ -228,7 +228,7 @@ class Harness:
         from sensor_msgs.msg import Image
         from std_msgs.msg import Empty, String
 
-        from aeroact_ros.navigator import LATCHED_QOS
+        from aeroact_ros.interface import LATCHED_QOS
         from msg_adapters.image import rgb_to_image
 
         self.nav = make_navigator(context, policy, **{**FAST, **params})

@@ -107,7 +107,7 @@ def test_record_closed_loop_then_replay_same_actions(ros_context: Any, ros_env: 
     import rclpy
     from std_msgs.msg import String
 
-    from aeroact_ros.navigator import LATCHED_QOS
+    from aeroact_ros.interface import LATCHED_QOS
 
     bag = tmp_path / "episode_bag"
     # A fixed decision latency makes frame selection independent of how fast each run decides.

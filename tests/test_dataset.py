@@ -18,6 +18,7 @@ from aeroact_ros.training.dataset import (
     FrameStore,
     build_samples,
     config_from_dict,
+    mirror_text,
     navigation_samples,
     select_history,
 )
@@ -200,3 +201,24 @@ def test_navigation_gets_its_weight_and_the_prompt_states_the_drones_progress(ex
     last = merged[1].text.removeprefix("The next action is ").rstrip(".")
     assert f"Last actions: {merged[0].text.removeprefix('The next action is ').rstrip('.')}; {last}." in third.prompt
     assert all("Last actions" not in s.prompt and "not moved" not in s.prompt for s in paper.samples if s.task == "nav")
+
+
+def test_mirror_adds_the_same_flight_in_the_mirrored_city(export_dir):
+    from sim_bridge.export import load_dataset
+
+    assert mirror_text("Turn left, keep it on your right. Left of the tower") == \
+        "Turn right, keep it on your left. Right of the tower"
+    assert mirror_text("the leftmost bright tower") == "the leftmost bright tower"  # whole words only
+    records = load_dataset(export_dir, "train")[:1]
+    cfg = DataConfig(action_history=6, prompt_style="short", mirror=True)
+    nav = navigation_samples(records[0], cfg)
+    plain, mirrored = nav[:len(nav) // 2], nav[len(nav) // 2:]
+    assert [s.mirrored for s in nav] == [False] * len(plain) + [True] * len(plain)
+    for a, b in zip(plain, mirrored):
+        assert (b.answer, b.prompt, b.frames) == (mirror_text(a.answer), mirror_text(a.prompt), a.frames)
+    counts = build_samples(records, cfg).label_counts
+    lefts = {k.replace("left", "right"): v for k, v in counts.items() if "turn left" in k}
+    assert lefts == {k: v for k, v in counts.items() if "turn right" in k}  # balanced in every amount
+    store = FrameStore(records, 24)
+    eid = records[0].episode_id
+    assert np.array_equal(store.get(eid, 3, mirrored=True), store.get(eid, 3)[:, ::-1])

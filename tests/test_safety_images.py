@@ -146,7 +146,7 @@ def test_fuzzed_images_never_kill_leak_or_stop_the_navigator(ros_context: Any) -
     from sensor_msgs.msg import CompressedImage, Image
     from std_msgs.msg import String
 
-    from aeroact_ros.navigator import LATCHED_QOS
+    from aeroact_ros.interface import LATCHED_QOS
 
     fuzz = Fuzzer(seed=7)
     loose = {**FAST, "repeat_stop_turns": 0, "repeat_stop_identical": 0, "max_episode_steps": 100000,

@@ -24,7 +24,7 @@ class SimHarness:
         from sensor_msgs.msg import Image
         from std_msgs.msg import String
 
-        from aeroact_ros.navigator import LATCHED_QOS
+        from aeroact_ros.interface import LATCHED_QOS
         from sim_bridge.node import SimBridge
 
         self.sim = SimBridge(context=context, parameter_overrides=[

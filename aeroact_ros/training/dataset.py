@@ -15,9 +15,10 @@ never has to fit in memory before training starts.
 """
 from __future__ import annotations
 
+import re
 from collections import Counter
 from collections.abc import Iterable, Sequence
-from dataclasses import dataclass, field, fields
+from dataclasses import dataclass, field, fields, replace
 from pathlib import Path
 from typing import Any, Protocol
 
@@ -82,6 +83,7 @@ class DataConfig:
     normalize_weights: bool = False  # scale w(a_t) so navigation samples average weight 1
     sp_fraction: float = 1.0  # keep this share of the spatial-perception samples
     tr_fraction: float = 1.0  # keep this share of the trajectory-reasoning samples
+    mirror: bool = False  # add every navigation sample mirrored: frames flipped, "left" <-> "right"
 
     def __post_init__(self) -> None:
         if self.max_merge < 1:
@@ -110,6 +112,7 @@ class Sample:
     prompt: str
     answer: str
     weight: float = 1.0
+    mirrored: bool = False  # frames flipped left-right (the text is already mirrored)
 
 
 def select_history(pool: Sequence[int], strategy: str, k: int) -> list[int]:
@@ -136,18 +139,39 @@ def nav_prompt(instruction: str, num_frames: int, previous: Sequence[str], cfg: 
     return navigation_prompt(instruction, num_frames, list(previous), cfg.prompt_style, cfg.action_history)
 
 
+_SIDES = re.compile(r"\b(left|right)\b", re.IGNORECASE)
+
+
+def mirror_text(text: str) -> str:
+    """`text` as it reads in the left-right mirrored world: each word "left" becomes "right" and
+    the reverse (capitals kept). Headings, distances and heights do not change in a mirror."""
+    def swap(m: re.Match[str]) -> str:
+        word = "right" if m.group(0).lower() == "left" else "left"
+        return word.capitalize() if m.group(0)[0].isupper() else word
+    return _SIDES.sub(swap, text)
+
+
 def navigation_samples(record: EpisodeRecord, cfg: DataConfig) -> list[Sample]:
-    """Step-wise tuples (tau_t, I, a_t) of one episode; weights are set later by `reweight`."""
+    """Step-wise tuples (tau_t, I, a_t) of one episode; weights are set later by `reweight`.
+
+    With `cfg.mirror` each one also comes mirrored: the same flight in the mirror-image city.
+    Left and right are then equally likely in every context, so a turn's direction can only be
+    learnt from the words and the frames, not from a prior (the model otherwise turned right
+    whatever the instruction said: README, "Learner").
+    """
     merged = merge_actions(list(record.actions), max_merge=cfg.max_merge)
     boundaries = [m.start for m in merged]
     instruction = instruction_for(record, cfg)
     samples = []
-    for t, step in enumerate(merged):
-        pool = boundaries[: t + 1] if cfg.keyframe_selection else list(range(step.start + 1))
-        frames = select_history(pool, cfg.history, cfg.num_frames)
-        previous = [m.text for m in merged[:t]]
-        samples.append(Sample("nav", record.episode_id, tuple(frames),
-                              nav_prompt(instruction, len(frames), previous, cfg), step.text))
+    for mirrored in (False, True) if cfg.mirror else (False,):
+        text = mirror_text if mirrored else str
+        for t, step in enumerate(merged):
+            pool = boundaries[: t + 1] if cfg.keyframe_selection else list(range(step.start + 1))
+            frames = select_history(pool, cfg.history, cfg.num_frames)
+            previous = [text(m.text) for m in merged[:t]]
+            samples.append(Sample("nav", record.episode_id, tuple(frames),
+                                  nav_prompt(text(instruction), len(frames), previous, cfg), text(step.text),
+                                  mirrored=mirrored))
     return samples
 
 
@@ -159,8 +183,7 @@ def label_counts(samples: Iterable[Sample]) -> dict[str, int]:
 def reweight(samples: Sequence[Sample], weights: dict[str, float]) -> list[Sample]:
     """Navigation samples get w(a_t); labels unseen in `weights` keep weight 1."""
     return [
-        Sample(s.task, s.episode_id, s.frames, s.prompt, s.answer, weights.get(s.answer, 1.0))
-        if s.task == "nav" else s
+        replace(s, weight=weights.get(s.answer, 1.0)) if s.task == "nav" else s
         for s in samples
     ]
 
@@ -253,11 +276,13 @@ class FrameStore:
         """Make more episodes' frames available (DAgger rounds add the states the learner flew)."""
         self.paths.update({r.episode_id: list(r.frames) for r in records})
 
-    def get(self, episode_id: str, index: int) -> np.ndarray:
-        key = (episode_id, index)
+    def get(self, episode_id: str, index: int, mirrored: bool = False) -> np.ndarray:
+        key = (episode_id, index, mirrored)
         frame = self._cache.get(key)
         if frame is None:
             frame = self._load(episode_id, index)
+            if mirrored:
+                frame = np.ascontiguousarray(frame[:, ::-1])
             self._cache[key] = frame
         return frame
 
@@ -293,7 +318,7 @@ class AeroActDataset:
         import torch
 
         s = self.samples[i]
-        item = self.processor(s.prompt, [self.frames.get(s.episode_id, j) for j in s.frames], s.answer)
+        item = self.processor(s.prompt, [self.frames.get(s.episode_id, j, s.mirrored) for j in s.frames], s.answer)
         item["weight"] = torch.tensor(s.weight, dtype=torch.float32)
         return item
 

@@ -14,6 +14,7 @@ from __future__ import annotations
 import argparse
 import json
 import multiprocessing as mp
+from collections import Counter
 from collections.abc import Callable, Sequence
 from dataclasses import asdict, dataclass, replace
 from pathlib import Path
@@ -260,7 +261,8 @@ def stepwise_accuracy(spec: str, cfg: EvalConfig, max_merge: int = 3) -> dict[st
 
     env = NavEnv(split=cfg.split, image_size=cfg.image_size, space=cfg.space)
     make_policy = policy_factory(spec, cfg)
-    hits: dict[str, list[bool]] = {}
+    hits: dict[str, list[tuple[bool, bool]]] = {}
+    confusion: dict[str, Counter[str]] = {}
     for index, episode in enumerate(tqdm(generate_episodes(cfg.split, cfg.episodes, cfg.seed, space=cfg.space),
                                          desc=f"stepwise {spec} {cfg.split}", unit="ep")):
         env.reset(episode)
@@ -284,6 +286,7 @@ def stepwise_accuracy(spec: str, cfg: EvalConfig, max_merge: int = 3) -> dict[st
                 first = None
             # exact: the merged label; kind: the same primitive (forward 10 for forward 15 counts)
             hits.setdefault(step.name, []).append((text == step.text, first == step.name))
+            confusion.setdefault(step.name, Counter())[first or "unparsed"] += 1
     every = [h for v in hits.values() for h in v]
 
     def rates(v: list[tuple[bool, bool]]) -> dict[str, float]:
@@ -292,7 +295,8 @@ def stepwise_accuracy(spec: str, cfg: EvalConfig, max_merge: int = 3) -> dict[st
 
     return {"policy": spec, "split": cfg.split, "episodes": cfg.episodes, "decisions": len(every),
             **{f"{k}_accuracy": v for k, v in rates(every).items() if k != "n"},
-            "by_action": {k: rates(v) for k, v in sorted(hits.items())}, "blind": cfg.blind, "deaf": cfg.deaf}
+            "by_action": {k: {**rates(v), "predicted": dict(confusion[k].most_common())} for k, v in sorted(hits.items())},
+            "blind": cfg.blind, "deaf": cfg.deaf}
 
 
 def spatial_accuracy(spec: str, cfg: EvalConfig) -> dict[str, Any]:
