@@ -13,6 +13,7 @@ import json
 import os
 import subprocess
 import sys
+import textwrap
 import time
 from pathlib import Path
 from typing import Any, Sequence
@@ -27,27 +28,29 @@ from sensor_msgs.msg import Image
 from std_msgs.msg import String
 from tqdm import tqdm
 
-from aeroact_ros.interface import ACTION, LATCHED_QOS, SIM_EPISODE
+from aeroact_ros.interface import ACTION, LATCHED_QOS, PROGRESS, SIM_EPISODE
 from msg_adapters.image import ImageError, image_to_rgb
 from msg_adapters.stamps import stamp_seconds
 
 
 class Watcher(Node):
-    """Collects camera frames (captioned with the latest action) and the episode result."""
+    """Collects camera frames (captioned with the latest action and progress report) and the episode result."""
 
     def __init__(self) -> None:
         super().__init__("aeroact_demo")
-        self.frames: list[tuple[np.ndarray, str]] = []
+        self.frames: list[tuple[np.ndarray, str, str]] = []
         self.action = ""
+        self.progress = ""
         self.result: dict[str, Any] | None = None
         self.sim_time = 0.0
         self.create_subscription(Image, "camera/image_raw", self._on_image, qos_profile_sensor_data)
         self.create_subscription(String, ACTION, self._on_action, 10)
+        self.create_subscription(String, PROGRESS, self._on_progress, 10)
         self.create_subscription(String, SIM_EPISODE, self._on_result, LATCHED_QOS)
 
     def _on_image(self, msg: Image) -> None:
         try:
-            self.frames.append((image_to_rgb(msg), self.action))
+            self.frames.append((image_to_rgb(msg), self.action, self.progress))
         except ImageError as exc:
             self.get_logger().warning(f"demo skipped a frame: {exc}")
         self.sim_time = stamp_seconds(msg.header.stamp)
@@ -55,17 +58,20 @@ class Watcher(Node):
     def _on_action(self, msg: String) -> None:
         self.action = msg.data
 
+    def _on_progress(self, msg: String) -> None:
+        self.progress = json.loads(msg.data).get("completed", "")
+
     def _on_result(self, msg: String) -> None:
         self.result = json.loads(msg.data)
 
 
-def write_video(frames: Sequence[tuple[np.ndarray, str]], path: Path, fps: float, scale: int = 2) -> Path:
+def write_video(frames: Sequence[tuple[np.ndarray, str, str]], path: Path, fps: float, scale: int = 2) -> Path:
     """MP4 of the frames, upscaled, with the caption drawn along the bottom."""
     if not frames:
         raise ValueError("no camera frames were received")
     h, w = frames[0][0].shape[:2]
     writer = cv2.VideoWriter(str(path), cv2.VideoWriter_fourcc(*"mp4v"), fps, (w * scale, h * scale))
-    for rgb, caption in frames:
+    for rgb, caption, _ in frames:
         bgr = cv2.resize(cv2.cvtColor(rgb, cv2.COLOR_RGB2BGR), (w * scale, h * scale), interpolation=cv2.INTER_NEAREST)
         text = caption.removeprefix("The next action is ").rstrip(".") or "(deciding)"
         cv2.rectangle(bgr, (0, h * scale - 28), (w * scale, h * scale), (0, 0, 0), -1)
@@ -140,7 +146,14 @@ def run(args: argparse.Namespace) -> int:
     return report(result, watcher.frames, out, args)
 
 
-def report(result: dict[str, Any], frames: list[tuple[np.ndarray, str]], out: Path, args: argparse.Namespace) -> int:
+def caption(action: str, progress: str) -> str:
+    """A strip caption: the action chosen last, and what the model last said is done."""
+    text = action.removeprefix("The next action is ") or "(deciding)"
+    return f"{text}\ndone: {textwrap.shorten(progress, 100)}" if progress else text
+
+
+def report(result: dict[str, Any], frames: list[tuple[np.ndarray, str, str]], out: Path,
+           args: argparse.Namespace) -> int:
     from sim_bridge.node import load_episode
     from sim_bridge.plot import frames_strip, plot_episode_record
 
@@ -150,7 +163,7 @@ def report(result: dict[str, Any], frames: list[tuple[np.ndarray, str]], out: Pa
     mp4 = write_video(frames, out / "egocentric.mp4", fps=args.camera_rate * 2)
     picks = np.linspace(0, len(frames) - 1, min(8, len(frames))).astype(int)
     strip = frames_strip([frames[i][0] for i in picks],
-                         [frames[i][1].removeprefix("The next action is ") or "(deciding)" for i in picks],
+                         [caption(*frames[i][1:]) for i in picks],
                          out / "egocentric.png", title=result["instruction"])
     m = result["metrics"]
     print(f"episode {result['episode_id']} ({args.policy} policy) ended: {result['end_reason']}")

@@ -9,6 +9,7 @@ and a zero-velocity hold whenever the node is not flying a decision.
 from __future__ import annotations
 
 import enum
+import json
 import sys
 from dataclasses import dataclass
 from typing import Any, Callable, Protocol, Sequence
@@ -28,16 +29,20 @@ from aeroact_ros.executor import PrimitiveExecutor, Speeds, primitives_to_segmen
 from aeroact_ros.instruction import InstructionError, decode_instruction
 from aeroact_ros.interface import (
     ACTION,
+    ANSWER,
     CANCEL,
     DIAGNOSTICS,
     INSTRUCTION,
     LATCHED_QOS,
+    PROGRESS,
+    QUERY,
     STATE,
     node_seconds,
     run_node,
     subscribe_latched_or_plain,
 )
 from aeroact_ros.keyframes import KeyframeBuffer
+from aeroact_ros.queries import DeskSettings, QueryDesk
 from aeroact_ros.safety import (
     Limits,
     Pose,
@@ -141,6 +146,13 @@ PARAMETERS: dict[str, tuple[Any, str]] = {
     "max_yaw_rate_deg": (60.0, "Clamp on the yaw rate, deg/s (a faster yaw_rate_deg is lowered to it)"),
     "max_primitives": (12, "Most primitives one decision may fly (longer requests are clipped)"),
     "max_episode_steps": (500, "Primitive steps after which the episode is force-stopped"),
+    "queries_enabled": (True, "Answer questions on /aeroact/query about the current view on /aeroact/answer "
+                              "(the model's spatial-perception task), between navigation decisions"),
+    "query_min_period": (1.0, "s (node clock): questions closer together are refused (rate limit)"),
+    "query_max_frame_age": (1.0, "s: a question is refused when the newest camera frame is older"),
+    "progress_enabled": (True, "After decisions, publish on /aeroact/progress which part of the instruction is "
+                               "done (the model's trajectory-reasoning task over the keyframes), while flying"),
+    "progress_min_period": (0.0, "s (node clock) between progress reports (0 = after every decision)"),
     "repeat_stop_identical": (40, "Force stop after this many identical primitives in a row (0 = off)"),
     "repeat_stop_turns": (30, "Force stop after this many turns in a row (0 = off)"),
     "state_rate": (2.0, "Hz of the periodic /aeroact/state and /diagnostics publication"),
@@ -260,6 +272,9 @@ class Navigator(Node):
 
         self._worker = DecisionWorker()
         self.policy = policy if policy is not None else self._load_policy(p)
+        self._desk = QueryDesk(DeskSettings(p["queries_enabled"], p["query_min_period"], p["query_max_frame_age"],
+                                            progress=p["progress_enabled"],
+                                            progress_min_period=p["progress_min_period"]), self.policy)
         self.output = self._make_output(p)
 
         if p["image_transport"] == "compressed":
@@ -273,11 +288,14 @@ class Navigator(Node):
         # Raw bytes: rclpy would turn invalid UTF-8 into U+FFFD silently (aeroact_ros.instruction).
         subscribe_latched_or_plain(self, String, INSTRUCTION, self._on_instruction)
         self.create_subscription(Empty, CANCEL, self._on_cancel, 10)
+        self.create_subscription(String, QUERY, self._on_query, 10)
         if p["odom_topic"]:
             self.create_subscription(Odometry, p["odom_topic"], self._on_odom, 10)
         self._action_pub = self.create_publisher(String, ACTION, 10)
         self._state_pub = self.create_publisher(String, STATE, LATCHED_QOS)
         self._diag_pub = self.create_publisher(DiagnosticArray, DIAGNOSTICS, 10)
+        self._desk_pubs = {"answer": self.create_publisher(String, ANSWER, 10),
+                           "progress": self.create_publisher(String, PROGRESS, 10)}
         self.create_timer(self.period, self._control_tick)
         self.create_timer(1.0 / p["state_rate"], self._report)
         shown = p["policy"] if policy is None else type(policy).__name__
@@ -364,6 +382,22 @@ class Navigator(Node):
             self.status.reason = problem  # what an operator sees before sending, or while held
         return bool(problem)
 
+    def _on_query(self, msg: String) -> None:
+        frame = self._frame
+        refusal = self._desk.ask(msg.data, self.now(), None if frame is None else frame.rgb,
+                                 0.0 if frame is None else frame.stamp)
+        if refusal is not None:
+            self.get_logger().info(f"question refused: {refusal['refused']}")
+            self._publish_desk(("answer", refusal))
+
+    def _publish_desk(self, message: tuple[str, dict[str, Any]] | None) -> None:
+        if message is not None:
+            kind, body = message
+            self._desk_pubs[kind].publish(String(data=json.dumps(body)))
+        c = self.status.counters
+        c.queries_answered, c.queries_refused, c.progress_reports = (self._desk.answered, self._desk.refused,
+                                                                     self._desk.reports)
+
     def _on_instruction(self, raw: bytes) -> None:
         try:
             text = decode_instruction(bytes(raw), self.max_instruction_chars)
@@ -418,6 +452,7 @@ class Navigator(Node):
         self._camera_watchdog.arm(now)
         self._phase = Phase.WAIT_FRAME
         self.status.new_episode(instruction)
+        self._desk.drop_progress()
         self.get_logger().info(f"episode {self.status.episode_id}: {instruction[:120]!r}")
         self._report()
 
@@ -462,6 +497,7 @@ class Navigator(Node):
     def _control_tick(self) -> None:
         now = self.now()
         self.status.counters.late_decisions = self._worker.late_results
+        self._publish_desk(self._desk.collect(self._worker, now))
         command: tuple[Vec3, float] | None = None
         if not self._output_ready(now):
             pass
@@ -473,6 +509,7 @@ class Navigator(Node):
             self._await_frame(now)
         elif self._phase is Phase.DECIDING:
             self._poll_decision(now)
+        self._desk.dispatch(self._worker)  # after navigation had its turn at the policy thread
         linear, yaw_rate = clamp_command(*command, self.limits) if command else ((0.0, 0.0, 0.0), 0.0)
         self.output.send(linear, yaw_rate, self.get_clock().now().to_msg())
         if self.status.signature() != self._last_signature:
@@ -603,6 +640,8 @@ class Navigator(Node):
             return
         self._invalid_streak = 0
         self.status.counters.decisions += 1
+        self._desk.report_progress(self._frames, self._instruction, self.status.episode_id,
+                                   self.status.episode_step, now)
         self.status.last_action = shown[:200]
         self.status.set(NavState.NAVIGATING)
         self._plan = plan

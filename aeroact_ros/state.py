@@ -44,6 +44,9 @@ class Counters:
     forced_stops: int = 0  # stops forced by the repetition rule or the step limit
     decisions: int = 0  # completed (parsed and accepted) decisions
     frames: int = 0  # valid camera frames received
+    queries_answered: int = 0  # /aeroact/query questions answered
+    queries_refused: int = 0  # questions refused (off, busy, rate limited, no recent frame, bad text, policy error)
+    progress_reports: int = 0  # /aeroact/progress reports published
     clock_mismatches: int = 0  # times camera stamps went further than max_clock_skew from the node clock
 
 

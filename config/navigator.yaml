@@ -74,6 +74,16 @@ navigator:
     max_primitives: 12
     # Primitive steps after which the episode is force-stopped
     max_episode_steps: 500
+    # Answer questions on /aeroact/query about the current view on /aeroact/answer (the model's spatial-perception task), between navigation decisions
+    queries_enabled: true
+    # s (node clock): questions closer together are refused (rate limit)
+    query_min_period: 1.0
+    # s: a question is refused when the newest camera frame is older
+    query_max_frame_age: 1.0
+    # After decisions, publish on /aeroact/progress which part of the instruction is done (the model's trajectory-reasoning task over the keyframes), while flying
+    progress_enabled: true
+    # s (node clock) between progress reports (0 = after every decision)
+    progress_min_period: 0.0
     # Force stop after this many identical primitives in a row (0 = off)
     repeat_stop_identical: 40
     # Force stop after this many turns in a row (0 = off)

@@ -105,7 +105,7 @@ def frames_strip(frames: Sequence[np.ndarray], captions: Sequence[str], out_png:
         ax.axis("off")
     for ax, frame, caption in zip(axes.ravel(), frames, captions):
         ax.imshow(frame)
-        ax.set_title("\n".join(textwrap.wrap(caption, 34)), fontsize=8)
+        ax.set_title("\n".join(line for part in caption.split("\n") for line in textwrap.wrap(part, 34)), fontsize=8)
     return _save(fig, title, 120, out_png, dpi=100)
 
 

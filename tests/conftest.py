@@ -165,8 +165,12 @@ class TopicProbe:
         self.cmd_vel: list[tuple[float, float, float, float]] = []
         self.stamped_cmd_vel: list[tuple[float, tuple[float, float, float, float]]] = []  # (header stamp s, cmd)
         self.states: list[dict] = []
+        self.answers: list[dict] = []
+        self.progress: list[dict] = []
         self.result: dict | None = None
         sub = self.node.create_subscription
+        sub(String, "/aeroact/answer", lambda m: self.answers.append(json.loads(m.data)), 100)
+        sub(String, "/aeroact/progress", lambda m: self.progress.append(json.loads(m.data)), 100)
         sub(String, "/aeroact/action", lambda m: self.actions.append(m.data), 100)
         sub(String, "/aeroact/state", lambda m: self.states.append(json.loads(m.data)), 100)
         sub(String, "/aeroact/sim/episode", self._on_episode, LATCHED_QOS)
@@ -249,6 +253,7 @@ class Harness:
         node.create_timer(0.05, publish_frame)
         self._instruction = node.create_publisher(String, "/aeroact/instruction", LATCHED_QOS)
         self._cancel = node.create_publisher(Empty, "/aeroact/cancel", 10)
+        self._query = node.create_publisher(String, "/aeroact/query", 10)
         self._odom = node.create_publisher(Odometry, "odom", 10)
         self._string, self._empty, self._odometry = String, Empty, Odometry
         self.executor = SingleThreadedExecutor(context=context)
@@ -275,6 +280,10 @@ class Harness:
 
     def cancel(self) -> None:
         self._cancel.publish(self._empty())
+
+    def ask(self, question: str) -> None:
+        self.until(lambda: self._query.get_subscription_count() > 0, "the navigator's query subscription")
+        self._query.publish(self._string(data=question))
 
     def until(self, done: Any, what: str, timeout: float = 15.0) -> None:
         spin_until(self.executor, done, timeout, what)

@@ -20,6 +20,8 @@ import torch
 
 EMBEDDED_DIR = Path(__file__).resolve().parent / "embedded"
 TRAIN_HINT = "aeroact-train --config config/train_embedded.yaml"
+ANSWER_TOKENS = 24  # spatial answers are a short sentence ("The red tower is higher.")
+PROGRESS_TOKENS = 64  # a completed span may be two or three sub-instructions
 
 
 class Policy(ABC):
@@ -34,6 +36,14 @@ class Policy(ABC):
 
     def reset(self) -> None:
         """Forget per-episode state (none for the model policies: each decision is self-contained)."""
+
+    def answer(self, frame: np.ndarray, question: str) -> str:
+        """Answer a free question about the current view (`/aeroact/query`)."""
+        raise NotImplementedError(f"{type(self).__name__} cannot answer questions")
+
+    def progress(self, frames: Sequence[np.ndarray], instruction: str) -> str:
+        """Which part of `instruction` the keyframes `frames` have completed (`/aeroact/progress`)."""
+        raise NotImplementedError(f"{type(self).__name__} cannot report progress")
 
 
 class AeroActPolicy(Policy):
@@ -75,6 +85,20 @@ class AeroActPolicy(Policy):
         """Drop cached visual tokens and prefix KV (a new episode shares no frames with the last)."""
         if self.caches is not None:
             self.caches.clear()
+
+    def answer(self, frame: np.ndarray, question: str) -> str:
+        """The spatial-perception task: the paper's spatial prompt over the current frame."""
+        from aeroact_ros.policy.decoding import answer
+        from aeroact_ros.prompts import spatial_prompt
+
+        return answer(self.model, self.processor, [frame], spatial_prompt(question), ANSWER_TOKENS)
+
+    def progress(self, frames: Sequence[np.ndarray], instruction: str) -> str:
+        """The trajectory-reasoning task over the keyframes: the completed sub-instruction(s)."""
+        from aeroact_ros.policy.decoding import answer
+
+        return answer(self.model, self.processor, frames, self.processor.trajectory_prompt(instruction, len(frames)),
+                      PROGRESS_TOKENS)
 
 
 def make_caches(model: Any, processor: Any, cache: bool = True, prefix_cache: bool = True,

@@ -20,7 +20,7 @@ from transformers import AutoImageProcessor, AutoModelForImageTextToText, AutoPr
 from aeroact_ros.policy import Policy
 from aeroact_ros.policy.decoding import action_candidates, token_trie, trie_allowed
 from aeroact_ros.policy.processing import FrameError, check_frame
-from aeroact_ros.prompts import IMAGE_TOKEN, navigation_prompt
+from aeroact_ros.prompts import IMAGE_TOKEN, navigation_prompt, spatial_prompt, trajectory_prompt
 
 #: Placeholder the Qwen2-VL family expands per image (one per merged vision patch).
 QWEN_IMAGE_PAD = "<|image_pad|>"
@@ -114,20 +114,28 @@ class HFVisionLanguagePolicy(Policy):
         """Stateless: every decision sees its frames and instruction afresh."""
 
     def decide(self, frames: Sequence[np.ndarray], instruction: str, previous: Sequence[str] = ()) -> str:
+        return self._generate(frames, navigation_prompt(instruction, len(frames)), self.constrained)
+
+    def answer(self, frame: np.ndarray, question: str) -> str:
+        return self._generate([frame], spatial_prompt(question), constrained=False)
+
+    def progress(self, frames: Sequence[np.ndarray], instruction: str) -> str:
+        return self._generate(frames, trajectory_prompt(len(frames), instruction), constrained=False)
+
+    def _generate(self, frames: Sequence[np.ndarray], prompt: str, constrained: bool) -> str:
+        """Greedy text for `prompt` over `frames`; `constrained`: only action label texts."""
         if not frames:
-            raise FrameError("decide needs at least one frame (the current view)")
+            raise FrameError("the model needs at least one frame (the current view)")
         images = [Image.fromarray(check_frame(f)) for f in frames]
-        text = self.processor.apply_chat_template(
-            chat_messages(navigation_prompt(instruction, len(images))), add_generation_prompt=True, tokenize=False
-        )
+        text = self.processor.apply_chat_template(chat_messages(prompt), add_generation_prompt=True, tokenize=False)
         inputs = self.processor(text=[text], images=images, return_tensors="pt")
         inputs = {k: v.to(self.model.device) for k, v in inputs.items()}
         n_prompt = inputs["input_ids"].shape[1]
         allowed = None
-        if self.constrained:
+        if constrained:
             def allowed(_: int, ids: torch.Tensor) -> list[int]:
                 return trie_allowed(self.trie, ids[n_prompt:].tolist(), self.eos_id)
-        max_new = self.max_candidate_tokens if self.constrained else self.max_new_tokens
+        max_new = self.max_candidate_tokens if constrained else self.max_new_tokens
         with torch.inference_mode():
             out = self.model.generate(**inputs, max_new_tokens=max_new, do_sample=False,
                                       prefix_allowed_tokens_fn=allowed, eos_token_id=self.eos_id,

@@ -17,7 +17,7 @@ import numpy as np
 import torch
 from transformers import AutoTokenizer, PreTrainedTokenizerBase
 
-from aeroact_ros.prompts import IMAGE_TOKEN, navigation_prompt
+from aeroact_ros.prompts import IMAGE_TOKEN, navigation_prompt, trajectory_prompt
 
 PROCESSOR_FILE = "aeroact_processor.json"
 IGNORE_INDEX = -100
@@ -61,16 +61,19 @@ class AeroActProcessor:
     """Turns (prompt, frames, answer) into input_ids / attention_mask / pixel_values / labels."""
 
     def __init__(self, tokenizer: PreTrainedTokenizerBase, image_size: int = 96, patch_size: int = 16,
-                 stc_grid: int = 2, prompt_style: str = "paper", action_history: int | None = None) -> None:
+                 stc_grid: int = 2, prompt_style: str = "paper", action_history: int | None = None,
+                 trajectory_instruction: bool = False) -> None:
         """prompt_style / action_history: the navigation prompt the model was trained on
         (`prompts.navigation_prompt`; action_history None = the paper's prompt without the
-        drone's own actions)."""
+        drone's own actions); trajectory_instruction: its trajectory-reasoning prompts quoted the
+        instruction (`prompts.trajectory_prompt`)."""
         self.tokenizer = tokenizer
         self.image_size = image_size
         self.patch_size = patch_size
         self.stc_grid = stc_grid
         self.prompt_style = prompt_style
         self.action_history = action_history
+        self.trajectory_instruction = trajectory_instruction
         self.image_token_id = tokenizer.convert_tokens_to_ids(IMAGE_TOKEN)
         if self.image_token_id is None or self.image_token_id == tokenizer.unk_token_id:
             raise ValueError(f"tokenizer has no {IMAGE_TOKEN!r} token; build it with build_tokenizer")
@@ -92,6 +95,10 @@ class AeroActProcessor:
         if self.action_history is None:
             return navigation_prompt(instruction, num_frames, style=self.prompt_style)
         return navigation_prompt(instruction, num_frames, list(previous), self.prompt_style, self.action_history)
+
+    def trajectory_prompt(self, instruction: str, num_frames: int) -> str:
+        """The trajectory-reasoning prompt ("which sub-instruction has been completed?") as trained."""
+        return trajectory_prompt(num_frames, instruction if self.trajectory_instruction else None)
 
     def encode_answer(self, answer: str) -> list[int]:
         """Answer token ids as supervised (and as scored by constrained decoding): text + eos."""
@@ -156,7 +163,8 @@ class AeroActProcessor:
         directory.mkdir(parents=True, exist_ok=True)
         self.tokenizer.save_pretrained(directory)
         settings = {"image_size": self.image_size, "patch_size": self.patch_size, "stc_grid": self.stc_grid,
-                    "prompt_style": self.prompt_style, "action_history": self.action_history}
+                    "prompt_style": self.prompt_style, "action_history": self.action_history,
+                    "trajectory_instruction": self.trajectory_instruction}
         (directory / PROCESSOR_FILE).write_text(json.dumps(settings, indent=2) + "\n")
 
     @classmethod
