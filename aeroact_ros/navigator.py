@@ -12,7 +12,7 @@ import enum
 import json
 import sys
 from dataclasses import dataclass
-from typing import Any, Callable, Protocol, Sequence
+from typing import Any, Callable, Sequence
 
 import numpy as np
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
@@ -42,6 +42,7 @@ from aeroact_ros.interface import (
     subscribe_latched_or_plain,
 )
 from aeroact_ros.keyframes import KeyframeBuffer
+from aeroact_ros.policy import Policy, load_policy
 from aeroact_ros.queries import DeskSettings, QueryDesk
 from aeroact_ros.safety import (
     Limits,
@@ -70,14 +71,6 @@ NOT_ARMED = "vehicle not armed in OFFBOARD yet"
 OUTPUT_NOT_READY = (LINK_LOST, NOT_ARMED)
 
 
-class Policy(Protocol):
-    """What the navigator needs from `aeroact_ros.policy.Policy`."""
-
-    def decide(self, frames: list[np.ndarray], instruction: str, previous: Sequence[str] = ()) -> str: ...
-
-    def reset(self) -> None: ...
-
-
 class Phase(enum.Enum):
     """Where the decide -> fly -> observe cycle is (finer than the published NavState)."""
 
@@ -96,7 +89,8 @@ class Frame:
 # name -> (default, description); the type comes from the default.
 PARAMETERS: dict[str, tuple[Any, str]] = {
     "policy": ("embedded", "Policy spec for aeroact_ros.policy.load_policy: 'embedded', a model directory, "
-                           "or 'expert' (privileged sim planner, tests only; needs odom and expert_* parameters)"),
+                           "the baselines 'random' / 'action-sampling', or 'expert' (privileged sim planner, "
+                           "tests only; needs odom and expert_* parameters)"),
     "action_space": ("aerialvln", "Action space the model's text is parsed in: aerialvln | openfly"),
     "num_frames": (8, "K: keyframes sampled per decision (first and current always kept)"),
     "num_threads": (1, "torch threads for inference (0 = torch's default). 1: measured on 2 cores, an embedded "
@@ -305,8 +299,6 @@ class Navigator(Node):
 
     def _load_policy(self, p: dict[str, Any]) -> Policy:
         import torch
-
-        from aeroact_ros.policy import load_policy
 
         if p["num_threads"] > 0:
             torch.set_num_threads(p["num_threads"])

@@ -2,7 +2,7 @@
 # With sim_bridge, also set use_sim_time: true (sim_bridge publishes /clock).
 navigator:
   ros__parameters:
-    # Policy spec for aeroact_ros.policy.load_policy: 'embedded', a model directory, or 'expert' (privileged sim planner, tests only; needs odom and expert_* parameters)
+    # Policy spec for aeroact_ros.policy.load_policy: 'embedded', a model directory, the baselines 'random' / 'action-sampling', or 'expert' (privileged sim planner, tests only; needs odom and expert_* parameters)
     policy: embedded
     # Action space the model's text is parsed in: aerialvln | openfly
     action_space: aerialvln

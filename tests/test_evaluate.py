@@ -5,7 +5,7 @@ import json
 
 import pytest
 
-from aeroact_ros.training.baselines import ActionSamplingPolicy, BaselineError, RandomPolicy
+from aeroact_ros.policy.baselines import ActionSamplingPolicy, BaselineError, RandomPolicy
 from aeroact_ros.training.evaluate import EvalConfig, EvalError, evaluate, main, run_episode
 
 
@@ -76,6 +76,17 @@ def test_bad_configuration_is_rejected(tmp_path):
         main(["--policy", "action-sampling", "--label-counts", str(tmp_path / "none.json"),
               "--episodes", "1", "--out", str(tmp_path / "x")])
     assert RandomPolicy(0).decide([], "x").startswith("The next action is")
+
+
+def test_baselines_are_policies_by_name():
+    from aeroact_ros.policy import load_policy
+
+    a, b = load_policy("random", seed=4), load_policy("random", seed=4)
+    assert [a.decide([], "x") for _ in range(5)] == [b.decide([], "x") for _ in range(5)]
+    sampled = load_policy("action-sampling", seed=1)  # the embedded model's training labels
+    assert isinstance(sampled, ActionSamplingPolicy) and sampled.decide([], "x") in sampled.labels
+    with pytest.raises(FileNotFoundError, match="action-sampling"):
+        load_policy("no-such-policy")
 
 
 def test_ablation_sweep_writes_table(tmp_path):

@@ -5,7 +5,8 @@ spec is "embedded" (the checkpoint shipped in `policy/embedded/`), a local check
 image-text-to-text VLM), "expert" (the simulator's privileged planner, for tests and evaluation:
 imported from sim_bridge only when asked for), "perception-oracle" (simulator-only as well: decides
 from the current frame's exact layers and its own actions, the upper bound for a camera policy),
-or a name registered with `register_policy`.
+the paper's baselines "random" and "action-sampling" (`policy/baselines.py`), or a name
+registered with `register_policy`.
 """
 from __future__ import annotations
 
@@ -16,7 +17,6 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
-import torch
 
 EMBEDDED_DIR = Path(__file__).resolve().parent / "embedded"
 TRAIN_HINT = "aeroact-train --config config/train_embedded.yaml"
@@ -60,6 +60,8 @@ class AeroActPolicy(Policy):
         from aeroact_ros.policy.modeling import AeroActForCausalLM
         from aeroact_ros.policy.processing import AeroActProcessor
         from aeroact_ros.policy.quantize import check_quantize_mode, quantize_model
+
+        import torch
 
         if num_threads is not None:
             torch.set_num_threads(num_threads)
@@ -115,6 +117,8 @@ def make_caches(model: Any, processor: Any, cache: bool = True, prefix_cache: bo
 
 
 _REGISTRY: dict[str, Callable[..., Policy]] = {}
+#: The paper's reference baselines (`policy/baselines.py`): name -> class.
+BASELINES = {"random": "RandomPolicy", "action-sampling": "ActionSamplingPolicy"}
 
 
 def register_policy(name: str, factory: Callable[..., Policy]) -> None:
@@ -152,6 +156,10 @@ def load_policy(spec: str, **kw: Any) -> Policy:
         from sim_bridge.oracle import PerceptionOraclePolicy
 
         return PerceptionOraclePolicy(**kw)
+    if spec in BASELINES:
+        from aeroact_ros.policy import baselines
+
+        return getattr(baselines, BASELINES[spec])(**kw)
     if spec == "embedded":
         if _model_type(EMBEDDED_DIR) is None:
             raise FileNotFoundError(
@@ -160,7 +168,7 @@ def load_policy(spec: str, **kw: Any) -> Policy:
         return AeroActPolicy(EMBEDDED_DIR, **kw)
     directory = Path(spec).expanduser()
     if not directory.is_dir():
-        known = ["embedded", *sorted(_REGISTRY)]
+        known = ["embedded", "expert", "perception-oracle", *BASELINES, *sorted(_REGISTRY)]
         raise FileNotFoundError(f"policy spec {spec!r} is neither a registered name {known} nor a directory")
     model_type = _model_type(directory)
     if model_type is None:

@@ -4,6 +4,5 @@
   episodes in the AerialVLN layout, lazily decoded frames, batching;
 - `train`: weighted multi-task SFT on the transformers Trainer (`aeroact-train`);
 - `evaluate`: closed-loop evaluation in the simulator (`aeroact-eval`);
-- `baselines`: the random and action-sampling reference policies;
 - `ablations`: the paper's ablations as config overrides, trained and evaluated into one table.
 """

@@ -26,7 +26,7 @@ from tqdm import tqdm
 
 from aeroact_ros.actions import ACTION_SPACES, ActionParseError, action_text, parse_action
 from aeroact_ros.metrics import aggregate, aggregate_by_difficulty
-from aeroact_ros.training.baselines import ActionSamplingPolicy, RandomPolicy
+from aeroact_ros.policy.baselines import BaselineError
 from aeroact_ros.training.dataset import DEAF_INSTRUCTION, config_from_dict, select_history
 
 FALLBACKS = ("turn_right", "hold")
@@ -95,26 +95,12 @@ def config_from_training(cfg: EvalConfig, provenance: dict[str, Any]) -> EvalCon
     return replace(cfg, **updates)
 
 
-def load_label_counts(path: str) -> dict[str, float]:
-    """Training label distribution from a PROVENANCE.json (key label_counts) or a plain {label: count}."""
-    if not path:
-        raise EvalError("action-sampling needs label_counts: a PROVENANCE.json or a {label: count} JSON")
-    try:
-        data = json.loads(Path(path).read_text())
-    except (OSError, json.JSONDecodeError) as exc:
-        raise EvalError(f"cannot read label counts from {path}: {exc}") from exc
-    counts = data.get("label_counts", data)
-    if not isinstance(counts, dict) or not all(isinstance(v, (int, float)) for v in counts.values()):
-        raise EvalError(f"{path} holds no {{label: count}} mapping")
-    return counts
-
-
 PolicyFactory = Callable[[Any, int], Any]  # (env, episode seed) -> Policy
 
 
 def policy_factory(spec: str, cfg: EvalConfig) -> PolicyFactory:
     """Build policies for one worker: a model is loaded once, baselines are seeded per episode."""
-    from aeroact_ros.policy import load_policy
+    from aeroact_ros.policy import BASELINES, load_policy
 
     if spec == "expert":
         return lambda env, seed: load_policy(
@@ -123,11 +109,12 @@ def policy_factory(spec: str, cfg: EvalConfig) -> PolicyFactory:
         return lambda env, seed: load_policy(
             spec, situation=lambda: (env.renderer(env.episode.scene_seed), env.scene, env.episode, env.uav.state),
             space=cfg.space)
-    if spec == "random":
-        return lambda env, seed: RandomPolicy(seed, cfg.space)
-    if spec == "action-sampling":
-        counts = load_label_counts(cfg.label_counts)
-        return lambda env, seed: ActionSamplingPolicy(counts, seed)
+    if spec in BASELINES:  # seeded per episode: results do not depend on the worker count
+        from aeroact_ros.policy.baselines import load_label_counts
+
+        extra = {"label_counts": load_label_counts(cfg.label_counts) if cfg.label_counts else None} \
+            if spec == "action-sampling" else {}
+        return lambda env, seed: load_policy(spec, seed=seed, space=cfg.space, **extra)
 
     policy = load_policy(spec, quantize=cfg.quantize) if cfg.quantize else load_policy(spec)
 
@@ -400,7 +387,8 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--threads", type=int, default=1, help="torch threads per worker")
     p.add_argument("--plots", action="store_true", help="write a top-down plot per episode")
     p.add_argument("--fallback", choices=FALLBACKS, help="what unparseable output does")
-    p.add_argument("--label-counts", help="training label distribution for action-sampling")
+    p.add_argument("--label-counts", help="training label distribution for action-sampling (a PROVENANCE.json "
+                                          "or {label: count} JSON; default: the embedded model's)")
     p.add_argument("--max-steps", type=int, help="step budget per episode")
     p.add_argument("--quantize", choices=["int8"], help="quantize a model policy (int8: CPU dynamic, Linear layers)")
     p.add_argument("--blind", action="store_true", help="black out the frames the policy sees (input ablation)")
@@ -423,8 +411,6 @@ def main(argv: Sequence[str] | None = None) -> int:
                "fallback": args.fallback, "label_counts": args.label_counts, "max_steps": args.max_steps,
                "quantize": args.quantize, "blind": args.blind or None, "deaf": args.deaf or None}
         cfg = replace(cfg, **{k: v for k, v in cli.items() if v is not None})
-        if args.policy == "action-sampling" and not cfg.label_counts:
-            cfg = replace(cfg, label_counts=str(policy_dir("embedded") / PROVENANCE))
         if args.stepwise or args.spatial_qa:
             report, name = ((stepwise_accuracy(args.policy, cfg), "stepwise.json") if args.stepwise
                             else (spatial_accuracy(args.policy, cfg), "spatial_qa.json"))
@@ -433,7 +419,7 @@ def main(argv: Sequence[str] | None = None) -> int:
             print(json.dumps(report, indent=2))
             return 0
         summary = evaluate(args.policy, cfg, args.out, args.workers, args.plots, args.threads)
-    except (EvalError, FileNotFoundError) as exc:
+    except (EvalError, BaselineError, FileNotFoundError) as exc:
         raise SystemExit(f"aeroact-eval: {exc}") from exc
     print(metrics_markdown(with_levels(summary)), end="")
     return 0
