@@ -15,7 +15,6 @@ deciding; the count of decisions made is printed). The policy is --policy
 from __future__ import annotations
 
 import argparse
-import json
 import os
 import subprocess
 import sys
@@ -68,13 +67,8 @@ def navigator_cpu(policy_dir: Path, seconds: float, log: Path) -> dict[str, floa
     """CPU share of a navigator process idle and with an instruction, fed by a 30 Hz camera."""
     os.environ.update(ROS_DOMAIN_ID=str(DOMAIN_ID), ROS_AUTOMATIC_DISCOVERY_RANGE="LOCALHOST")
     import rclpy  # only this part needs a ROS graph
-    from rclpy.node import Node
-    from std_msgs.msg import String
 
-    from aeroact_ros.interface import LATCHED_QOS
-    from aeroact_ros.state import TERMINAL_STATES
-
-    TERMINAL = {state.value for state in TERMINAL_STATES}
+    from aeroact_ros.commander import Commander
 
     cmd = [sys.executable, "-m", "aeroact_ros.navigator", "--ros-args", "-p", f"policy:={policy_dir}",
            "-p", "odom_topic:=''"]
@@ -82,26 +76,11 @@ def navigator_cpu(policy_dir: Path, seconds: float, log: Path) -> dict[str, floa
         proc = subprocess.Popen(cmd, cwd=REPO, env=dict(os.environ), stdout=out, stderr=subprocess.STDOUT)
     context = rclpy.Context()
     rclpy.init(context=context, domain_id=DOMAIN_ID)
-    node = Node("pipeline_bench_camera", context=context)
+    commander = Commander(context=context, name="pipeline_bench")
     try:
         frame = rgb_to_image(flight_frames(1)[0])
-        camera = node.create_publisher(type(frame), "camera/image_raw", 10)
-        instruction = node.create_publisher(String, "/aeroact/instruction", LATCHED_QOS)
-        actions: list[str] = []
-        states: list[str] = []
+        camera = commander.node.create_publisher(type(frame), "camera/image_raw", 10)
         instructed = False
-
-        def on_state(msg: String) -> None:
-            states.append(msg.data)
-            # An episode the policy ended (a random model often says stop at once) is restarted,
-            # so the instructed phase keeps deciding for the whole window.
-            if instructed and json.loads(msg.data).get("state") in TERMINAL:
-                instruction.publish(String(data=INSTRUCTION))
-
-        node.create_subscription(String, "/aeroact/action", lambda m: actions.append(m.data), 100)
-        node.create_subscription(String, "/aeroact/state", on_state, 100)
-        executor = rclpy.executors.SingleThreadedExecutor(context=context)
-        executor.add_node(node)
 
         def stream(duration: float) -> None:
             end, tick = time.monotonic() + duration, time.monotonic()
@@ -110,10 +89,14 @@ def navigator_cpu(policy_dir: Path, seconds: float, log: Path) -> dict[str, floa
                     raise SystemExit(f"navigator exited with {proc.returncode}; see {log}")
                 camera.publish(frame)
                 tick += 1.0 / CAMERA_HZ
-                executor.spin_once(timeout_sec=max(0.0, tick - time.monotonic()))
+                commander.executor.spin_once(timeout_sec=max(0.0, tick - time.monotonic()))
+                # An episode the policy ended (a random model often says stop at once) is restarted,
+                # so the instructed phase keeps deciding for the whole window.
+                if instructed and commander.feedback().terminal:
+                    commander.fly(INSTRUCTION)
 
         deadline = time.monotonic() + 120.0
-        while not states:  # model loaded and node up
+        while not commander.states:  # model loaded and node up
             if time.monotonic() > deadline:
                 raise SystemExit(f"navigator published no state within 120 s; see {log}")
             stream(0.5)
@@ -122,15 +105,15 @@ def navigator_cpu(policy_dir: Path, seconds: float, log: Path) -> dict[str, floa
         for phase in ("idle", "instructed"):
             if phase == "instructed":
                 instructed = True
-                instruction.publish(String(data=INSTRUCTION))
+                commander.fly(INSTRUCTION)
             before, t0 = proc_cpu_seconds(proc.pid), time.monotonic()
-            n_actions = len(actions)
+            n_actions = len(commander.actions)
             stream(seconds)
             result[phase] = (proc_cpu_seconds(proc.pid) - before) / (time.monotonic() - t0)
-            result[f"{phase}_decisions"] = len(actions) - n_actions
+            result[f"{phase}_decisions"] = len(commander.actions) - n_actions
         return result
     finally:
-        node.destroy_node()
+        commander.close()
         rclpy.try_shutdown(context=context)
         proc.terminate()
         proc.wait(timeout=10)

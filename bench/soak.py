@@ -156,12 +156,9 @@ def main(argv: list[str] | None = None) -> None:
 
     import rclpy
     import torch
-    from rclpy.executors import SingleThreadedExecutor
-    from rclpy.node import Node
     from rclpy.parameter import Parameter
-    from std_msgs.msg import String
 
-    from aeroact_ros.interface import LATCHED_QOS
+    from aeroact_ros.commander import Commander
     from aeroact_ros.navigator import Navigator
     from aeroact_ros.policy import load_policy
     from bench_model import default_policy_spec, resolve_checkpoint
@@ -177,17 +174,12 @@ def main(argv: list[str] | None = None) -> None:
     rclpy.init()
     params = {**NAV_PARAMS, "max_episode_steps": args.episode_steps}
     nav = Navigator(policy=policy, parameter_overrides=[Parameter(k, value=v) for k, v in params.items()])
-    helper = Node("soak_instructor")
-    instruction = helper.create_publisher(String, "/aeroact/instruction", LATCHED_QOS)
-    executor = SingleThreadedExecutor()
-    executor.add_node(nav)
-    executor.add_node(helper)
+    commander = Commander(nodes=[nav])
+    executor = commander.executor
     minutes: list[Minute] = []
     counters = nav.status.counters
     try:
-        while instruction.get_subscription_count() == 0:
-            executor.spin_once(timeout_sec=0.1)
-        instruction.publish(String(data=INSTRUCTION))
+        commander.fly(INSTRUCTION)
         seconds = int(args.minutes * 60)
         last_decisions, last_frames, episode = counters.decisions, counters.frames, nav.status.episode_id
         t_next = time.monotonic() + 1.0
@@ -197,8 +189,7 @@ def main(argv: list[str] | None = None) -> None:
             while time.monotonic() < t_next:
                 executor.spin_once(timeout_sec=max(0.0, min(0.05, t_next - time.monotonic())))
                 if nav.status.terminal:  # the episode ended (stop, refusal): keep the navigator deciding
-                    instruction.publish(String(data=INSTRUCTION))
-                    executor.spin_once(timeout_sec=0.05)  # let the instruction arrive before checking again
+                    commander.fly(INSTRUCTION)
             t_next += 1.0
             m = minutes[-1]
             m.rss.append(rss_mb())
@@ -216,9 +207,8 @@ def main(argv: list[str] | None = None) -> None:
     finally:
         camera.send_signal(signal.SIGINT)
         camera.wait(10)
-        executor.shutdown()
+        commander.close()
         nav.destroy_node()
-        helper.destroy_node()
         rclpy.try_shutdown()
     print(f"counters: {vars(counters)}")
     if isinstance(policy, KeepFlying):
