@@ -17,7 +17,8 @@ _PREAMBLE = "Imagine you are a robot programmed for navigation tasks. You have b
 
 
 class PromptError(ValueError):
-    """An instruction, question or frame count that cannot make a prompt."""
+    """An instruction, question or frame count that cannot make a prompt (or a prompt whose
+    `<image>` count does not match the frames given)."""
 
 
 def clean_text(text: str, what: str = "instruction", max_chars: int = MAX_INSTRUCTION_CHARS) -> str:

@@ -12,7 +12,7 @@ from typing import Any
 
 
 class NavState(str, Enum):
-    """Top-level navigator state (DESIGN.md: `/aeroact/state` key `state`)."""
+    """Top-level navigator state (docs/ros.md: `/aeroact/state` key `state`)."""
 
     IDLE = "IDLE"  # no instruction yet, or the last episode was cancelled/finished and cleared
     NAVIGATING = "NAVIGATING"  # deciding or flying primitives

@@ -24,6 +24,7 @@ from PIL import Image
 from tqdm import tqdm
 
 from aeroact_ros.actions import AIRVLN_ACTION_IDS, merge_actions, names_from_airvln_ids
+from aeroact_ros.training.dataset import DatasetError
 from msg_adapters.frames import quaternion_to_yaw, yaw_to_quaternion
 from sim_bridge.episodes import Episode, SubInstruction, generate_episode, scene_for
 from sim_bridge.render import Camera, Renderer
@@ -32,10 +33,6 @@ from sim_bridge.world import SPLITS
 FRAME_DIR = "rgb"
 SEGMENTS_FILE = "labeled_segments.json"
 QA_FILE = "spatial_qa.json"
-
-
-class DatasetError(ValueError):
-    """A dataset directory that does not have the expected layout."""
 
 
 def frame_name(i: int) -> str:
@@ -243,6 +240,8 @@ def _record(root: Path, e: dict, segments: dict, qa: dict, single: bool) -> Data
     actions = names_from_airvln_ids(e.get("actions", []))
     subs, keys = _segments(segments.get(eid, []), len(actions))
     text = e.get("instruction", {}).get("instruction_text") or " ".join(s.text for s in subs)
+    if not text.strip():
+        raise DatasetError(f"episode {eid} has no instruction.instruction_text and no labeled segments")
     goals = e.get("goals") or [{}]
     rot = e.get("start_rotation")
 

@@ -8,7 +8,8 @@ from PIL import Image
 
 from aeroact_ros.actions import AIRVLN_ACTION_IDS, merge_actions
 from sim_bridge.episodes import generate_episodes
-from sim_bridge.export import DatasetError, load_dataset, main, quaternion_to_yaw, yaw_to_quaternion
+from aeroact_ros.training.dataset import DatasetError
+from sim_bridge.export import load_dataset, main, quaternion_to_yaw, yaw_to_quaternion
 
 from demo_data import DEMO
 

@@ -14,7 +14,8 @@ from aeroact_ros.policy.modeling import (
     count_parameters,
     spatial_token_compression,
 )
-from aeroact_ros.policy.processing import IGNORE_INDEX, AeroActProcessor, FrameError, PromptError
+from aeroact_ros.policy.processing import IGNORE_INDEX, AeroActProcessor, FrameError
+from aeroact_ros.prompts import PromptError
 from aeroact_ros.policy.tokenizer import build_tokenizer
 from aeroact_ros.prompts import IMAGE_TOKEN, navigation_prompt
 

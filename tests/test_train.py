@@ -122,3 +122,16 @@ def test_vision_pretraining_runs_first_and_freezes_the_tower(tmp_path):
     assert _vision_stage(cfg, model, tmp_path / "data", 32, tmp_path / "run", fresh=False, resume=False) is None
     assert not any(p.requires_grad for p in model.vision_tower.parameters())
     assert all(p.requires_grad for n, p in model.named_parameters() if not n.startswith("vision_tower"))
+
+
+def test_a_malformed_export_ends_training_with_a_one_line_error(tmp_path, capsys):
+    from aeroact_ros.training.train import main
+
+    (tmp_path / "train.json").write_text('{"episodes": [{"episode_id": "e0"}]}')  # no instruction, no frames
+    config = tmp_path / "run.yaml"
+    config.write_text(f"export: {{dir: {tmp_path}, split: train, episodes: 1}}\n"
+                      f"train: {{output_dir: {tmp_path / 'out'}, work_dir: {tmp_path / 'work'}}}\n")
+    with pytest.raises(SystemExit) as exc:
+        main(["--config", str(config)])
+    message = str(exc.value)
+    assert message.startswith("aeroact-train:") and "\n" not in message and "e0" in message

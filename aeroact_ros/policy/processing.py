@@ -17,7 +17,7 @@ import numpy as np
 import torch
 from transformers import AutoTokenizer, PreTrainedTokenizerBase
 
-from aeroact_ros.prompts import IMAGE_TOKEN, navigation_prompt, trajectory_prompt
+from aeroact_ros.prompts import IMAGE_TOKEN, PromptError, navigation_prompt, trajectory_prompt
 
 PROCESSOR_FILE = "aeroact_processor.json"
 IGNORE_INDEX = -100
@@ -28,10 +28,6 @@ IMAGE_STD = (0.5, 0.5, 0.5)
 
 class FrameError(ValueError):
     """A frame is not an H x W x 3 uint8 RGB array."""
-
-
-class PromptError(ValueError):
-    """The prompt's `<image>` count does not match the frames given."""
 
 
 def check_frame(frame: Any) -> np.ndarray:

@@ -30,6 +30,7 @@ import torch.nn.functional as F
 import yaml
 
 from aeroact_ros.policy.cache import FrozenTowerCache
+from aeroact_ros.policy.tokenizer import TokenizerError
 from aeroact_ros.training.dagger import DaggerConfig, collect_round, dagger_samples, select_round
 from aeroact_ros.training.dataset import (
     AeroActDataset,
@@ -472,7 +473,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     try:
         cfg = load_config(args.config, args.overrides)
         provenance = train(cfg, resume=args.resume, config_path=args.config)
-    except (TrainConfigError, DatasetError) as exc:
+    except (TrainConfigError, DatasetError, TokenizerError) as exc:
         raise SystemExit(f"aeroact-train: {exc}") from exc
     if provenance:
         print(json.dumps({k: provenance[k] for k in ("samples", "steps", "train_loss", "wall_time_s")}))
