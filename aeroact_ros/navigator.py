@@ -62,12 +62,12 @@ from aeroact_ros.worker import Call, DecisionWorker
 from msg_adapters.frames import quaternion_to_yaw
 from msg_adapters.image import ImageError, compressed_to_rgb, downscale, image_to_rgb
 from msg_adapters.stamps import stamp_seconds
-from msg_adapters.mavlink import MavlinkLink, SetpointStreamer, mode_matches
+from msg_adapters.mavlink import MODE_REQUESTS, MavlinkLink, SetpointStreamer, mode_matches
 from msg_adapters.twist import segment_to_twist
 
 Vec3 = tuple[float, float, float]
 LINK_LOST = "vehicle link lost"
-NOT_ARMED = "vehicle not armed in OFFBOARD yet"
+NOT_ARMED = "vehicle not armed in the requested mode yet"
 OUTPUT_NOT_READY = (LINK_LOST, NOT_ARMED)
 
 
@@ -99,7 +99,8 @@ PARAMETERS: dict[str, tuple[Any, str]] = {
     "output": ("twist", "Motion output: twist (TwistStamped on cmd_vel) | mavlink (setpoints to mavlink_url)"),
     "mavlink_url": ("udpout:127.0.0.1:14550", "pymavlink connection string of the vehicle when output=mavlink"),
     "mavlink_rate": (20.0, "Hz (wall) of the MAVLink setpoint stream; >= 2 for PX4"),
-    "mavlink_request_offboard": (False, "Ask the vehicle for OFFBOARD/GUIDED mode and arm it (off by default)"),
+    "mavlink_mode": ("none", "none | px4_offboard | ardupilot_guided: ask the vehicle for that mode and arm it, and "
+                             "hold until it is in it ('none', the default: the pilot switches modes)"),
     "mavlink_link_timeout": (3.0, "s (wall) without a vehicle heartbeat before the link counts as lost (keep it "
                                   "above 1 s: vehicles beat at 1 Hz): motion stops, the plan in flight is dropped "
                                   "and re-decided once the vehicle is back"),
@@ -180,12 +181,13 @@ class TwistOutput:
 class MavlinkOutput:
     """Velocity setpoints to a MAVLink vehicle, streamed by msg_adapters' own thread."""
 
-    def __init__(self, url: str, rate_hz: float, request_offboard: bool, link_timeout: float) -> None:
-        self._request_offboard = request_offboard
+    def __init__(self, url: str, rate_hz: float, mode: str, link_timeout: float) -> None:
+        if mode != "none" and mode not in MODE_REQUESTS:
+            raise ValueError(f"mavlink_mode must be none or one of {MODE_REQUESTS}, got {mode!r}")
+        self._mode = None if mode == "none" else mode
         self._link = MavlinkLink(url, link_timeout=link_timeout)
-        self._streamer = SetpointStreamer(self._link, rate_hz=rate_hz,
-                                          request_mode="px4_offboard" if request_offboard else None,
-                                          arm=request_offboard).start()
+        self._streamer = SetpointStreamer(self._link, rate_hz=rate_hz, request_mode=self._mode,
+                                          arm=self._mode is not None).start()
 
     def send(self, linear: Vec3, yaw_rate: float, stamp: Any) -> None:
         self._streamer.set_velocity(linear, yaw_rate)
@@ -198,8 +200,8 @@ class MavlinkOutput:
         if self._streamer.link_lost:
             return LINK_LOST
         vehicle = self._link.vehicle
-        if self._request_offboard and vehicle is not None and not (
-                vehicle.armed and mode_matches("px4_offboard", vehicle.base_mode, vehicle.custom_mode)):
+        if self._mode and vehicle is not None and not (
+                vehicle.armed and mode_matches(self._mode, vehicle.base_mode, vehicle.custom_mode)):
             return NOT_ARMED
         return ""
 
@@ -326,7 +328,7 @@ class Navigator(Node):
         if p["output"] == "twist":
             return TwistOutput(self)
         if p["output"] == "mavlink":
-            return MavlinkOutput(p["mavlink_url"], p["mavlink_rate"], p["mavlink_request_offboard"],
+            return MavlinkOutput(p["mavlink_url"], p["mavlink_rate"], p["mavlink_mode"],
                                  p["mavlink_link_timeout"])
         raise ValueError(f"output must be twist or mavlink, got {p['output']!r}")
 

@@ -16,8 +16,8 @@ navigator:
     mavlink_url: udpout:127.0.0.1:14550
     # Hz (wall) of the MAVLink setpoint stream; >= 2 for PX4
     mavlink_rate: 20.0
-    # Ask the vehicle for OFFBOARD/GUIDED mode and arm it (off by default)
-    mavlink_request_offboard: false
+    # none | px4_offboard | ardupilot_guided: ask the vehicle for that mode and arm it, and hold until it is in it ('none', the default: the pilot switches modes)
+    mavlink_mode: none
     # s (wall) without a vehicle heartbeat before the link counts as lost (keep it above 1 s: vehicles beat at 1 Hz): motion stops, the plan in flight is dropped and re-decided once the vehicle is back
     mavlink_link_timeout: 3.0
     # Camera topic (sensor_msgs/Image, sensor-data QoS)

@@ -58,7 +58,7 @@ def test_expert_reaches_goal_through_mavlink(ros_context: Any, ros_env: dict[str
     sim_params = {**SIM, "episode_index": 1, "real_time_factor": 4.0,
                   "mavlink_url": f"udpin:127.0.0.1:{port}", "mavlink_require_offboard": True}
     nav_params = expert_navigator(1, output="mavlink", mavlink_url=f"udpout:127.0.0.1:{port}",
-                                  mavlink_rate=100.0, mavlink_request_offboard=True)
+                                  mavlink_rate=100.0, mavlink_mode="px4_offboard")
     probe, _, sim, _ = fly_episode(ros_context, launch, sim_params, nav_params, 100)
     assert not probe.cmd_vel  # motion went over MAVLink only
     assert "armed=True main_mode=6" in sim.output()

@@ -191,3 +191,25 @@ def test_num_threads_sets_torch_threads_before_the_policy_loads(ros_context) -> 
         nav.destroy_node()
     finally:
         torch.set_num_threads(before)
+
+
+@pytest.mark.parametrize("mode, custom_mode", [("px4_offboard", 6 << 16), ("ardupilot_guided", 4)])
+def test_mavlink_mode_holds_until_the_vehicle_is_armed_in_that_mode(mode: str, custom_mode: int) -> None:
+    import time
+
+    from pymavlink.dialects.v20 import common as mavlink
+
+    from aeroact_ros.navigator import NOT_ARMED, MavlinkOutput
+    from msg_adapters.mavlink import VehicleState
+
+    out = MavlinkOutput("udpout:127.0.0.1:14999", 20.0, mode, 3.0)
+    try:
+        custom = mavlink.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED
+        for base, shown, expected in ((custom, custom_mode, NOT_ARMED), (custom | mavlink.MAV_MODE_FLAG_SAFETY_ARMED, 0,
+                                      NOT_ARMED), (custom | mavlink.MAV_MODE_FLAG_SAFETY_ARMED, custom_mode, "")):
+            out._link.vehicle = VehicleState(1, 1, 2, 3, base, shown, time.monotonic())
+            assert out.not_ready() == expected
+    finally:
+        out.close()
+    with pytest.raises(ValueError, match="mavlink_mode"):
+        MavlinkOutput("udpout:127.0.0.1:14999", 20.0, "offboard", 3.0)
