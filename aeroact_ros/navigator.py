@@ -215,8 +215,9 @@ class Navigator(Node):
 
     def __init__(self, policy: Policy | None = None, **node_kwargs: Any) -> None:
         super().__init__("navigator", **node_kwargs)
+        # All read once here: read_only, so `ros2 param set` is refused rather than ignored.
         for name, (default, description) in PARAMETERS.items():
-            self.declare_parameter(name, default, ParameterDescriptor(description=description))
+            self.declare_parameter(name, default, ParameterDescriptor(description=description, read_only=True))
         p = {name: self.get_parameter(name).value for name in PARAMETERS}
         self.space = get_space(p["action_space"]).name
         self.limits = Limits(p["min_altitude"], p["max_altitude"], p["max_distance"], p["max_linear_speed"],

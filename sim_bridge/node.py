@@ -41,6 +41,8 @@ _ZERO: tuple[Vec3, float] = ((0.0, 0.0, 0.0), 0.0)
 #: ROS treats time 0 as "unset": sim time starts here.
 SIM_T0 = 1.0
 
+#: Parameters that can change at run time: setting one loads that episode.
+RELOADABLE = ("split", "seed", "episode_index")
 PARAMETERS: dict[str, tuple[Any, str]] = {
     "split": ("val_unseen", "Episode split: train | val_seen | val_unseen"),
     "seed": (0, "Episode generation seed"),
@@ -134,7 +136,8 @@ class SimBridge(Node):
     def __init__(self, **node_kwargs: Any) -> None:
         super().__init__("sim_bridge", **node_kwargs)
         for name, (default, description) in PARAMETERS.items():
-            self.declare_parameter(name, default, ParameterDescriptor(description=description))
+            self.declare_parameter(name, default, ParameterDescriptor(description=description,
+                                                                      read_only=name not in RELOADABLE))
         p = {name: self.get_parameter(name).value for name in PARAMETERS}
         self.p = p
         self.dt = 1.0 / p["physics_rate"]
@@ -193,8 +196,10 @@ class SimBridge(Node):
             self._finish("stop" if state == "STOPPED" else "aborted", state)
 
     def _on_set_parameters(self, params: list) -> SetParametersResult:
+        """The episode selection loads that episode; the other parameters are read_only (read once
+        at start), so rclpy refuses to change them instead of this node silently ignoring them."""
         for param in params:
-            if param.name in ("split", "seed", "episode_index"):
+            if param.name in RELOADABLE:
                 self.p[param.name] = param.value
                 self._reload = True
         return SetParametersResult(successful=True)

@@ -213,3 +213,16 @@ def test_mavlink_mode_holds_until_the_vehicle_is_armed_in_that_mode(mode: str, c
         out.close()
     with pytest.raises(ValueError, match="mavlink_mode"):
         MavlinkOutput("udpout:127.0.0.1:14999", 20.0, "offboard", 3.0)
+
+
+def test_parameters_are_read_once_so_setting_them_later_is_refused(ros_context) -> None:
+    from rclpy.parameter import Parameter
+
+    from conftest import TextPolicy, make_navigator
+
+    nav = make_navigator(ros_context, TextPolicy("The next action is stop."))
+    try:
+        result = nav.set_parameters([Parameter("max_altitude", value=500.0)])[0]
+        assert not result.successful and nav.limits.max_altitude == 120.0
+    finally:
+        nav.destroy_node()

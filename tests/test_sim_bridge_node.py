@@ -122,7 +122,9 @@ def test_navigator_stop_ends_episode_and_reload_republishes(sim: SimHarness) -> 
     sim.navigator_state("STOPPED")
     sim.until(lambda: sim.probe.result is not None, "the episode result")
     assert sim.probe.result["end_reason"] == "stop"
-    sim.sim.set_parameters([Parameter("episode_index", value=2)])
+    refused = sim.sim.set_parameters([Parameter("real_time_factor", value=1.0)])[0]
+    assert not refused.successful and sim.sim.p["real_time_factor"] != 1.0  # read once at start: refused
+    assert sim.sim.set_parameters([Parameter("episode_index", value=2)])[0].successful
     _, episode = load_episode("val_unseen", 0, 2)
     sim.until(lambda: sim.instructions[-1:] == [episode.instruction], "the next episode's instruction")
 
