@@ -154,7 +154,7 @@ def caption(action: str, progress: str) -> str:
 
 def report(result: dict[str, Any], frames: list[tuple[np.ndarray, str, str]], out: Path,
            args: argparse.Namespace) -> int:
-    from sim_bridge.node import load_episode
+    from sim_bridge.episodes import load_episode
     from sim_bridge.plot import frames_strip, plot_episode_record
 
     _, episode = load_episode(args.split, args.seed, args.episode_index)

@@ -308,22 +308,11 @@ class Navigator(Node):
         if p["policy"] == "expert":
             # Tests/evaluation only: the sim's planner on the true pose from odom, so a closed
             # loop through ROS is checked (timing, frames of reference) independently of a model.
-            return load_policy("expert", situation=self._expert_situation(p), space=self.space)
+            return load_policy("expert", split=p["expert_split"], seed=p["expert_seed"],
+                               episode_index=p["expert_episode_index"], space=self.space,
+                               pose=lambda: None if self._odom is None else
+                               (self._odom.x, self._odom.y, self._odom.z, self._odom.yaw))
         return load_policy(p["policy"], space=self.space)
-
-    def _expert_situation(self, p: dict[str, Any]) -> Callable[[], tuple[Any, Any, Any] | None]:
-        from sim_bridge.node import load_episode
-        from sim_bridge.uav import UAVState
-
-        scene, episode = load_episode(p["expert_split"], p["expert_seed"], p["expert_episode_index"])
-
-        def situation() -> tuple[Any, Any, Any] | None:
-            pose = self._odom
-            if pose is None:
-                return None
-            return scene, episode, UAVState(np.array([pose.x, pose.y, pose.z]), pose.yaw)
-
-        return situation
 
     def _make_output(self, p: dict[str, Any]) -> Any:
         if p["output"] == "twist":

@@ -549,3 +549,11 @@ def spatial_qa(scene: Scene, episode: Episode, rng: np.random.Generator) -> list
         for qa in qa_at(scene, np.array(episode.reference_path[f]), episode.reference_yaw[f], rng, named):
             out.append({"frame": f, **qa})
     return out
+
+
+def load_episode(split: str, seed: int, index: int) -> tuple[Scene, Episode]:
+    """The (scene, episode) of `generate_episodes(split, ..., seed)[index]`."""
+    if index < 0:
+        raise ValueError(f"episode_index must be >= 0, got {index}")
+    episode = generate_episodes(split, index + 1, seed)[index]
+    return scene_for(episode.scene_seed), episode

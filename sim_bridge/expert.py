@@ -169,3 +169,18 @@ class ExpertPolicy:
 
     def reset(self) -> None:
         """Stateless: the expert plans from the current state at every decision."""
+
+
+def expert_on_pose(split: str, seed: int, episode_index: int,
+                   pose: Callable[[], tuple[float, float, float, float] | None], space: str = "aerialvln") -> ExpertPolicy:
+    """The expert of a sim_bridge episode flown through ROS: the episode is regenerated from the
+    same (split, seed, index) sim_bridge got, `pose()` is the true (x, y, z, yaw) from odometry."""
+    from sim_bridge.episodes import load_episode
+
+    scene, episode = load_episode(split, seed, episode_index)
+
+    def situation() -> tuple[CollisionWorld, Route, UAVState] | None:
+        known = pose()
+        return None if known is None else (scene, episode, UAVState(np.array(known[:3]), known[3]))
+
+    return ExpertPolicy(situation, space)

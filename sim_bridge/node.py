@@ -31,7 +31,7 @@ from msg_adapters.frames import yaw_to_quaternion
 from msg_adapters.image import rgb_to_image
 from msg_adapters.stamps import time_msg
 from msg_adapters.twist import twist_to_command
-from sim_bridge.episodes import Episode, generate_episodes, scene_for
+from sim_bridge.episodes import Episode, load_episode
 from sim_bridge.render import Camera, Renderer
 from sim_bridge.uav import UAV, UAVState
 from sim_bridge.world import Scene
@@ -63,14 +63,6 @@ PARAMETERS: dict[str, tuple[Any, str]] = {
     "path_spacing": (5.0, "m between recorded path points while moving (rest poses are always recorded)"),
     "success_radius": (20.0, "Success radius for the episode metrics, m"),
 }
-
-
-def load_episode(split: str, seed: int, index: int) -> tuple[Scene, Episode]:
-    """The (scene, episode) of `generate_episodes(split, ..., seed)[index]`."""
-    if index < 0:
-        raise ValueError(f"episode_index must be >= 0, got {index}")
-    episode = generate_episodes(split, index + 1, seed)[index]
-    return scene_for(episode.scene_seed), episode
 
 
 @dataclass

@@ -10,7 +10,8 @@ from typing import Any
 import pytest
 from conftest import TopicProbe, spin_until
 
-from sim_bridge.node import EpisodeRun, load_episode
+from sim_bridge.episodes import load_episode
+from sim_bridge.node import EpisodeRun
 
 
 class SimHarness:

@@ -147,10 +147,11 @@ def load_policy(spec: str, **kw: Any) -> Policy:
     if spec in _REGISTRY:
         return _REGISTRY[spec](**kw)
     if spec == "expert":
-        # The simulator's privileged planner (tests and evaluation only); needs situation=.
-        from sim_bridge.expert import ExpertPolicy
+        # The simulator's privileged planner (tests and evaluation only): situation= (aeroact-eval),
+        # or split / seed / episode_index / pose= (a navigator on sim_bridge's odometry).
+        from sim_bridge.expert import ExpertPolicy, expert_on_pose
 
-        return ExpertPolicy(**kw)
+        return ExpertPolicy(**kw) if "situation" in kw else expert_on_pose(**kw)
     if spec == "perception-oracle":
         # Simulator-only too: reads the rendered frame's layers; needs situation= (see sim_bridge.oracle).
         from sim_bridge.oracle import PerceptionOraclePolicy
