@@ -9,11 +9,11 @@ export ROS_AUTOMATIC_DISCOVERY_RANGE := LOCALHOST
 export ROS_DOMAIN_ID ?= 42
 export OMP_NUM_THREADS ?= 2
 
-.PHONY: venv test demo bench clean
+.PHONY: venv test lint demo bench clean
 
 venv: $(STAMP)
 
-$(STAMP): requirements.txt requirements-ros.txt requirements-runtime.txt requirements-dev.txt setup.py
+$(STAMP): requirements.txt requirements-ros.txt requirements-runtime.txt requirements-dev.txt setup.py ruff.toml
 	test -x $(VPY) || $(PY) -m venv $(VENV)
 	$(VPY) -m pip install -q --upgrade pip
 	$(VPY) -m pip install -q -r requirements-dev.txt
@@ -21,7 +21,11 @@ $(STAMP): requirements.txt requirements-ros.txt requirements-runtime.txt require
 	touch $(STAMP)
 
 test: $(STAMP)
+	$(VENV)/bin/ruff check .
 	$(VPY) -m pytest -q tests
+
+lint: $(STAMP)
+	$(VENV)/bin/ruff check .
 
 demo: $(STAMP)
 	$(VPY) -m aeroact_ros.demo

@@ -44,7 +44,8 @@ def decode_instruction(raw: bytes, max_chars: int) -> str:
     try:
         text = payload.decode("utf-8")
     except UnicodeDecodeError as exc:
-        raise InstructionError(f"instruction is not valid UTF-8 (byte {exc.start}: {payload[exc.start:exc.start + 4]!r})") from None
+        bad = payload[exc.start:exc.start + 4]
+        raise InstructionError(f"instruction is not valid UTF-8 (byte {exc.start}: {bad!r})") from None
     if "\x00" in text:
         raise InstructionError("instruction contains a NUL character")
     text = text.strip()

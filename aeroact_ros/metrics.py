@@ -171,7 +171,7 @@ def aggregate_by_difficulty(episodes: Sequence[Mapping[str, float]], levels: Seq
     """`aggregate` per level (`levels[i]` is episode i's); levels without episodes are left out."""
     if len(levels) != len(episodes):
         raise MetricsError(f"{len(levels)} levels for {len(episodes)} episodes")
-    return {lv: aggregate([ep for ep, l in zip(episodes, levels) if l == lv]) for lv in LEVELS if lv in levels}
+    return {lv: aggregate([ep for ep, level in zip(episodes, levels) if level == lv]) for lv in LEVELS if lv in levels}
 
 
 _PERCENT = {"sr": "success", "osr": "oracle_success", "ndtw": "ndtw", "sdtw": "sdtw", "spl": "spl"}

@@ -123,7 +123,8 @@ PARAMETERS: dict[str, tuple[Any, str]] = {
     "keyframe_size": (224, "Keyframes are stored with their longer side shrunk to this many pixels (0 = camera "
                            "resolution): bounds memory, e.g. 500 keyframes of 224x224 = 75 MB instead of 460 MB "
                            "at 640x480; keep it >= the policy's input size (embedded: 96)"),
-    "max_image_pixels": (4096 * 4096, "Images with more pixels (height x width) are rejected before decoding (compressed: from the header)"),
+    "max_image_pixels": (4096 * 4096, "Images with more pixels (height x width) are rejected before decoding "
+                                      "(compressed: from the header)"),
     "decision_timeout": (60.0, "s (node clock) a decision may take before it is abandoned (its late result is "
                                "discarded) and retried"),
     "max_decision_retries": (3, "Re-decisions after unparseable output / policy errors / refusals before ABORTED"),

@@ -14,7 +14,6 @@ import time
 os.environ.setdefault("OMP_NUM_THREADS", "1")
 
 import cv2  # noqa: E402
-import numpy as np  # noqa: E402
 
 from sim_bridge.render import Camera, Renderer  # noqa: E402
 from sim_bridge.world import generate_scene  # noqa: E402

@@ -94,7 +94,8 @@ def plot_episode_record(episode: Any, executed_path: Path3 | None, out_png: str 
                         success_radius, out_png, f"{episode.episode_id}: {episode.instruction}")
 
 
-def frames_strip(frames: Sequence[np.ndarray], captions: Sequence[str], out_png: str | Path, title: str = "", cols: int = 4) -> Path:
+def frames_strip(frames: Sequence[np.ndarray], captions: Sequence[str], out_png: str | Path, title: str = "",
+                 cols: int = 4) -> Path:
     """Egocentric frames in a grid, each with its caption (e.g. the action chosen there)."""
     if not frames or len(frames) != len(captions):
         raise PlotError(f"need one caption per frame and at least one frame, got {len(frames)} frames, {len(captions)} captions")
@@ -135,7 +136,8 @@ def main(argv: Sequence[str] | None = None) -> int:
     ap.add_argument("--seed", type=int, default=0, help="episode generation seed")
     ap.add_argument("--episode-index", type=int, default=0, help="index of the episode within (split, seed)")
     ap.add_argument("--out", required=True, help="output PNG for the top-down map")
-    ap.add_argument("--trajectory", help="JSON with the executed path (list of xyz, or {'path': [...]}, e.g. aeroact-eval's episodes/<id>.json)")
+    ap.add_argument("--trajectory", help="JSON with the executed path (list of xyz, or {'path': [...]}, "
+                                         "e.g. aeroact-eval's episodes/<id>.json)")
     ap.add_argument("--frames-out", help="also write a strip of egocentric frames along the reference to this PNG")
     ap.add_argument("--frames", type=int, default=8, help="frames in the strip")
     ap.add_argument("--map-out", help="also write the whole labelled city map of the episode's scene to this PNG")

@@ -311,9 +311,9 @@ class Renderer:
         f, cu, cv = cam.focal, cam.width / 2, cam.height / 2
         corners = np.where(_CORNER_BITS[None], self._hi[:, None, :], self._lo[:, None, :]) - pos  # N x 8 x 3
         h = cy * corners[..., 0] + sy * corners[..., 1]
-        l = -sy * corners[..., 0] + cy * corners[..., 1]
+        left = -sy * corners[..., 0] + cy * corners[..., 1]
         cp, sp = math.cos(pitch), math.sin(pitch)
-        cam_pts = np.stack([h * cp - corners[..., 2] * sp, l, h * sp + corners[..., 2] * cp], axis=-1)  # fwd, left, up
+        cam_pts = np.stack([h * cp - corners[..., 2] * sp, left, h * sp + corners[..., 2] * cp], axis=-1)  # fwd, left, up
         xf = cam_pts[..., 0]
         front = xf >= self.near
         with np.errstate(divide="ignore", invalid="ignore"):

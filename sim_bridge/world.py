@@ -211,7 +211,8 @@ class Scene:
                 ],
                 patches=[Patch(**p) for p in d["patches"]],
                 landmarks=[
-                    Landmark(**{**lm, "center": tuple(lm["center"]), "box_ids": list(lm["box_ids"]), "patch_ids": list(lm["patch_ids"])})
+                    Landmark(**{**lm, "center": tuple(lm["center"]), "box_ids": list(lm["box_ids"]),
+                                "patch_ids": list(lm["patch_ids"])})
                     for lm in d["landmarks"]
                 ],
             )
@@ -300,7 +301,8 @@ def _lot_building(b: _Builder, rng: np.random.Generator, x0: float, y0: float, x
     b.box(x0 + sx0, y0 + sy0, x1 - sx1, y1 - sy1, 0.0, round(height, 1), color, "building", f"building_{len(b.boxes):03d}")
 
 
-def _city_block(b: _Builder, rng: np.random.Generator, bounds: tuple[float, float, float, float], reserved: set[int]) -> list[tuple[float, float, float, float]]:
+def _city_block(b: _Builder, rng: np.random.Generator, bounds: tuple[float, float, float, float],
+                reserved: set[int]) -> list[tuple[float, float, float, float]]:
     """Fill a block with buildings on a 2x2 lot grid; returns the bounds of reserved lots (for landmarks)."""
     x0, y0, x1, y1 = bounds
     xm, ym = (x0 + x1) / 2, (y0 + y1) / 2
@@ -324,7 +326,8 @@ def _water_tank(b: _Builder, lot: tuple[float, float, float, float], color: str)
     z0, z1, h = 18.0, 28.0, 6.0
     tank = b.box(cx - h, cy - h, cx + h, cy + h, z0, z1, color, "water_tank", f"the {color} water tank")
     legs = [
-        b.box(cx + sx * (h - 1.5) - 0.5, cy + sy * (h - 1.5) - 0.5, cx + sx * (h - 1.5) + 0.5, cy + sy * (h - 1.5) + 0.5, 0.0, z0, "grey", "leg", f"the {color} water tank")
+        b.box(cx + sx * (h - 1.5) - 0.5, cy + sy * (h - 1.5) - 0.5, cx + sx * (h - 1.5) + 0.5, cy + sy * (h - 1.5) + 0.5,
+              0.0, z0, "grey", "leg", f"the {color} water tank")
         for sx in (-1, 1)
         for sy in (-1, 1)
     ]
@@ -368,7 +371,8 @@ def generate_scene(seed: int) -> Scene:
     b.landmark("the river", "river", "blue", patch_ids=[river])
     bx = _road_centers()[bridge_col]
     bridge_color = str(rng.choice(["grey", "red", "orange"]))
-    deck = b.box(bx - _ROAD / 2, w0 - 3, bx + _ROAD / 2, w1 + 3, _BRIDGE_CLEARANCE, _BRIDGE_CLEARANCE + _BRIDGE_DECK, bridge_color, "bridge", "the bridge over the river")
+    deck = b.box(bx - _ROAD / 2, w0 - 3, bx + _ROAD / 2, w1 + 3, _BRIDGE_CLEARANCE, _BRIDGE_CLEARANCE + _BRIDGE_DECK,
+                 bridge_color, "bridge", "the bridge over the river")
     b.landmark("the bridge over the river", "bridge", bridge_color, [deck])
 
     blocks = [(i, j) for i in range(_BLOCKS) for j in range(_BLOCKS) if j != river_row]
@@ -396,6 +400,7 @@ def generate_scene(seed: int) -> Scene:
         x0, y0, x1, y1 = special[blk]
         cx, cy, half = (x0 + x1) / 2, (y0 + y1) / 2, 7.0
         name = f"the tall {color} tower"
-        tower = b.box(cx - half, cy - half, cx + half, cy + half, 0.0, round(float(rng.uniform(95.0, 120.0)), 1), color, "tower", name)
+        top = round(float(rng.uniform(95.0, 120.0)), 1)
+        tower = b.box(cx - half, cy - half, cx + half, cy + half, 0.0, top, color, "tower", name)
         b.landmark(name, "tower", color, [tower])
     return Scene(int(seed), (-_HALF, -_HALF, _HALF, _HALF), b.boxes, b.patches, b.landmarks)

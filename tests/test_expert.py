@@ -86,10 +86,11 @@ def test_expert_climbs_over_an_unexpected_obstacle_and_stops_at_goal():
 def test_expert_targets_the_leg_it_is_on():
     r = route([(0.0, 100.0, 20.0), (100.0, 100.0, 30.0)])
     # Half-way along leg 1, facing along it: keep going.
-    assert expert_action(Scene(0, (-500, -500, 500, 500), [], [], []), r, UAVState(np.array([1.0, 50.0, 20.0]), math.pi / 2)) == "forward"
+    empty = Scene(0, (-500, -500, 500, 500), [], [], [])
+    assert expert_action(empty, r, UAVState(np.array([1.0, 50.0, 20.0]), math.pi / 2)) == "forward"
     # At waypoint 1: climb for leg 2, and keep climbing while above it.
     for z in (20.0, 24.0):
-        assert expert_action(Scene(0, (-500, -500, 500, 500), [], [], []), r, UAVState(np.array([1.0, 99.0, z]), math.pi / 2)) == "ascend"
+        assert expert_action(empty, r, UAVState(np.array([1.0, 99.0, z]), math.pi / 2)) == "ascend"
 
 
 def test_load_policy_expert_decides_from_the_situation_it_is_given() -> None:
