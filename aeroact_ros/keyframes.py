@@ -15,8 +15,13 @@ from __future__ import annotations
 
 import bisect
 import math
+from collections.abc import Sequence
 
 import numpy as np
+
+#: Which of the keyframes so far a decision sees: AeroAct's K uniformly sampled (first and current
+#: kept), the last K (a FIFO, the ablation), or only the current one.
+HISTORY_STRATEGIES = ("uniform", "fifo", "current")
 
 
 def sample_keyframe_indices(n: int, k: int = 8) -> list[int]:
@@ -32,6 +37,24 @@ def sample_keyframe_indices(n: int, k: int = 8) -> list[int]:
     return np.linspace(0, n - 1, k - 1, endpoint=False).astype(int).tolist() + [n - 1]
 
 
+def history_indices(n: int, strategy: str, k: int) -> list[int]:
+    """Indices (of n keyframes so far, the last one current) that a decision sees under `strategy`."""
+    if strategy == "uniform":
+        return sample_keyframe_indices(n, k)
+    if strategy not in HISTORY_STRATEGIES:
+        raise ValueError(f"history must be one of {HISTORY_STRATEGIES}, got {strategy!r}")
+    if n < 1:
+        raise ValueError("history pool is empty")
+    return list(range(max(0, n - k), n)) if strategy == "fifo" else [n - 1]
+
+
+def select_history(pool: Sequence[int], strategy: str, k: int) -> list[int]:
+    """The frames (items of `pool`, the keyframes so far, last = current) a decision sees."""
+    if not pool:
+        raise ValueError("history pool is empty")
+    return [pool[i] for i in history_indices(len(pool), strategy, k)]
+
+
 class KeyframeBuffer:
     """Keyframes of one episode, with their stamps; `sample()` is AeroAct's K-frame selection.
 
@@ -43,9 +66,13 @@ class KeyframeBuffer:
     (ties: the earlier). `exact` says whether every sample so far was served exactly.
     """
 
-    def __init__(self, k: int = 8, max_frames: int | None = None) -> None:
+    def __init__(self, k: int = 8, max_frames: int | None = None, strategy: str = "uniform") -> None:
+        """strategy: `HISTORY_STRATEGIES` (fifo / current keep only the frames they can still show)."""
         if isinstance(k, bool) or not isinstance(k, int) or k < 2:
             raise ValueError(f"k must be an int >= 2 (first and current frame), got {k!r}")
+        if strategy not in HISTORY_STRATEGIES:
+            raise ValueError(f"history must be one of {HISTORY_STRATEGIES}, got {strategy!r}")
+        self.strategy = strategy
         if max_frames is not None and (isinstance(max_frames, bool) or not isinstance(max_frames, int)
                                        or max_frames < k):
             raise ValueError(f"max_frames must be an int >= k={k} or None, got {max_frames!r}")
@@ -96,8 +123,13 @@ class KeyframeBuffer:
             self._evict_densest()
 
     def _drop_unselectable(self) -> None:
-        # Sample 1 (j = 1) is the smallest non-first index any sample from now on can pick.
         n = self._count
+        if self.strategy != "uniform":  # fifo / current: only the newest frames can be shown again
+            keep = self.k if self.strategy == "fifo" else 1
+            while len(self._held) > keep:
+                del self._frames[self._held.pop(0)]
+            return
+        # Sample 1 (j = 1) is the smallest non-first index any sample from now on can pick.
         if n < self.k:
             return
         lowest = sample_keyframe_indices(n, self.k)[1]
@@ -112,7 +144,7 @@ class KeyframeBuffer:
 
     def sampled_indices(self) -> list[int]:
         """Indices (into all frames added) that `sample()` returns frames for."""
-        return sample_keyframe_indices(self._count, self.k)
+        return history_indices(self._count, self.strategy, self.k)
 
     def _resolve(self, index: int) -> int:
         if index in self._frames:

@@ -42,7 +42,7 @@ from aeroact_ros.interface import (
     subscribe_latched_or_plain,
 )
 from aeroact_ros.keyframes import KeyframeBuffer
-from aeroact_ros.policy import Policy, load_policy
+from aeroact_ros.policy import Policy, load_policy, read_provenance
 from aeroact_ros.queries import DeskSettings, QueryDesk
 from aeroact_ros.safety import (
     Limits,
@@ -92,7 +92,9 @@ PARAMETERS: dict[str, tuple[Any, str]] = {
                            "the baselines 'random' / 'action-sampling', or 'expert' (privileged sim planner, "
                            "tests only; needs odom and expert_* parameters)"),
     "action_space": ("aerialvln", "Action space the model's text is parsed in: aerialvln | openfly"),
-    "num_frames": (8, "K: keyframes sampled per decision (first and current always kept)"),
+    "num_frames": (0, "K: keyframes per decision; 0 = the checkpoint's (its PROVENANCE.json), 8 without one"),
+    "history": ("", "Which keyframes a decision sees: uniform (AeroAct: K sampled, first and current kept) | fifo "
+                    "(the last K) | current; '' = the checkpoint's (its PROVENANCE.json), uniform without one"),
     "num_threads": (1, "torch threads for inference (0 = torch's default). 1: measured on 2 cores, an embedded "
                        "decision took p50 44 ms idle, 1.5 s with 2 threads next to two busy processes, 65 ms "
                        "with 1 thread under the same load (a companion computer is rarely idle)"),
@@ -243,7 +245,8 @@ class Navigator(Node):
         self.start_altitude = p["start_altitude"]
 
         self.status = NavigatorStatus()
-        self._buffer = KeyframeBuffer(k=p["num_frames"])
+        k, strategy = self._history(p)
+        self._buffer = KeyframeBuffer(k=k, strategy=strategy)
         self._camera_watchdog = Watchdog(p["camera_timeout"])
         self._repetition = RepetitionRule(p["repeat_stop_identical"], p["repeat_stop_turns"])
         self._phase = Phase.IDLE
@@ -300,6 +303,17 @@ class Navigator(Node):
         self.get_logger().info(f"navigator ready: policy={shown!r} space={self.space} output={p['output']}")
 
     # ---------------------------------------------------------------- construction helpers
+
+    def _history(self, p: dict[str, Any]) -> tuple[int, str]:
+        """K and the history strategy: the parameters, else the checkpoint's training settings, so
+        a model flies under ROS with the history it was trained (and `aeroact-eval` flies it) with."""
+        data = read_provenance(p["policy"]).get("config", {}).get("data", {})
+        k = p["num_frames"] or int(data.get("num_frames", 8))
+        strategy = p["history"] or data.get("history", "uniform")
+        if data.get("keyframe_selection") is False:
+            self.get_logger().warning("the checkpoint was trained with every frame as a keyframe "
+                                      "(keyframe_selection false); the node keeps one keyframe per decision")
+        return max(k, 2), strategy
 
     def _load_policy(self, p: dict[str, Any]) -> Policy:
         import torch

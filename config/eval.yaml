@@ -11,8 +11,11 @@ space: aerialvln
 num_frames: 8           # K
 history: uniform        # uniform | fifo | current
 keyframe_selection: true
-fallback: turn_right    # unparseable output: turn_right (paper) | hold (re-decide, costs a step)
+fallback: turn_right    # unparseable output: turn_right (paper) | hold (as the node: re-decide, then end the episode)
+max_decision_retries: 3 # hold: re-decisions before the episode ends (the node's max_decision_retries)
 max_primitives: 12      # cap on primitives one decision may execute
+repeat_stop_identical: 40  # AirVLN's rule, as the node applies it: stop after 40 identical primitives ...
+repeat_stop_turns: 30      # ... or 30 turns in a row (0 = off)
 blind: false
 deaf: false
 label_counts: ""        # action-sampling: PROVENANCE.json or {label: count}; empty = the embedded model's

@@ -6,8 +6,10 @@ navigator:
     policy: embedded
     # Action space the model's text is parsed in: aerialvln | openfly
     action_space: aerialvln
-    # K: keyframes sampled per decision (first and current always kept)
-    num_frames: 8
+    # K: keyframes per decision; 0 = the checkpoint's (its PROVENANCE.json), 8 without one
+    num_frames: 0
+    # Which keyframes a decision sees: uniform (AeroAct: K sampled, first and current kept) | fifo (the last K) | current; '' = the checkpoint's (its PROVENANCE.json), uniform without one
+    history: ''
     # torch threads for inference (0 = torch's default). 1: measured on 2 cores, an embedded decision took p50 44 ms idle, 1.5 s with 2 threads next to two busy processes, 65 ms with 1 thread under the same load (a companion computer is rarely idle)
     num_threads: 1
     # Motion output: twist (TwistStamped on cmd_vel) | mavlink (setpoints to mavlink_url)

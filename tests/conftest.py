@@ -189,13 +189,14 @@ class TopicProbe:
         return self.states[-1]["state"] if self.states else ""
 
 
-def make_navigator(context: Any, policy: Any, **params: Any) -> Any:
-    """An in-process Navigator with an injected policy and parameter overrides."""
+def make_navigator(context: Any, injected: Any, **params: Any) -> Any:
+    """An in-process Navigator with an injected policy and parameter overrides (`policy=` is the
+    parameter: the spec whose PROVENANCE.json the node reads)."""
     from rclpy.parameter import Parameter
 
     from aeroact_ros.navigator import Navigator
 
-    return Navigator(policy=policy, context=context,
+    return Navigator(policy=injected, context=context,
                      parameter_overrides=[Parameter(k, value=v) for k, v in params.items()])
 
 

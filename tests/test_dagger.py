@@ -90,7 +90,8 @@ def test_one_dagger_round_collects_relabels_and_fine_tunes(tmp_path):
         assert all(max(frames) < flown["frames"] for frames, _, _ in flown["decisions"])
     assert (tmp_path / "run1" / "round-1" / "model.safetensors").is_file()
     # A round directory is evaluated with the frame size and history it was trained with.
-    from aeroact_ros.training.evaluate import EvalConfig, config_from_training, read_provenance
+    from aeroact_ros.policy import read_provenance
+    from aeroact_ros.training.evaluate import EvalConfig, config_from_training
 
     flown = config_from_training(EvalConfig(), read_provenance(str(tmp_path / "run1" / "round-1")))
     assert flown.image_size == 32 and flown.num_frames == 4

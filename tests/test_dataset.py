@@ -20,8 +20,8 @@ from aeroact_ros.training.dataset import (
     config_from_dict,
     mirror_text,
     navigation_samples,
-    select_history,
 )
+from aeroact_ros.keyframes import select_history
 
 from demo_data import DEMO
 
@@ -84,7 +84,7 @@ def test_ablation_switches():
 def test_select_history_rejects_bad_input():
     assert select_history(range(20), "fifo", 8) == list(range(12, 20))
     assert select_history([3, 5], "current", 8) == [5]
-    with pytest.raises(DatasetError):
+    with pytest.raises(ValueError):
         select_history([], "uniform", 8)
     with pytest.raises(DatasetError):
         DataConfig(history="lifo")

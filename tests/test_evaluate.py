@@ -61,9 +61,11 @@ def test_unparseable_output_counted_and_bounded(fallback):
     episode = generate_episodes("val_seen", 1, 0)[0]
     env = NavEnv(split="val_seen", max_steps=cfg.max_steps, image_size=cfg.image_size)
     result = run_episode(episode, Babbler(), env, cfg)
-    assert result["parse_failures"] == result["decisions"] == 12
-    # turn_right flies the budget as turns in place; hold never moves the UAV at all.
-    assert result["steps"] == (12 if fallback == "turn_right" else 0)
+    # turn_right (the paper's rule) flies the budget as turns in place; hold re-decides like the
+    # node (1 + max_decision_retries tries), then ends the episode where it is, never having moved.
+    assert result["parse_failures"] == result["decisions"] == (12 if fallback == "turn_right" else 4)
+    assert result["steps"] == (12 if fallback == "turn_right" else 1)
+    assert result["forced_stop"] == ("" if fallback == "turn_right" else "4 failed decisions")
     assert all(point == pytest.approx(episode.start_position) for point in result["path"])
 
 
@@ -136,3 +138,27 @@ def test_stepwise_accuracy_scores_reference_states(tmp_path, capsys):
                  "--out", str(tmp_path / "random")]) == 0
     random = json.loads((tmp_path / "random" / "stepwise.json").read_text())
     assert random["kind_accuracy"] < 60.0 and random["deaf"] is True
+
+
+class Spinner:
+    """Turns in place for ever."""
+
+    def decide(self, frames, instruction, previous=()):
+        return "The next action is turn left 90 degrees."
+
+    def reset(self):
+        pass
+
+
+def test_the_airvln_repetition_rule_ends_an_episode_offline_as_in_the_node():
+    from sim_bridge.env import NavEnv
+    from sim_bridge.episodes import generate_episodes
+
+    cfg = EvalConfig(split="val_seen", episodes=1, max_steps=200, image_size=16)
+    episode = generate_episodes("val_seen", 1, 0)[0]
+    env = NavEnv(split="val_seen", max_steps=cfg.max_steps, image_size=cfg.image_size)
+    result = run_episode(episode, Spinner(), env, cfg)
+    assert result["forced_stop"] == "30 turns in a row" and result["steps"] == 31  # 30 turns, then the stop
+    off = run_episode(episode, Spinner(), env, EvalConfig(split="val_seen", image_size=16, max_steps=60,
+                                                           repeat_stop_turns=0, repeat_stop_identical=0))
+    assert off["forced_stop"] == "" and off["steps"] == 60

@@ -136,3 +136,17 @@ def test_bad_input_rejected_and_clear_resets():
     for k, cap in ((1, None), (8, 7), (8, 2.5)):
         with pytest.raises(ValueError):
             KeyframeBuffer(k, max_frames=cap)  # type: ignore[arg-type]
+
+
+@pytest.mark.parametrize("strategy, held", [("fifo", 8), ("current", 1)])
+def test_buffer_serves_the_fifo_and_current_histories_from_the_newest_frames(strategy: str, held: int) -> None:
+    from aeroact_ros.keyframes import select_history
+
+    buf = KeyframeBuffer(k=8, strategy=strategy)
+    for i in range(30):
+        buf.add(np.full((2, 2, 3), i, np.uint8), float(i))
+        picked = [int(f[0, 0, 0]) for f in buf.sample()]
+        assert picked == select_history(list(range(i + 1)), strategy, 8)
+        assert buf.stored <= held and buf.exact
+    with pytest.raises(ValueError, match="history"):
+        KeyframeBuffer(k=8, strategy="lifo")

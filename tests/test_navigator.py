@@ -226,3 +226,22 @@ def test_parameters_are_read_once_so_setting_them_later_is_refused(ros_context) 
         assert not result.successful and nav.limits.max_altitude == 120.0
     finally:
         nav.destroy_node()
+
+
+def test_the_node_flies_the_history_the_checkpoint_was_trained_with(ros_context, tmp_path) -> None:
+    import json
+
+    from conftest import TextPolicy, make_navigator
+
+    (tmp_path / "PROVENANCE.json").write_text(json.dumps({"config": {"data": {"history": "fifo", "num_frames": 4}}}))
+    nav = make_navigator(ros_context, TextPolicy("The next action is stop."), policy=str(tmp_path))
+    try:
+        assert (nav._buffer.k, nav._buffer.strategy) == (4, "fifo")
+    finally:
+        nav.destroy_node()
+    nav = make_navigator(ros_context, TextPolicy("The next action is stop."), policy=str(tmp_path),
+                         history="current", num_frames=6)  # parameters win
+    try:
+        assert (nav._buffer.k, nav._buffer.strategy) == (6, "current")
+    finally:
+        nav.destroy_node()

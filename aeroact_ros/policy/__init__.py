@@ -20,6 +20,7 @@ import numpy as np
 
 EMBEDDED_DIR = Path(__file__).resolve().parent / "embedded"
 TRAIN_HINT = "aeroact-train --config config/train_embedded.yaml"
+PROVENANCE = "PROVENANCE.json"
 ANSWER_TOKENS = 24  # spatial answers are a short sentence ("The red tower is higher.")
 PROGRESS_TOKENS = 64  # a completed span may be two or three sub-instructions
 
@@ -101,6 +102,22 @@ class AeroActPolicy(Policy):
 
         return answer(self.model, self.processor, frames, self.processor.trajectory_prompt(instruction, len(frames)),
                       PROGRESS_TOKENS)
+
+
+def checkpoint_dir(spec: str) -> Path | None:
+    """The directory of a checkpoint policy spec ("embedded" or a path); None for other specs."""
+    if spec == "embedded":
+        return EMBEDDED_DIR
+    path = Path(spec).expanduser()
+    return path if path.is_dir() else None
+
+
+def read_provenance(spec: str) -> dict[str, Any]:
+    """The PROVENANCE.json beside a trained checkpoint (empty for policies without one)."""
+    path = checkpoint_dir(spec)
+    if path is None or not (path / PROVENANCE).is_file():
+        return {}
+    return json.loads((path / PROVENANCE).read_text())
 
 
 def make_caches(model: Any, processor: Any, cache: bool = True, prefix_cache: bool = True,
@@ -187,4 +204,5 @@ def load_policy(spec: str, **kw: Any) -> Policy:
     return policy
 
 
-__all__ = ["AeroActPolicy", "EMBEDDED_DIR", "Policy", "load_policy", "make_caches", "register_policy"]
+__all__ = ["AeroActPolicy", "EMBEDDED_DIR", "Policy", "checkpoint_dir", "load_policy", "make_caches", "read_provenance",
+           "register_policy"]

@@ -13,7 +13,7 @@ from pathlib import Path
 import numpy as np
 
 from aeroact_ros.actions import ACTION_SPACES, action_text
-from aeroact_ros.policy import EMBEDDED_DIR, Policy
+from aeroact_ros.policy import EMBEDDED_DIR, PROVENANCE, Policy
 
 
 class BaselineError(ValueError):
@@ -56,7 +56,7 @@ class ActionSamplingPolicy(Policy):
         None: the shipped embedded model's training labels. (`space` is accepted like every
         policy's; the labels already are texts of one space.)"""
         if label_counts is None:
-            label_counts = EMBEDDED_DIR / "PROVENANCE.json"
+            label_counts = EMBEDDED_DIR / PROVENANCE
         if isinstance(label_counts, (str, Path)):
             label_counts = load_label_counts(label_counts)
         labels = [k for k, v in label_counts.items() if v > 0]

@@ -20,13 +20,13 @@ from dataclasses import replace
 from pathlib import Path
 from typing import Any
 
+from aeroact_ros.policy import PROVENANCE, read_provenance
 from aeroact_ros.training.evaluate import (
     EvalConfig,
     config_from_training,
     evaluate,
     load_eval_config,
     metrics_markdown,
-    read_provenance,
 )
 from aeroact_ros.training.train import load_config, train
 
@@ -57,7 +57,7 @@ def run_variant(name: str, config: str, overrides: Sequence[str], out: Path, eva
     group, variant_overrides = VARIANTS[name]
     model_dir = out / name / "model"
     rows = []
-    if not (model_dir / "PROVENANCE.json").is_file():
+    if not (model_dir / PROVENANCE).is_file():
         cfg = load_config(config, [*overrides, *variant_overrides,
                                    f"train.output_dir={model_dir}", f"train.work_dir={out / name / 'run'}"])
         train(cfg, config_path=config)

@@ -26,11 +26,10 @@ import numpy as np
 from PIL import Image
 
 from aeroact_ros.actions import action_weights, merge_actions
-from aeroact_ros.keyframes import sample_keyframe_indices
+from aeroact_ros.keyframes import HISTORY_STRATEGIES, sample_keyframe_indices, select_history
 from aeroact_ros.prompts import PROMPT_STYLES, navigation_prompt, spatial_prompt, trajectory_prompt
 
 TASKS = ("nav", "sp", "tr")
-HISTORY_STRATEGIES = ("uniform", "fifo", "current")
 #: Instruction the "deaf" control sees instead of the real one.
 DEAF_INSTRUCTION = "Follow the route."
 
@@ -113,19 +112,6 @@ class Sample:
     answer: str
     weight: float = 1.0
     mirrored: bool = False  # frames flipped left-right (the text is already mirrored)
-
-
-def select_history(pool: Sequence[int], strategy: str, k: int) -> list[int]:
-    """Frames shown at a decision, from the keyframes so far (the last one is the current frame)."""
-    if not pool:
-        raise DatasetError("history pool is empty")
-    if strategy == "uniform":
-        return [pool[i] for i in sample_keyframe_indices(len(pool), k)]
-    if strategy == "fifo":
-        return list(pool[-k:])
-    if strategy == "current":
-        return [pool[-1]]
-    raise DatasetError(f"unknown history strategy {strategy!r}")
 
 
 def instruction_for(record: EpisodeRecord, cfg: DataConfig) -> str:

@@ -26,11 +26,13 @@ from tqdm import tqdm
 
 from aeroact_ros.actions import ACTION_SPACES, ActionParseError, action_text, parse_action
 from aeroact_ros.metrics import aggregate, aggregate_by_difficulty
+from aeroact_ros.safety import RepetitionRule
+from aeroact_ros.policy import checkpoint_dir, read_provenance
 from aeroact_ros.policy.baselines import BaselineError
-from aeroact_ros.training.dataset import DEAF_INSTRUCTION, config_from_dict, select_history
+from aeroact_ros.keyframes import select_history
+from aeroact_ros.training.dataset import DEAF_INSTRUCTION, config_from_dict
 
 FALLBACKS = ("turn_right", "hold")
-PROVENANCE = "PROVENANCE.json"
 DEFAULT_CONFIG = Path(__file__).resolve().parents[2] / "config" / "eval.yaml"
 
 
@@ -53,6 +55,9 @@ class EvalConfig:
     keyframe_selection: bool = True  # False: every primitive's frame enters the history
     fallback: str = "turn_right"
     max_primitives: int = 12
+    max_decision_retries: int = 3  # fallback "hold": re-decisions after unparseable output, then abort
+    repeat_stop_identical: int = 40  # AirVLN's rule, as the navigator node applies it (0 = off)
+    repeat_stop_turns: int = 30
     blind: bool = False
     deaf: bool = False
     label_counts: str = ""  # PROVENANCE.json / label-count JSON for "action-sampling"
@@ -65,23 +70,6 @@ class EvalConfig:
             raise EvalError(f"unknown action space {self.space!r}")
         if self.episodes < 1 or self.max_steps < 1:
             raise EvalError("episodes and max_steps must be >= 1")
-
-
-def read_provenance(spec: str) -> dict[str, Any]:
-    """The PROVENANCE.json beside a trained checkpoint (empty for policies without one)."""
-    path = policy_dir(spec)
-    if path is None or not (path / PROVENANCE).is_file():
-        return {}
-    return json.loads((path / PROVENANCE).read_text())
-
-
-def policy_dir(spec: str) -> Path | None:
-    if spec == "embedded":
-        from aeroact_ros.policy import EMBEDDED_DIR
-
-        return Path(EMBEDDED_DIR)
-    path = Path(spec)
-    return path if path.is_dir() else None
 
 
 def config_from_training(cfg: EvalConfig, provenance: dict[str, Any]) -> EvalConfig:
@@ -141,6 +129,9 @@ def run_episode(episode: Any, policy: Any, env: Any, cfg: EvalConfig,
     parse_failures = 0
     budget = cfg.max_steps
     fallback = ACTION_SPACES[cfg.space].primitive("turn_right")
+    repetition = RepetitionRule(cfg.repeat_stop_identical, cfg.repeat_stop_turns)
+    forced = ""  # why the loop, not the policy, ended the episode
+    failed_in_a_row = 0
     while not obs.done and budget > 0:
         chosen = select_history(range(len(keyframes)), cfg.history, cfg.num_frames)
         frames = [np.zeros_like(keyframes[i]) if cfg.blind else keyframes[i] for i in chosen]
@@ -148,11 +139,16 @@ def run_episode(episode: Any, policy: Any, env: Any, cfg: EvalConfig,
         text = policy.decide(frames, instruction, previous)
         try:
             primitives = parse_action(text, cfg.space, cfg.max_primitives)
+            failed_in_a_row = 0
         except ActionParseError:
             parse_failures += 1
-            if cfg.fallback == "hold":
-                budget -= 1
+            failed_in_a_row += 1
+            if cfg.fallback == "hold":  # as the node: hold, re-decide on the same frames, then abort
                 decisions.append({"text": text, "primitives": [], "frames": chosen, "previous": previous})
+                if failed_in_a_row > cfg.max_decision_retries:
+                    forced = f"{failed_in_a_row} failed decisions"
+                    obs = env.step(ACTION_SPACES[cfg.space].primitive("stop"))
+                    break
                 continue
             primitives = [fallback]
         decisions.append({"text": text, "primitives": [p.name for p in primitives], "frames": chosen,
@@ -168,11 +164,15 @@ def run_episode(episode: Any, policy: Any, env: Any, cfg: EvalConfig,
                 break
         if flown and primitives[0].name != "stop":
             executed.append(action_text(primitives[0].name, flown, cfg.space))
+        forced = "" if obs.done else repetition.update([p.name for p in primitives[:flown]])
+        if forced:  # the episode ends where the drone is, as if it had said stop
+            obs = env.step(ACTION_SPACES[cfg.space].primitive("stop"))
+            break
         if cfg.keyframe_selection:
             keyframes.append(obs.rgb)  # the frame after a decision's primitives is a keyframe
     result = dict(env.metrics())
     result.update(episode_id=episode.episode_id, instruction=episode.instruction, difficulty=episode.difficulty,
-                  decisions=len(decisions), parse_failures=parse_failures,
+                  decisions=len(decisions), parse_failures=parse_failures, forced_stop=forced,
                   actions=decisions, path=[list(p) for p in env.path])
     return result
 
@@ -295,7 +295,7 @@ def spatial_accuracy(spec: str, cfg: EvalConfig) -> dict[str, Any]:
     from sim_bridge.env import NavEnv
     from sim_bridge.episodes import generate_episodes
 
-    policy = load_policy(spec) if policy_dir(spec) is not None else None
+    policy = load_policy(spec) if checkpoint_dir(spec) is not None else None
     if not isinstance(policy, AeroActPolicy):
         raise EvalError(f"--spatial-qa needs an AeroAct checkpoint ('embedded' or its directory), not {spec!r}")
     env = NavEnv(split=cfg.split, image_size=cfg.image_size, space=cfg.space)

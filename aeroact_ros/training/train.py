@@ -29,6 +29,7 @@ import torch
 import torch.nn.functional as F
 import yaml
 
+from aeroact_ros.policy import PROVENANCE
 from aeroact_ros.policy.cache import FrozenTowerCache
 from aeroact_ros.policy.tokenizer import TokenizerError
 from aeroact_ros.training.dagger import DaggerConfig, collect_round, dagger_samples, select_round
@@ -44,7 +45,6 @@ from aeroact_ros.training.dataset import (
 from aeroact_ros.training.vision_pretrain import VisionConfig, pretrain_vision
 
 REPO_ROOT = Path(__file__).resolve().parents[2]
-PROVENANCE = "PROVENANCE.json"
 TOKENIZER_DIR = "tokenizer"
 
 

@@ -260,7 +260,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     import argparse
 
     from aeroact_ros.policy.modeling import AeroActForCausalLM
-    from aeroact_ros.training.evaluate import policy_dir
+    from aeroact_ros.policy import checkpoint_dir
 
     p = argparse.ArgumentParser(prog="python -m aeroact_ros.training.vision_pretrain",
                                 description="Linear probe of an AeroAct checkpoint's vision tower on dense simulator "
@@ -276,7 +276,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     p.add_argument("--seed", type=int, default=0, help="frame sampling, training and --random-init seed")
     args = p.parse_args(argv)
     torch.set_num_threads(args.threads)
-    directory = policy_dir(args.policy)
+    directory = checkpoint_dir(args.policy)
     if directory is None or not (directory / "config.json").is_file():
         raise SystemExit(f"vision probe: {args.policy} is not an AeroAct checkpoint directory")
     model = AeroActForCausalLM.from_pretrained(directory)
