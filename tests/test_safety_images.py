@@ -173,7 +173,8 @@ def test_fuzzed_images_never_kill_leak_or_stop_the_navigator(ros_context: Any) -
 
     try:
         spin_until(executor, lambda: all(p.get_subscription_count() for p in pubs.values())
-                   and instruction.get_subscription_count() == 2, 10, "the subscriptions")
+                   # two navigators, each subscribed twice (volatile and latched: aeroact_ros.interface)
+                   and instruction.get_subscription_count() == 4, 10, "the subscriptions")
         instruction.publish(String(data="keep turning"))
         rss_start = 0.0
         for batch in range(200):
