@@ -224,6 +224,16 @@ class TextPolicy:
         return self.texts[min(self.calls, len(self.texts)) - 1]
 
 
+class TalkingPolicy(TextPolicy):
+    """Scripted decisions; answers and progress reports that show exactly what they were given."""
+
+    def answer(self, frame: np.ndarray, question: str) -> str:
+        return f"{question} | frame {frame.shape[1]}x{frame.shape[0]}"
+
+    def progress(self, frames: Sequence[np.ndarray], instruction: str) -> str:
+        return f"{len(frames)} keyframes of {instruction!r}"
+
+
 class Harness:
     """Navigator + probe + a 20 Hz camera and an instruction publisher, on one executor."""
 

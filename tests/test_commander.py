@@ -1,25 +1,17 @@
 """The blocking client against a real navigator node over loopback DDS."""
 from __future__ import annotations
 
-from collections.abc import Iterator, Sequence
+from collections.abc import Iterator
 from typing import Any
 
 import numpy as np
 import pytest
-from conftest import FAST, TextPolicy, make_navigator
+from conftest import FAST, TalkingPolicy, TextPolicy, make_navigator
 
 from aeroact_ros.commander import Commander, CommanderTimeout
 
 FORWARD = "The next action is move forward 10 units."
 STOP = "The next action is stop."
-
-
-class Talking(TextPolicy):
-    def answer(self, frame: np.ndarray, question: str) -> str:
-        return f"{question} ({frame.shape[1]} px wide)"
-
-    def progress(self, frames: Sequence[np.ndarray], instruction: str) -> str:
-        return f"{len(frames)} keyframes"
 
 
 @pytest.fixture
@@ -48,12 +40,12 @@ def drone(ros_context: Any) -> Iterator[Any]:
 
 
 def test_fly_wait_ask_and_progress(drone: Any) -> None:
-    c = drone(Talking(FORWARD, STOP))
+    c = drone(TalkingPolicy(FORWARD, STOP))
     episode = c.fly("fly forward and stop")
     status = c.wait(timeout=20.0)
     assert status.episode_id == episode == 1 and status.state.value == "STOPPED" and status.counters.decisions == 2
-    assert c.actions == [FORWARD, STOP] and c.progress[0]["completed"] == "1 keyframes"
-    assert c.ask("what is ahead?")["answer"] == "what is ahead? (48 px wide)"
+    assert c.actions == [FORWARD, STOP] and c.progress[0]["completed"] == "1 keyframes of 'fly forward and stop'"
+    assert c.ask("what is ahead?")["answer"] == "what is ahead? | frame 48x32"
 
 
 def test_cancel_and_rejection(drone: Any) -> None:

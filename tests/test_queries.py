@@ -5,27 +5,16 @@ from __future__ import annotations
 
 import threading
 import time
-from collections.abc import Sequence
 from typing import Any
 
 import numpy as np
 import pytest
-from conftest import TextPolicy
+from conftest import TalkingPolicy, TextPolicy
 
 from aeroact_ros.queries import DeskSettings, QueryDesk
 from aeroact_ros.worker import DecisionWorker
 
 FORWARD = "The next action is move forward 10 units."
-
-
-class TalkingPolicy(TextPolicy):
-    """Scripted decisions; answers and progress reports that show exactly what they were given."""
-
-    def answer(self, frame: np.ndarray, question: str) -> str:
-        return f"{question} | frame {frame.shape[1]}x{frame.shape[0]}"
-
-    def progress(self, frames: Sequence[np.ndarray], instruction: str) -> str:
-        return f"{len(frames)} keyframes of {instruction!r}"
 
 
 def test_a_question_gets_an_answer_about_the_current_frame(harness: Any) -> None:
