@@ -101,12 +101,14 @@ def frames_strip(frames: Sequence[np.ndarray], captions: Sequence[str], out_png:
         raise PlotError(f"need one caption per frame and at least one frame, got {len(frames)} frames, {len(captions)} captions")
     cols = max(1, min(cols, len(frames)))
     rows = -(-len(frames) // cols)
-    fig, axes = plt.subplots(rows, cols, figsize=(3.0 * cols, 3.7 * rows), squeeze=False)
+    titles = ["\n".join(line for part in caption.split("\n") for line in textwrap.wrap(part, 34)) for caption in captions]
+    lines = max(t.count("\n") + 1 for t in titles)  # rows grow with the longest caption, so none overlaps
+    fig, axes = plt.subplots(rows, cols, figsize=(3.0 * cols, (3.3 + 0.16 * lines) * rows), squeeze=False)
     for ax in axes.ravel():
         ax.axis("off")
-    for ax, frame, caption in zip(axes.ravel(), frames, captions):
+    for ax, frame, title in zip(axes.ravel(), frames, titles):
         ax.imshow(frame)
-        ax.set_title("\n".join(line for part in caption.split("\n") for line in textwrap.wrap(part, 34)), fontsize=8)
+        ax.set_title(title, fontsize=8)
     return _save(fig, title, 120, out_png, dpi=100)
 
 
