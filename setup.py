@@ -28,6 +28,8 @@ setup(
         ("share/" + package_name + "/config", glob("config/*.yaml") + glob("config/*.json")),
     ],
     install_requires=_requirements("requirements-runtime.txt"),
+    # `pip install .[airsim]`: the AirSim bridge speaks msgpack-RPC itself (sim_bridge/airsim_rpc.py).
+    extras_require={"airsim": ["msgpack>=1.0"]},
     zip_safe=True,
     maintainer="aeroact_ros developers",
     maintainer_email="aeroact-ros@example.com",
@@ -38,6 +40,7 @@ setup(
         "console_scripts": [
             "navigator = aeroact_ros.navigator:main",
             "sim_bridge = sim_bridge.node:main",
+            "airsim_bridge = sim_bridge.airsim_bridge:main",
             "aeroact-bag = aeroact_ros.bag:main",
             "aeroact-sim-export = sim_bridge.export:main",
             "aeroact-sim-plot = sim_bridge.plot:main",

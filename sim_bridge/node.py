@@ -33,7 +33,7 @@ from msg_adapters.stamps import time_msg
 from msg_adapters.twist import twist_to_command
 from sim_bridge.episodes import Episode, load_episode
 from sim_bridge.render import Camera, Renderer
-from sim_bridge.uav import UAV, UAVState
+from sim_bridge.uav import UAV, CollisionWorld, UAVState
 from sim_bridge.world import Scene
 
 Vec3 = tuple[float, float, float]
@@ -75,10 +75,10 @@ class Command:
 class EpisodeRun:
     """One flown episode: the UAV, its recorded path and how it ended (pure, no ROS)."""
 
-    def __init__(self, scene: Scene, episode: Episode, radius: float, path_spacing: float, t0: float) -> None:
-        self.scene = scene
+    def __init__(self, world: CollisionWorld, episode: Episode, radius: float, path_spacing: float, t0: float) -> None:
+        """world: what the UAV collides with (the scene; nothing when the simulator reports collisions)."""
         self.episode = episode
-        self.uav = UAV(scene, UAVState(np.array(episode.start_position, dtype=float), episode.start_yaw), radius)
+        self.uav = UAV(world, UAVState(np.array(episode.start_position, dtype=float), episode.start_yaw), radius)
         self.path: list[tuple[float, float, float]] = [self.position]
         self.path_spacing = path_spacing
         self.t0 = t0
@@ -125,12 +125,19 @@ class EpisodeRun:
 
 
 class SimBridge(Node):
+    """Our city: the UAV integrates cmd_vel (or MAVLink setpoints) against the scene, frames come
+    from `Renderer`. `airsim_bridge.AirSimBridge` keeps all of it but asks an AirSim server for
+    the frames and collisions (the `_world`, `_frame` and `_moved` hooks)."""
+
+    NODE_NAME = "sim_bridge"
+    PARAMETERS = PARAMETERS
+
     def __init__(self, **node_kwargs: Any) -> None:
-        super().__init__("sim_bridge", **node_kwargs)
-        for name, (default, description) in PARAMETERS.items():
+        super().__init__(self.NODE_NAME, **node_kwargs)
+        for name, (default, description) in self.PARAMETERS.items():
             self.declare_parameter(name, default, ParameterDescriptor(description=description,
                                                                       read_only=name not in RELOADABLE))
-        p = {name: self.get_parameter(name).value for name in PARAMETERS}
+        p = {name: self.get_parameter(name).value for name in self.PARAMETERS}
         self.p = p
         self.dt = 1.0 / p["physics_rate"]
         self.sim_t = SIM_T0
@@ -142,6 +149,7 @@ class SimBridge(Node):
         self._reload = True
         self.run: EpisodeRun | None = None
         self._renderer: Renderer | None = None
+        self._scene: Scene | None = None
 
         self._clock_pub = self.create_publisher(Clock, "/clock", 10)
         self._image_pub = self.create_publisher(Image, "camera/image_raw", qos_profile_sensor_data)
@@ -201,9 +209,9 @@ class SimBridge(Node):
     def _load(self) -> None:
         self._reload = False
         scene, episode = load_episode(self.p["split"], self.p["seed"], self.p["episode_index"])
-        if self._renderer is None or self._renderer.scene is not scene:
-            self._renderer = Renderer(scene, self._camera)
-        self.run = EpisodeRun(scene, episode, self.p["uav_radius"], self.p["path_spacing"], self.sim_t)
+        self._scene = scene
+        self.run = EpisodeRun(self._world(scene), episode, self.p["uav_radius"], self.p["path_spacing"], self.sim_t)
+        self._started(self.run)
         self._command = None
         self._navigator_active = False
         self._next_camera = self.sim_t
@@ -232,6 +240,7 @@ class SimBridge(Node):
         linear, yaw_rate = self._current_command() if not run.done else _ZERO
         if not run.done:
             run.step(linear, yaw_rate, self.dt)
+            self._moved(run)
             if run.done:
                 self._publish_result()
             elif self.sim_t - run.t0 > self.p["max_duration"]:
@@ -243,9 +252,27 @@ class SimBridge(Node):
             self._publish_odom(stamp, linear, yaw_rate)
         if self.sim_t >= self._next_camera:
             self._next_camera += 1.0 / self.p["camera_rate"]
-            assert self._renderer is not None
-            state = run.uav.state
-            self._image_pub.publish(rgb_to_image(self._renderer.render(state.position, state.yaw), stamp, "camera"))
+            frame = self._frame(run.uav.state)
+            if frame is not None:
+                self._image_pub.publish(rgb_to_image(frame, stamp, "camera"))
+
+    # ---------------------------------------------------------------- the world (hooks)
+
+    def _world(self, scene: Scene) -> CollisionWorld:
+        """What the UAV collides with while it integrates the commands."""
+        return scene
+
+    def _started(self, run: EpisodeRun) -> None:
+        """The episode was loaded: the UAV is at its start."""
+
+    def _moved(self, run: EpisodeRun) -> None:
+        """After each integration step."""
+
+    def _frame(self, state: UAVState) -> np.ndarray | None:
+        """The camera frame at `state` (None: none this tick)."""
+        if self._renderer is None or self._renderer.scene is not self._scene:
+            self._renderer = Renderer(self._scene, self._camera)
+        return self._renderer.render(state.position, state.yaw)
 
     def _finish(self, reason: str, detail: str) -> None:
         assert self.run is not None

@@ -19,14 +19,15 @@ def expert_navigator(episode_index: int, **extra: Any) -> dict[str, Any]:
 
 
 def fly_episode(ros_context: Any, launch: Any, sim_params: dict[str, Any], nav_params: dict[str, Any],
-                timeout: float) -> tuple[Any, dict[str, Any], Any, Any]:
-    """Launch sim_bridge and navigator, watch until the episode result; (probe, result, sim, nav)."""
+                timeout: float, sim_module: str = "sim_bridge.node") -> tuple[Any, dict[str, Any], Any, Any]:
+    """Launch the simulator node (sim_bridge, or another that publishes the same topics) and the
+    navigator, watch until the episode result; (probe, result, sim, nav)."""
     from rclpy.executors import SingleThreadedExecutor
 
     probe = TopicProbe(ros_context)
     executor = SingleThreadedExecutor(context=ros_context)
     executor.add_node(probe.node)
-    sim = launch("sim_bridge.node", sim_params)
+    sim = launch(sim_module, sim_params)
     nav = launch("aeroact_ros.navigator", nav_params)
     try:
         spin_until(executor, lambda: probe.result is not None or not (sim.alive() and nav.alive()), timeout,

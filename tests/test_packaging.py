@@ -45,7 +45,7 @@ def test_setup_cfg_installs_scripts_where_ros2_run_looks() -> None:
 
 def test_every_console_script_points_at_a_main() -> None:
     scripts = console_scripts()
-    assert {"navigator", "sim_bridge", "aeroact-bag", "aeroact-eval", "aeroact-train"} <= set(scripts)
+    assert {"navigator", "sim_bridge", "airsim_bridge", "aeroact-bag", "aeroact-eval", "aeroact-train"} <= set(scripts)
     for name, target in scripts.items():
         module, func = target.split(":")
         assert callable(getattr(importlib.import_module(module), func)), name
@@ -74,6 +74,6 @@ def test_colcon_build_installs_entry_points_and_configs(tmp_path: Path) -> None:
         assert script.is_file(), f"ros2 run aeroact_ros {name} would not find {script}"
     share = install / "share" / "aeroact_ros"
     assert (share / "package.xml").is_file()
-    assert {"navigator.yaml", "sim_bridge.yaml"} <= {p.name for p in (share / "config").iterdir()}
+    assert {"navigator.yaml", "sim_bridge.yaml", "airsim_bridge.yaml"} <= {p.name for p in (share / "config").iterdir()}
     index = install / "share" / "ament_index" / "resource_index" / "packages" / "aeroact_ros"
     assert index.is_file()

@@ -1,0 +1,54 @@
+# airsim_bridge parameters (defaults): sim_bridge's, plus the AirSim server's.
+# Use: airsim_bridge --ros-args --params-file config/airsim_bridge.yaml
+airsim_bridge:
+  ros__parameters:
+    # Episode split: train | val_seen | val_unseen
+    split: val_unseen
+    # Episode generation seed
+    seed: 0
+    # Index of the episode in (split, seed); setting it at runtime loads that episode
+    episode_index: 0
+    # Publish the episode instruction on /aeroact/instruction (latched)
+    publish_instruction: true
+    # MAVLink vehicle endpoint, e.g. udpin:127.0.0.1:14550 ('' = off, fly cmd_vel)
+    mavlink_url: ''
+    # The MAVLink vehicle follows setpoints only when armed and in OFFBOARD
+    mavlink_require_offboard: false
+    # Sim seconds per wall second (the sim runs slower if the CPU cannot keep up)
+    real_time_factor: 1.0
+    # Sim Hz of integration and /clock
+    physics_rate: 20.0
+    # Sim Hz of camera/image_raw
+    camera_rate: 5.0
+    # Sim Hz of odom and /aeroact/sim/path
+    odom_rate: 10.0
+    # Camera width in pixels
+    image_width: 224
+    # Camera height in pixels
+    image_height: 224
+    # Camera horizontal field of view
+    hfov_deg: 90.0
+    # Collision radius of the UAV, m
+    uav_radius: 1.0
+    # Sim s after the last velocity command before the UAV holds
+    cmd_timeout: 0.5
+    # Sim s after which the episode ends as a timeout
+    max_duration: 900.0
+    # m between recorded path points while moving (rest poses are always recorded)
+    path_spacing: 5.0
+    # Success radius for the episode metrics, m
+    success_radius: 20.0
+    # AirSim RPC server address
+    airsim_host: 127.0.0.1
+    # AirSim RPC port (AirSim's settings.json ApiServerPort)
+    airsim_port: 41451
+    # Vehicle name (AerialVLN: Drone_1)
+    airsim_vehicle: Drone_1
+    # Camera name (AerialVLN: front_0)
+    airsim_camera: front_0
+    # Byte order of uncompressed Scene images: bgr (most AirSim builds) | rgb; check one frame, AerialVLN's client warns that builds differ
+    airsim_channel_order: bgr
+    # teleport: integrate cmd_vel here and place the vehicle (AerialVLN's evaluation) | velocity: moveByVelocityBodyFrame, pose read back (a physics run)
+    airsim_mode: teleport
+    # s an RPC call may take before it counts as failed
+    airsim_timeout: 2.0
