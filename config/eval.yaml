@@ -20,3 +20,11 @@ blind: false
 deaf: false
 label_counts: ""        # action-sampling: PROVENANCE.json or {label: count}; empty = the embedded model's
 quantize: null          # int8: CPU dynamic quantization of a model policy (aeroact-eval --quantize int8)
+env: sim                # sim: our city | airsim: an AirSim server (AerialVLN), episodes from episodes_file
+episodes_file: ""       # airsim: an AerialVLN episode JSON
+episode_frame: ned      # its coordinates: ned (AerialVLN's files) | enu (aeroact-sim-export's)
+scene_id: ""            # airsim: only the episodes of this scene (the one the server has open); "" = all
+airsim: 127.0.0.1:41451 # the AirSim RPC server
+airsim_vehicle: Drone_1
+airsim_camera: front_0
+airsim_channel_order: bgr  # uncompressed Scene byte order: bgr | rgb (AirSim builds differ: check a frame)

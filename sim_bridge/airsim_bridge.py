@@ -29,7 +29,7 @@ from msg_adapters.airsim import CHANNEL_ORDERS, AirSimFormatError, pose_from_air
 from msg_adapters.frames import flu_to_frd, yaw_rate_flu_to_frd
 from sim_bridge.airsim_rpc import AirSimClient, AirSimError
 from sim_bridge.node import PARAMETERS, EpisodeRun, SimBridge
-from sim_bridge.uav import CollisionWorld, UAVState
+from sim_bridge.uav import CollisionWorld, NoObstacles, UAVState
 from sim_bridge.world import Scene
 
 MODES = ("teleport", "velocity")
@@ -45,16 +45,6 @@ AIRSIM_PARAMETERS: dict[str, tuple[Any, str]] = {
                                 "velocity: moveByVelocityBodyFrame, pose read back (a physics run)"),
     "airsim_timeout": (2.0, "s an RPC call may take before it counts as failed"),
 }
-
-
-class _ServerCollisions:
-    """Collisions come from the server, so the local integration has nothing to hit."""
-
-    def collides(self, p: Any, radius: float) -> bool:
-        return False
-
-    def segment_collides(self, a: Any, b: Any, radius: float) -> bool:
-        return False
 
 
 class AirSimBridge(SimBridge):
@@ -87,7 +77,7 @@ class AirSimBridge(SimBridge):
     # ---------------------------------------------------------------- sim_bridge's world hooks
 
     def _world(self, scene: Scene) -> CollisionWorld:
-        return _ServerCollisions()
+        return NoObstacles()  # collisions come from the server
 
     def _started(self, run: EpisodeRun) -> None:
         self._place(run)

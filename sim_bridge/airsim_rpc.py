@@ -19,9 +19,10 @@ from typing import Any
 import msgpack
 
 from msg_adapters.airsim import pose_to_airsim, scene_request
+from sim_bridge.env import EnvError
 
 
-class AirSimError(RuntimeError):
+class AirSimError(EnvError):
     """An AirSim call that did not give an answer; the message names the fix."""
 
 

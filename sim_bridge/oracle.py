@@ -28,7 +28,7 @@ from aeroact_ros.policy import Policy
 from sim_bridge.episodes import ROOF_MARGIN, RADIUS, Episode, leg_waypoint, local_landmarks, rect_anchor
 from sim_bridge.expert import greedy_action, tolerances
 from sim_bridge.render import Renderer
-from sim_bridge.uav import UAV, UAVState
+from sim_bridge.uav import UAV, NoObstacles, UAVState
 from sim_bridge.world import Landmark, Scene
 
 _FAR = 1e9  # the river's seen rectangle is unbounded along it: its ends are rarely in view
@@ -81,16 +81,6 @@ def perceive(renderer: Renderer, scene: Scene, position: np.ndarray, yaw: float,
     return Sight(points, bool(ahead.any()))
 
 
-class _NoObstacles:
-    """Dead reckoning integrates the primitives without a world to collide with."""
-
-    def collides(self, p: Any, radius: float) -> bool:
-        return False
-
-    def segment_collides(self, a: Any, b: Any, radius: float) -> bool:
-        return False
-
-
 @dataclass
 class _Seen:
     """A landmark's extent seen so far, in the dead-reckoning frame (xy rectangle and top)."""
@@ -132,7 +122,7 @@ class PerceptionOraclePolicy(Policy):
             raise RuntimeError("perception oracle has no camera pose yet")
         renderer, scene, episode, state = known
         if self._uav is None:  # take-off: altimeter and compass; horizontal position is the origin
-            self._uav = UAV(_NoObstacles(), UAVState(np.array([0.0, 0.0, state.position[2]]), state.yaw), RADIUS)
+            self._uav = UAV(NoObstacles(), UAVState(np.array([0.0, 0.0, state.position[2]]), state.yaw), RADIUS)
             self._begin_segment()
         specs = [s.spec for s in episode.sub_instructions]
         if not all(specs):

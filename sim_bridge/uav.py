@@ -9,7 +9,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass, field
-from typing import Protocol, Sequence
+from typing import Any, Protocol, Sequence
 
 import numpy as np
 
@@ -23,6 +23,16 @@ class CollisionWorld(Protocol):
     def collides(self, p: tuple[float, float, float], radius: float) -> bool: ...
 
     def segment_collides(self, a: Sequence[float], b: Sequence[float], radius: float) -> bool: ...
+
+
+class NoObstacles:
+    """A world with nothing to hit: dead reckoning, or a simulator that reports collisions itself."""
+
+    def collides(self, p: Any, radius: float) -> bool:
+        return False
+
+    def segment_collides(self, a: Any, b: Any, radius: float) -> bool:
+        return False
 
 
 class UAVError(ValueError):

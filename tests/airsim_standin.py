@@ -47,6 +47,11 @@ class StandInAirSim:
         threading.Thread(target=self._accept, args=(self._server,), daemon=True).start()
         return self.port
 
+    def reset(self) -> None:
+        """A fresh vehicle, as when AerialVLN's server loads a scene."""
+        self.position, self.yaw, self.collided = (0.0, 0.0, 0.0), 0.0, False
+        self.calls.clear()
+
     def stop(self) -> None:
         """Close the port and every connection, as a server process that exits does."""
         if self._server is not None:
@@ -106,8 +111,13 @@ class StandInAirSim:
             if method in ("ping", "enableApiControl", "armDisarm"):
                 return True
             if method == "simSetVehiclePose":
+                previous = self.position
                 self.position, self.yaw = pose_from_airsim(params[0])
-                self.collided = self.collided or self.scene.collides(self.position, self.radius)
+                # A short move (one primitive, one physics tick) is swept like our UAV's; a long one
+                # is a placement at an episode start.
+                swept = math.dist(previous, self.position) <= 20.0
+                self.collided = self.collided or (self.scene.segment_collides(previous, self.position, self.radius)
+                                                  if swept else self.scene.collides(self.position, self.radius))
                 return None
             if method == "simGetVehiclePose":
                 return pose_to_airsim(self.position, self.yaw)

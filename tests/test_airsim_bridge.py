@@ -163,3 +163,44 @@ def test_config_yaml_matches_declared_parameters() -> None:
     config = Path(__file__).resolve().parents[1] / "config" / "airsim_bridge.yaml"
     declared = yaml.safe_load(config.read_text())["airsim_bridge"]["ros__parameters"]
     assert declared == {name: default for name, (default, _) in AirSimBridge.PARAMETERS.items()}
+
+
+def test_aeroact_eval_flies_aerialvln_episode_files_on_airsim_as_on_our_city(tmp_path, standin: StandInAirSim) -> None:
+    """An AerialVLN-format file (NED) of three of our episodes, flown by `aeroact-eval --env airsim`
+    on the stand-in, gives the same decisions and metrics as `NavEnv` on our city."""
+    import json
+
+    from conftest import ImagePolicy
+
+    from aeroact_ros.policy import register_policy
+    from aeroact_ros.training.evaluate import EvalConfig, evaluate, run_episode
+    from msg_adapters.frames import enu_to_ned, yaw_enu_to_ned, yaw_to_quaternion
+    from sim_bridge.env import NavEnv
+    from sim_bridge.episodes import generate_episodes, scene_for
+
+    episodes = [e for e in generate_episodes("val_unseen", 6, 0) if e.scene_seed == 1003]  # one scene: one server
+    assert len(episodes) == 3
+
+    def ned(p):
+        return list(enu_to_ned(tuple(p)))
+
+    entries = [{"episode_id": e.episode_id, "scene_id": e.scene_seed, "instruction": {"instruction_text": e.instruction},
+                "start_position": ned(e.start_position), "start_rotation": list(yaw_to_quaternion(yaw_enu_to_ned(e.start_yaw))),
+                "goals": [{"position": ned(e.goal)}], "reference_path": [ned(p) for p in e.reference_path]}
+               for e in episodes]
+    (tmp_path / "val_unseen.json").write_text(json.dumps({"episodes": entries}))
+    standin.scene = scene_for(1003)
+    standin.renderer = Renderer(standin.scene, Camera(width=64, height=64))
+    standin.reset()
+    register_policy("test-image-policy", lambda **_: ImagePolicy(stop_after=6))
+    cfg = EvalConfig(episodes=3, image_size=64, max_steps=80, env="airsim", episodes_file=str(tmp_path / "val_unseen.json"),
+                     airsim=f"127.0.0.1:{standin.port}")
+    summary = evaluate("test-image-policy", cfg, tmp_path / "airsim")
+    env = NavEnv(split="val_unseen", max_steps=80, image_size=64)
+    for episode in episodes:
+        ours = run_episode(episode, ImagePolicy(stop_after=6), env, EvalConfig(image_size=64, max_steps=80))
+        theirs = json.loads((tmp_path / "airsim" / "episodes" / f"{episode.episode_id}.json").read_text())
+        assert [a["text"] for a in theirs["actions"]] == [a["text"] for a in ours["actions"]]
+        for key in ("ne", "success", "oracle_success", "ndtw", "spl", "collision", "steps"):
+            assert theirs[key] == pytest.approx(ours[key], abs=1e-6), key
+    assert summary["episodes"] == 3 and set(summary["airvln_compat"]) >= {"sr", "ne", "ndtw"}

@@ -27,12 +27,14 @@ from tqdm import tqdm
 from aeroact_ros.actions import ACTION_SPACES, ActionParseError, action_text, parse_action
 from aeroact_ros.metrics import aggregate, aggregate_by_difficulty
 from aeroact_ros.safety import RepetitionRule
+from sim_bridge.env import EnvError
 from aeroact_ros.policy import checkpoint_dir, read_provenance
 from aeroact_ros.policy.baselines import BaselineError
 from aeroact_ros.keyframes import select_history
 from aeroact_ros.training.dataset import DEAF_INSTRUCTION, config_from_dict
 
 FALLBACKS = ("turn_right", "hold")
+ENVS = ("sim", "airsim")
 DEFAULT_CONFIG = Path(__file__).resolve().parents[2] / "config" / "eval.yaml"
 
 
@@ -62,6 +64,14 @@ class EvalConfig:
     deaf: bool = False
     label_counts: str = ""  # PROVENANCE.json / label-count JSON for "action-sampling"
     quantize: str | None = None  # "int8": CPU dynamic quantization of a model policy
+    env: str = "sim"  # sim: our city | airsim: an AirSim server (AerialVLN), episodes from episodes_file
+    episodes_file: str = ""  # airsim: an AerialVLN episode JSON
+    episode_frame: str = "ned"  # its coordinates: ned (AerialVLN's, AirSim world) | enu (aeroact-sim-export's)
+    scene_id: str = ""  # airsim: only the episodes of this scene (the one the server has open); "" = all
+    airsim: str = "127.0.0.1:41451"  # the AirSim RPC server
+    airsim_vehicle: str = "Drone_1"
+    airsim_camera: str = "front_0"
+    airsim_channel_order: str = "bgr"  # uncompressed Scene byte order: bgr | rgb (builds differ)
 
     def __post_init__(self) -> None:
         if self.fallback not in FALLBACKS:
@@ -70,6 +80,10 @@ class EvalConfig:
             raise EvalError(f"unknown action space {self.space!r}")
         if self.episodes < 1 or self.max_steps < 1:
             raise EvalError("episodes and max_steps must be >= 1")
+        if self.env not in ENVS:
+            raise EvalError(f"env must be one of {ENVS}, got {self.env!r}")
+        if self.env == "airsim" and not self.episodes_file:
+            raise EvalError("--env airsim flies the episodes of an AerialVLN JSON: give --episodes-file")
 
 
 def config_from_training(cfg: EvalConfig, provenance: dict[str, Any]) -> EvalConfig:
@@ -90,6 +104,8 @@ def policy_factory(spec: str, cfg: EvalConfig) -> PolicyFactory:
     """Build policies for one worker: a model is loaded once, baselines are seeded per episode."""
     from aeroact_ros.policy import BASELINES, load_policy
 
+    if spec in ("expert", "perception-oracle") and cfg.env != "sim":
+        raise EvalError(f"{spec} reads our simulator's ground truth; it cannot fly --env {cfg.env}")
     if spec == "expert":
         return lambda env, seed: load_policy(
             "expert", situation=lambda: (env.scene, env.episode, env.uav.state), space=cfg.space)
@@ -184,14 +200,40 @@ _WORKER: dict[str, Any] = {}
 def _init_worker(spec: str, cfg: EvalConfig, threads: int) -> None:
     import torch
 
-    from sim_bridge.env import NavEnv
-
     torch.set_num_threads(threads)
     _WORKER["factory"] = policy_factory(spec, cfg)
     _WORKER["cfg"] = cfg
-    # One env per worker: it caches a renderer per scene, the slow part of a reset.
-    _WORKER["env"] = NavEnv(split=cfg.split, max_steps=cfg.max_steps, image_size=cfg.image_size,
-                            space=cfg.space)
+    _WORKER["env"] = make_env(cfg)
+
+
+def make_env(cfg: EvalConfig) -> Any:
+    """The environment episodes are flown in: `NavEnv` (one per worker: it caches a renderer per
+    scene, the slow part of a reset) or `AirSimEnv` on the configured server."""
+    from sim_bridge.env import NavEnv
+
+    if cfg.env == "sim":
+        return NavEnv(split=cfg.split, max_steps=cfg.max_steps, image_size=cfg.image_size, space=cfg.space)
+    from sim_bridge.airsim_env import AirSimEnv
+    from sim_bridge.airsim_rpc import AirSimClient
+
+    host, _, port = cfg.airsim.rpartition(":")
+    return AirSimEnv(AirSimClient(host or "127.0.0.1", int(port)), cfg.airsim_vehicle, cfg.airsim_camera,
+                     cfg.airsim_channel_order, cfg.max_steps, cfg.space)
+
+
+def load_episodes(cfg: EvalConfig) -> list[Any]:
+    """`cfg.episodes` episodes: generated for our city, or the first ones of `cfg.episodes_file`."""
+    if cfg.env == "airsim":
+        from sim_bridge.airsim_env import load_aerialvln_episodes
+
+        episodes = load_aerialvln_episodes(cfg.episodes_file, cfg.episode_frame)
+        chosen = [e for e in episodes if not cfg.scene_id or str(e.scene_id) == cfg.scene_id][:cfg.episodes]
+        if not chosen:
+            raise EvalError(f"{cfg.episodes_file} has no episodes of scene_id {cfg.scene_id!r}")
+        return chosen
+    from sim_bridge.episodes import generate_episodes
+
+    return generate_episodes(cfg.split, cfg.episodes, cfg.seed, space=cfg.space)
 
 
 def _worker_episode(job: tuple[int, Any]) -> tuple[int, dict[str, Any]]:
@@ -206,11 +248,11 @@ def _worker_episode(job: tuple[int, Any]) -> tuple[int, dict[str, Any]]:
 def evaluate(spec: str, cfg: EvalConfig, out_dir: str | Path, workers: int = 1,
              plots: bool = False, threads_per_worker: int = 1) -> dict[str, Any]:
     """Evaluate `spec` on `cfg.episodes` episodes of `cfg.split`; writes metrics.json/.md and episodes/."""
-    from sim_bridge.episodes import generate_episodes
-
     out = Path(out_dir)
     (out / "episodes").mkdir(parents=True, exist_ok=True)
-    episodes = generate_episodes(cfg.split, cfg.episodes, cfg.seed, space=cfg.space)
+    episodes = load_episodes(cfg)
+    if cfg.env == "airsim":
+        workers = 1  # one simulator, one vehicle
     jobs = list(enumerate(episodes))
     results: list[dict[str, Any] | None] = [None] * len(jobs)
     init = (spec, cfg, threads_per_worker)
@@ -320,6 +362,8 @@ def summarize(spec: str, cfg: EvalConfig, results: Sequence[dict[str, Any]]) -> 
     rows = [{k: r[k] for k in metric_keys if k in r} for r in results]
     summary = aggregate(rows)
     summary["by_difficulty"] = aggregate_by_difficulty(rows, [r["difficulty"] for r in results])
+    if all("airvln" in r for r in results) and results:  # AirSimEnv: AirVLN's convention beside ours
+        summary["airvln_compat"] = aggregate([r["airvln"] for r in results])
     decisions = sum(r["decisions"] for r in results)
     summary.update(
         episodes=len(results),
@@ -393,6 +437,17 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--quantize", choices=["int8"], help="quantize a model policy (int8: CPU dynamic, Linear layers)")
     p.add_argument("--blind", action="store_true", help="black out the frames the policy sees (input ablation)")
     p.add_argument("--deaf", action="store_true", help=f"replace the instruction with {DEAF_INSTRUCTION!r}")
+    p.add_argument("--env", choices=ENVS, help="sim: our city (default) | airsim: an AirSim server such as "
+                                               "AerialVLN's, flying the episodes of --episodes-file")
+    p.add_argument("--episodes-file", help="--env airsim: an AerialVLN episode JSON ({'episodes': [...]})")
+    p.add_argument("--episode-frame", choices=("ned", "enu"),
+                   help="coordinates of --episodes-file: ned (AerialVLN's files, default) | enu (aeroact-sim-export's)")
+    p.add_argument("--scene-id", help="--env airsim: only the episodes of this scene_id (the scene the server has open)")
+    p.add_argument("--airsim", help="AirSim RPC server host:port (default 127.0.0.1:41451)")
+    p.add_argument("--airsim-vehicle", help="vehicle name (default Drone_1, as AerialVLN)")
+    p.add_argument("--airsim-camera", help="camera name (default front_0, as AerialVLN)")
+    p.add_argument("--airsim-channel-order", choices=("bgr", "rgb"),
+                   help="byte order of uncompressed Scene images (default bgr; builds differ: check a frame)")
     p.add_argument("--stepwise", action="store_true",
                    help="instead of flying, score each decision on the expert's reference states "
                         "(per-step action accuracy, by action kind); writes stepwise.json")
@@ -409,7 +464,10 @@ def main(argv: Sequence[str] | None = None) -> int:
         cfg = config_from_training(base, read_provenance(args.policy))
         cli = {"split": args.split, "episodes": args.episodes, "seed": args.seed,
                "fallback": args.fallback, "label_counts": args.label_counts, "max_steps": args.max_steps,
-               "quantize": args.quantize, "blind": args.blind or None, "deaf": args.deaf or None}
+               "quantize": args.quantize, "blind": args.blind or None, "deaf": args.deaf or None,
+               "env": args.env, "episodes_file": args.episodes_file, "episode_frame": args.episode_frame,
+               "scene_id": args.scene_id, "airsim": args.airsim, "airsim_vehicle": args.airsim_vehicle, "airsim_camera": args.airsim_camera,
+               "airsim_channel_order": args.airsim_channel_order}
         cfg = replace(cfg, **{k: v for k, v in cli.items() if v is not None})
         if args.stepwise or args.spatial_qa:
             report, name = ((stepwise_accuracy(args.policy, cfg), "stepwise.json") if args.stepwise
@@ -419,7 +477,7 @@ def main(argv: Sequence[str] | None = None) -> int:
             print(json.dumps(report, indent=2))
             return 0
         summary = evaluate(args.policy, cfg, args.out, args.workers, args.plots, args.threads)
-    except (EvalError, BaselineError, FileNotFoundError) as exc:
+    except (EvalError, BaselineError, EnvError, FileNotFoundError) as exc:  # EnvError: also AirSimError
         raise SystemExit(f"aeroact-eval: {exc}") from exc
     print(metrics_markdown(with_levels(summary)), end="")
     return 0
