@@ -466,7 +466,8 @@ def main(argv: Sequence[str] | None = None) -> int:
                "fallback": args.fallback, "label_counts": args.label_counts, "max_steps": args.max_steps,
                "quantize": args.quantize, "blind": args.blind or None, "deaf": args.deaf or None,
                "env": args.env, "episodes_file": args.episodes_file, "episode_frame": args.episode_frame,
-               "scene_id": args.scene_id, "airsim": args.airsim, "airsim_vehicle": args.airsim_vehicle, "airsim_camera": args.airsim_camera,
+               "scene_id": args.scene_id, "airsim": args.airsim, "airsim_vehicle": args.airsim_vehicle,
+               "airsim_camera": args.airsim_camera,
                "airsim_channel_order": args.airsim_channel_order}
         cfg = replace(cfg, **{k: v for k, v in cli.items() if v is not None})
         if args.stepwise or args.spatial_qa:
