@@ -206,3 +206,28 @@ def test_aeroact_eval_flies_aerialvln_episode_files_on_airsim_as_on_our_city(tmp
         for key in ("ne", "success", "oracle_success", "ndtw", "spl", "collision", "steps"):
             assert theirs[key] == pytest.approx(ours[key], abs=1e-6), key
     assert summary["episodes"] == 3 and set(summary["airvln_compat"]) >= {"sr", "ne", "ndtw"}
+
+
+def test_velocity_mode_commands_the_server_and_follows_its_pose(ros_context: Any, standin: StandInAirSim) -> None:
+    from rclpy.executors import SingleThreadedExecutor
+    from rclpy.parameter import Parameter
+
+    from sim_bridge.airsim_bridge import AirSimBridge
+    from sim_bridge.node import Command
+
+    params = {**SIM, "episode_index": 1, "airsim_port": standin.port, "airsim_mode": "velocity",
+              "publish_instruction": False, "cmd_timeout": 1e9}
+    bridge = AirSimBridge(context=ros_context, parameter_overrides=[Parameter(k, value=v) for k, v in params.items()])
+    executor = SingleThreadedExecutor(context=ros_context)
+    executor.add_node(bridge)
+    try:
+        spin_until(executor, lambda: bridge.run is not None, 10, "the episode")
+        start = np.array(bridge.run.episode.start_position)
+        bridge._command = Command((0.0, 0.0, 2.0), 0.0, bridge.sim_t)  # climb at 2 m/s
+        spin_until(executor, lambda: standin.position[2] > start[2] + 1.0, 10, "the server's vehicle to climb")
+        assert {"enableApiControl", "armDisarm", "moveByVelocityBodyFrame"} <= set(standin.calls)
+        assert bridge.run.uav.state.position == pytest.approx(np.array(standin.position), abs=0.5)  # the server's pose
+        assert standin.position[:2] == pytest.approx(tuple(start[:2]), abs=1e-6)  # straight up, in ENU
+    finally:
+        executor.shutdown()
+        bridge.destroy_node()
