@@ -16,13 +16,12 @@ from typing import Any
 
 import numpy as np
 
-from aeroact_ros.actions import ACTION_SPACES, Primitive
 from aeroact_ros.metrics import difficulty, episode_metrics
 from msg_adapters.airsim import scene_to_rgb
 from msg_adapters.frames import ned_to_enu, quaternion_to_yaw, yaw_ned_to_enu
 from sim_bridge.airsim_rpc import AirSimClient
-from sim_bridge.env import EnvError, Observation
-from sim_bridge.uav import UAV, NoObstacles, UAVState
+from sim_bridge.env import EnvError, NavEnv
+from sim_bridge.uav import NoObstacles, UAVState
 
 FRAMES = ("ned", "enu")
 
@@ -77,69 +76,34 @@ def load_aerialvln_episodes(path: str | Path, frame: str = "ned") -> list[Aerial
     return out
 
 
-class AirSimEnv:
-    """`NavEnv`'s interface (reset / step / observe / metrics, `path`, `uav`, `steps`) on an AirSim server."""
+class AirSimEnv(NavEnv):
+    """`NavEnv` with the world on an AirSim server: frames and collisions are the server's; the
+    package's kinematics move the vehicle one primitive at a time and place it there."""
 
     def __init__(self, client: AirSimClient, vehicle: str = "Drone_1", camera: str = "front_0",
                  channel_order: str = "bgr", max_steps: int = 500, space: str = "aerialvln",
                  radius: float = 1.0, success_radius: float = 20.0) -> None:
-        self.client, self.vehicle, self.camera, self.channel_order = client, vehicle, camera, channel_order
-        self.max_steps = max_steps
-        self.space = ACTION_SPACES[space]
-        self.radius = radius
+        super().__init__(max_steps=max_steps, space=space, radius=radius)
+        self.client, self.vehicle, self.camera_name, self.channel_order = client, vehicle, camera, channel_order
         self.success_radius = success_radius
-        self.episode: AerialVLNEpisode | None = None
-        self.uav: UAV | None = None
-        self.path: list[tuple[float, float, float]] = []
-        self.steps = 0
-        self.stopped = False
 
-    @property
-    def done(self) -> bool:
-        return self.uav is not None and (self.stopped or self.uav.collided or self.steps >= self.max_steps)
+    def _collision_world(self) -> NoObstacles:
+        return NoObstacles()  # the server reports collisions
 
-    def reset(self, episode: AerialVLNEpisode) -> Observation:
-        self.episode = episode
-        self.uav = UAV(NoObstacles(), UAVState(np.array(episode.start_position, float), episode.start_yaw),
-                       self.radius)
-        self.path = [tuple(episode.start_position)]
-        self.steps, self.stopped = 0, False
-        self.client.set_pose(episode.start_position, episode.start_yaw, self.vehicle)
-        return self.observe()
-
-    def step(self, action: str | Primitive) -> Observation:
-        if self.uav is None:
-            raise EnvError("call reset(episode) first")
-        if self.done:
-            raise EnvError("episode is done; call reset(episode)")
-        primitive = self.space.primitive(action) if isinstance(action, str) else action
-        self.steps += 1
-        if primitive.name == "stop":
-            self.stopped = True
-        else:
-            self.uav.apply(primitive)
-            state = self.uav.state
-            self.client.set_pose(tuple(float(v) for v in state.position), state.yaw, self.vehicle)
-            self.uav.collided = self.client.collided(self.vehicle)
-            self.path.append(tuple(float(v) for v in state.position))
-        return self.observe()
-
-    def observe(self) -> Observation:
-        if self.uav is None or self.episode is None:
-            raise EnvError("call reset(episode) first")
+    def _moved(self) -> None:
+        assert self.uav is not None
         state = self.uav.state
-        rgb = scene_to_rgb(self.client.scene_image(self.camera, self.vehicle), self.channel_order)
-        info = {"episode_id": self.episode.episode_id, "step": self.steps, "collision": self.uav.collided,
-                "stopped": self.stopped}
-        return Observation(rgb, tuple(float(v) for v in state.position), state.yaw, self.done, info)
+        self.client.set_pose(tuple(float(v) for v in state.position), state.yaw, self.vehicle)
+        self.uav.collided = self.uav.collided or self.client.collided(self.vehicle)
+
+    def _frame(self, state: UAVState) -> np.ndarray:
+        return scene_to_rgb(self.client.scene_image(self.camera_name, self.vehicle), self.channel_order)
 
     def metrics(self) -> dict[str, Any]:
         """Ours, plus AirVLN's convention under "airvln" (XY success, FastDTW), as published tables use."""
-        if self.episode is None:
-            raise EnvError("call reset(episode) first")
-        args = (self.path, self.episode.reference_path, self.episode.goal, self.success_radius)
-        out: dict[str, Any] = episode_metrics(*args)
-        out["collision"] = float(self.uav is not None and self.uav.collided)
-        out["steps"] = self.steps
-        out["airvln"] = {**episode_metrics(*args, airvln_compat=True), "collision": out["collision"]}
+        out: dict[str, Any] = super().metrics()
+        assert self.episode is not None
+        compat = episode_metrics(self.path, self.episode.reference_path, self.episode.goal, self.success_radius,
+                                 airvln_compat=True)
+        out["airvln"] = {**compat, "collision": out["collision"]}
         return out

@@ -13,7 +13,7 @@ from aeroact_ros.actions import ACTION_SPACES, Primitive
 from aeroact_ros.metrics import episode_metrics
 from sim_bridge.episodes import RADIUS, Episode, scene_for
 from sim_bridge.render import Camera, Renderer
-from sim_bridge.uav import UAV, UAVState
+from sim_bridge.uav import UAV, CollisionWorld, UAVState
 from sim_bridge.world import Scene
 
 
@@ -70,10 +70,12 @@ class NavEnv:
         if self.scene_seed is not None and episode.scene_seed != self.scene_seed:
             raise EnvError(f"episode {episode.episode_id} is in scene {episode.scene_seed}, env is pinned to {self.scene_seed}")
         self.episode = episode
-        self.uav = UAV(self.scene, UAVState(np.array(episode.start_position), episode.start_yaw), self.radius)
+        self.uav = UAV(self._collision_world(), UAVState(np.array(episode.start_position), episode.start_yaw),
+                       self.radius)
         self.path = [tuple(episode.start_position)]
         self.steps = 0
         self.stopped = False
+        self._moved()
         return self.observe()
 
     def step(self, action: str | Primitive) -> Observation:
@@ -91,6 +93,7 @@ class NavEnv:
             self.stopped = True
         else:
             self.uav.apply(action)
+            self._moved()
             self.path.append(tuple(float(v) for v in self.uav.state.position))
         return self.observe()
 
@@ -98,10 +101,22 @@ class NavEnv:
         if self.uav is None or self.episode is None:
             raise EnvError("call reset(episode) first")
         state = self.uav.state
-        rgb = self.renderer(self.episode.scene_seed).render(state.position, state.yaw)
+        rgb = self._frame(state)
         info = {"episode_id": self.episode.episode_id, "step": self.steps,
                 "collision": self.uav.collided, "stopped": self.stopped}
         return Observation(rgb, tuple(float(v) for v in state.position), state.yaw, self.done, info)
+
+    # ---------------------------------------------------------------- the world (hooks)
+
+    def _collision_world(self) -> CollisionWorld:
+        return self.scene
+
+    def _moved(self) -> None:
+        """The UAV is at a new pose (the episode start, or after a primitive)."""
+
+    def _frame(self, state: UAVState) -> np.ndarray:
+        assert self.episode is not None
+        return self.renderer(self.episode.scene_seed).render(state.position, state.yaw)
 
     def metrics(self) -> dict[str, float]:
         if self.episode is None:
