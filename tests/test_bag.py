@@ -127,7 +127,8 @@ def test_record_closed_loop_then_replay_same_actions(ros_context: Any, ros_env: 
     nav = make_navigator(ros_context, original, **nav_params)
     executor.add_node(nav)
     # The instruction goes out once the navigator and the recorder both listen.
-    spin_until(executor, lambda: instruction.get_subscription_count() >= 2, 30, "navigator and recorder")
+    # (the navigator subscribes twice, volatile and latched: aeroact_ros.interface)
+    spin_until(executor, lambda: instruction.get_subscription_count() >= 3, 30, "navigator and recorder")
     spin_until(executor, lambda: probe.node.count_subscribers("camera/image_raw") >= 2, 30, "the recorder")
     instruction.publish(String(data="Take off, then turn towards the brighter side and stop after six moves."))
     try:
