@@ -19,6 +19,7 @@ from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
 from geometry_msgs.msg import TwistStamped
 from nav_msgs.msg import Odometry
 from rcl_interfaces.msg import ParameterDescriptor
+from rclpy.clock import Clock, ClockType
 from rclpy.node import Node
 from rclpy.qos import qos_profile_sensor_data
 from sensor_msgs.msg import CompressedImage, Image
@@ -52,6 +53,7 @@ from aeroact_ros.safety import (
     check_plan,
     clamp_command,
     clock_mismatch,
+    NO_CLOCK,
     clamp_speeds,
     fence_violation,
     flown_so_far,
@@ -298,7 +300,9 @@ class Navigator(Node):
         self._desk_pubs = {"answer": self.create_publisher(String, ANSWER, 10),
                            "progress": self.create_publisher(String, PROGRESS, 10)}
         self.create_timer(self.period, self._control_tick)
-        self.create_timer(1.0 / p["state_rate"], self._report)
+        # Reports on the steady clock: under use_sim_time without /clock the node clock stands
+        # still and node-clock timers never fire, and then the state is what says why.
+        self.create_timer(1.0 / p["state_rate"], self._report, clock=Clock(clock_type=ClockType.STEADY_TIME))
         shown = p["policy"] if policy is None else type(policy).__name__
         self.get_logger().info(f"navigator ready: policy={shown!r} space={self.space} output={p['output']}")
 
@@ -690,6 +694,10 @@ class Navigator(Node):
 
     def _report(self) -> None:
         self.status.stamp = self.now()
+        if self.status.stamp == 0.0:
+            self._clock_check(NO_CLOCK)
+        elif self._clock_problem == NO_CLOCK:
+            self._clock_check("")
         self._last_signature = self.status.signature()
         self._state_pub.publish(String(data=self.status.to_json()))
         level = {NavState.ABORTED: DiagnosticStatus.ERROR, NavState.HOLDING: DiagnosticStatus.WARN,

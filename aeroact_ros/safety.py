@@ -145,6 +145,8 @@ def clamp_command(linear: Vec3, yaw_rate: float, limits: Limits) -> tuple[Vec3, 
 
 #: Stamps below this are not wall time (2001-09-09): a sim or boot clock.
 _WALL_EPOCH = 1e9
+NO_CLOCK = ("the node clock is 0: use_sim_time is set but nothing publishes /clock "
+            "(start the simulator or replay the bag with its clock)")
 
 
 def clock_mismatch(now: float, stamp: float, max_skew: float) -> str:
@@ -157,8 +159,7 @@ def clock_mismatch(now: float, stamp: float, max_skew: float) -> str:
     if max_skew <= 0 or abs(skew) <= max_skew:
         return ""
     if now == 0.0:
-        return ("the node clock is 0: use_sim_time is set but nothing publishes /clock "
-                "(start the simulator or replay the bag with its clock)")
+        return NO_CLOCK
     if skew > 0:
         hint = ("they look like sim time: start the navigator with use_sim_time:=true"
                 if stamp < _WALL_EPOCH <= now else "fix the camera driver's clock (chrony / PTP) or its stamps")

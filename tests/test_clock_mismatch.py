@@ -52,3 +52,23 @@ def test_clock_mismatch_says_what_to_do() -> None:
     assert "nothing publishes /clock" in clock_mismatch(0.0, WALL, 5.0)
     assert clock_mismatch(WALL, WALL + 30.0, 5.0).startswith("camera stamps are 30 s ahead")
     assert clock_mismatch(300.0, 200.0, 5.0).startswith("camera stamps are 100 s behind")
+
+
+def test_sim_time_without_clock_is_named_although_node_clock_timers_stand_still(ros_context: Any) -> None:
+    from rclpy.executors import SingleThreadedExecutor
+
+    from conftest import FAST, TopicProbe, make_navigator, spin_until
+
+    nav = make_navigator(ros_context, TextPolicy("The next action is stop."), **{**FAST, "use_sim_time": True})
+    probe = TopicProbe(ros_context)
+    executor = SingleThreadedExecutor(context=ros_context)
+    executor.add_node(nav)
+    executor.add_node(probe.node)
+    try:
+        spin_until(executor, lambda: probe.states and "nothing publishes /clock" in probe.states[-1]["reason"], 5,
+                   "the state naming the missing /clock")
+        assert probe.states[-1]["counters"]["clock_mismatches"] == 1
+    finally:
+        executor.shutdown()
+        nav.destroy_node()
+        probe.node.destroy_node()
