@@ -18,7 +18,7 @@ import numpy as np
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
 from geometry_msgs.msg import TwistStamped
 from nav_msgs.msg import Odometry
-from rcl_interfaces.msg import ParameterDescriptor
+from rcl_interfaces.msg import FloatingPointRange, IntegerRange, ParameterDescriptor
 from rclpy.clock import Clock, ClockType
 from rclpy.node import Node
 from rclpy.qos import qos_profile_sensor_data
@@ -162,6 +162,35 @@ PARAMETERS: dict[str, tuple[Any, str]] = {
 }
 
 
+#: Ranges of the numeric parameters (descriptor ranges: rclpy refuses a value outside them).
+RANGES: dict[str, tuple[float, float]] = {
+    "num_frames": (0, 64), "num_threads": (0, 256), "mavlink_rate": (2.0, 1000.0), "mavlink_link_timeout": (0.5, 60.0),
+    "control_rate": (1.0, 1000.0), "linear_speed": (0.0, 50.0), "vertical_speed": (0.0, 20.0),
+    "yaw_rate_deg": (0.0, 360.0), "settle_time": (0.0, 60.0), "fixed_decision_latency": (0.0, 60.0),
+    "camera_timeout": (0.05, 600.0), "max_clock_skew": (0.0, 1e9), "keyframe_size": (0, 4096),
+    "max_image_pixels": (1, 1 << 30), "decision_timeout": (0.1, 3600.0), "max_decision_retries": (0, 100),
+    "max_instruction_chars": (1, 1_000_000), "start_altitude": (-1000.0, 10000.0), "min_altitude": (-1000.0, 10000.0),
+    "max_altitude": (-1000.0, 10000.0), "max_distance": (0.0, 1e6), "fence_tolerance": (0.0, 1000.0),
+    "max_linear_speed": (0.0, 50.0), "max_vertical_speed": (0.0, 20.0), "max_yaw_rate_deg": (0.0, 360.0),
+    "max_primitives": (1, 1000), "max_episode_steps": (1, 1_000_000), "query_min_period": (0.0, 3600.0),
+    "query_max_frame_age": (0.0, 3600.0), "progress_min_period": (0.0, 3600.0), "repeat_stop_identical": (0, 10000),
+    "repeat_stop_turns": (0, 10000), "state_rate": (0.1, 100.0), "expert_seed": (0, 1 << 30),
+    "expert_episode_index": (0, 1 << 30),
+}
+
+
+def descriptor(name: str, default: Any, description: str) -> ParameterDescriptor:
+    """Read-only (read once at start), with the parameter's range when it is numeric."""
+    d = ParameterDescriptor(description=description, read_only=True)
+    if name in RANGES:
+        lo, hi = RANGES[name]
+        if isinstance(default, int) and not isinstance(default, bool):
+            d.integer_range = [IntegerRange(from_value=int(lo), to_value=int(hi), step=0)]
+        else:
+            d.floating_point_range = [FloatingPointRange(from_value=float(lo), to_value=float(hi), step=0.0)]
+    return d
+
+
 def odom_pose(msg: Odometry) -> Pose:
     p, q = msg.pose.pose.position, msg.pose.pose.orientation
     return Pose(float(p.x), float(p.y), float(p.z), quaternion_to_yaw((q.w, q.x, q.y, q.z)))
@@ -222,7 +251,7 @@ class Navigator(Node):
         super().__init__("navigator", **node_kwargs)
         # All read once here: read_only, so `ros2 param set` is refused rather than ignored.
         for name, (default, description) in PARAMETERS.items():
-            self.declare_parameter(name, default, ParameterDescriptor(description=description, read_only=True))
+            self.declare_parameter(name, default, descriptor(name, default, description))
         p = {name: self.get_parameter(name).value for name in PARAMETERS}
         self.space = get_space(p["action_space"]).name
         self.limits = Limits(p["min_altitude"], p["max_altitude"], p["max_distance"], p["max_linear_speed"],

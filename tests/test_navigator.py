@@ -245,3 +245,17 @@ def test_the_node_flies_the_history_the_checkpoint_was_trained_with(ros_context,
         assert (nav._buffer.k, nav._buffer.strategy) == (6, "current")
     finally:
         nav.destroy_node()
+
+
+def test_numeric_parameters_have_ranges(ros_context) -> None:
+    from rclpy.exceptions import InvalidParameterValueException
+
+    from conftest import TextPolicy, make_navigator
+
+    from aeroact_ros.navigator import PARAMETERS, RANGES
+
+    numeric = {n for n, (d, _) in PARAMETERS.items() if isinstance(d, (int, float)) and not isinstance(d, bool)}
+    assert numeric == set(RANGES)
+    assert all(lo <= PARAMETERS[n][0] <= hi for n, (lo, hi) in RANGES.items())  # the defaults are inside
+    with pytest.raises(InvalidParameterValueException, match="control_rate"):
+        make_navigator(ros_context, TextPolicy("The next action is stop."), control_rate=0.0)
