@@ -46,15 +46,15 @@ from aeroact_ros.keyframes import KeyframeBuffer
 from aeroact_ros.policy import Policy, load_policy, read_provenance
 from aeroact_ros.queries import DeskSettings, QueryDesk
 from aeroact_ros.safety import (
+    NO_CLOCK,
     Limits,
     Pose,
     RepetitionRule,
     Watchdog,
     check_plan,
     clamp_command,
-    clock_mismatch,
-    NO_CLOCK,
     clamp_speeds,
+    clock_mismatch,
     fence_violation,
     flown_so_far,
     predict,
@@ -63,8 +63,8 @@ from aeroact_ros.state import NavigatorStatus, NavState
 from aeroact_ros.worker import Call, DecisionWorker
 from msg_adapters.frames import quaternion_to_yaw
 from msg_adapters.image import ImageError, compressed_to_rgb, downscale, image_to_rgb
-from msg_adapters.stamps import stamp_seconds
 from msg_adapters.mavlink import MODE_REQUESTS, MavlinkLink, SetpointStreamer, mode_matches
+from msg_adapters.stamps import stamp_seconds
 from msg_adapters.twist import segment_to_twist
 
 Vec3 = tuple[float, float, float]

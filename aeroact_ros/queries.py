@@ -15,6 +15,7 @@ from typing import Any
 
 import numpy as np
 
+from aeroact_ros.policy import Policy
 from aeroact_ros.prompts import PromptError, clean_text
 from aeroact_ros.worker import Call, DecisionWorker
 
@@ -29,6 +30,13 @@ class DeskSettings:
     max_question_chars: int = 500
     progress: bool = True
     progress_min_period: float = 0.0  # 0: a report after every decision
+
+
+def _implements(policy: Any, method: str) -> bool:
+    """Whether `policy` really has `method`: not at all, or only `Policy`'s default (which raises
+    NotImplementedError), is no."""
+    own = getattr(type(policy), method, None)
+    return callable(own) and own is not getattr(Policy, method)
 
 
 @dataclass
@@ -56,41 +64,42 @@ class QueryDesk:
 
     def ask(self, question: Any, now: float, frame: np.ndarray | None, frame_stamp: float) -> dict[str, Any] | None:
         """Queue a question about the newest frame; a refusal message (to publish now) or None."""
-        refusal = self._query_refusal(question, now, frame, frame_stamp)
+        refusal, text = self._query_refusal(question, now, frame, frame_stamp)
         if refusal:
             self.refused += 1
             return {"question": question if isinstance(question, str) else repr(question), "refused": refusal,
                     "stamp": now}
-        text = clean_text(question, "question", self.settings.max_question_chars)
         self._last_query = now
         self._query = _Job("answer", {"question": text, "frame_stamp": frame_stamp},
                            self.policy.answer, (frame, text), now)
         return None
 
-    def _query_refusal(self, question: Any, now: float, frame: np.ndarray | None, frame_stamp: float) -> str:
+    def _query_refusal(self, question: Any, now: float, frame: np.ndarray | None,
+                       frame_stamp: float) -> tuple[str, str]:
+        """(why the question is refused, "") or ("", the cleaned question)."""
         s = self.settings
         if not s.queries:
-            return "queries are off (parameter queries_enabled)"
-        if not callable(getattr(self.policy, "answer", None)):
-            return f"policy {type(self.policy).__name__} cannot answer questions"
+            return "queries are off (parameter queries_enabled)", ""
+        if not _implements(self.policy, "answer"):
+            return f"policy {type(self.policy).__name__} cannot answer questions", ""
         try:
-            clean_text(question, "question", s.max_question_chars)
+            text = clean_text(question, "question", s.max_question_chars)
         except PromptError as exc:
-            return str(exc)
+            return str(exc), ""
         if self._query is not None or (self._running is not None and self._running[0].kind == "answer"):
-            return "busy: the previous question is not answered yet"
+            return "busy: the previous question is not answered yet", ""
         if now - self._last_query < s.query_min_period:
-            return f"rate limited: at most one question per {s.query_min_period:g} s (query_min_period)"
+            return f"rate limited: at most one question per {s.query_min_period:g} s (query_min_period)", ""
         if frame is None or now - frame_stamp > s.query_max_frame_age:
-            return f"no camera frame in the last {s.query_max_frame_age:g} s (query_max_frame_age)"
-        return ""
+            return f"no camera frame in the last {s.query_max_frame_age:g} s (query_max_frame_age)", ""
+        return "", text
 
     def report_progress(self, frames: Sequence[np.ndarray], instruction: str, episode_id: int, step: int,
                         now: float) -> None:
         """After a decision at primitive step `step`: which part of the instruction the keyframes
         it saw have completed."""
         s = self.settings
-        if not s.progress or not callable(getattr(self.policy, "progress", None)):
+        if not s.progress or not _implements(self.policy, "progress"):
             return
         if now - self._last_progress < s.progress_min_period:
             return

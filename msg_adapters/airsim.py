@@ -20,6 +20,8 @@ from msg_adapters.frames import enu_to_ned, ned_to_enu, yaw_enu_to_ned, yaw_ned_
 
 Vec3 = tuple[float, float, float]
 CHANNEL_ORDERS = ("bgr", "rgb")
+#: Coordinates of an episode file: AirSim's NED world (AerialVLN's files) or ENU (this package's exports).
+EPISODE_FRAMES = ("ned", "enu")
 SCENE = 0  # AirSim ImageType.Scene
 
 

@@ -62,7 +62,8 @@ class AirSimBridge(SimBridge):
         self._in_control = False
 
     def _rpc(self, what: str, fn: Any, *args: Any) -> tuple[bool, Any]:
-        """(True, `fn(*args)`), or (False, None) after logging why (the caller then holds)."""
+        """(True, `fn(*args)`), or (False, None) after logging why (the caller then holds).
+        `fn` may also convert the answer: a malformed one is a failure like a lost call."""
         try:
             if not self._in_control and self.p["airsim_mode"] == "velocity":
                 self.client.take_control(self.vehicle_name)
@@ -70,7 +71,8 @@ class AirSimBridge(SimBridge):
             return True, fn(*args)
         except (AirSimError, AirSimFormatError) as exc:
             self.rpc_failures += 1
-            self._in_control = False
+            if isinstance(exc, AirSimError):  # the connection was dropped: take control again on the next one
+                self._in_control = False
             self.get_logger().error(f"{what}: {exc}", throttle_duration_sec=5.0)
             return False, None
 
@@ -102,26 +104,16 @@ class AirSimBridge(SimBridge):
         linear, yaw_rate = self._current_command() if not run.done else ((0.0, 0.0, 0.0), 0.0)
         moved, _ = self._rpc("moveByVelocityBodyFrame", self.client.move_body_velocity, flu_to_frd(linear),
                              math.degrees(yaw_rate_flu_to_frd(yaw_rate)), 2 * self.dt, self.vehicle_name)
-        read, pose = self._rpc("simGetVehiclePose", self.client.pose, self.vehicle_name) if moved else (False, None)
-        if not read:
-            return
-        try:
-            position, yaw = pose_from_airsim(pose)
-        except AirSimFormatError as exc:
-            self.get_logger().error(f"simGetVehiclePose: {exc}", throttle_duration_sec=5.0)
-            return
-        run.uav.state = UAVState(np.array(position), yaw)
+        read, pose = self._rpc("simGetVehiclePose", lambda: pose_from_airsim(self.client.pose(self.vehicle_name))) \
+            if moved else (False, None)
+        if read:
+            position, yaw = pose
+            run.uav.state = UAVState(np.array(position), yaw)
 
     def _frame(self, state: UAVState) -> np.ndarray | None:
-        ok, response = self._rpc("simGetImages", self.client.scene_image, self.p["airsim_camera"], self.vehicle_name)
-        if not ok:
-            return None
-        try:
-            return scene_to_rgb(response, self.p["airsim_channel_order"])
-        except AirSimFormatError as exc:
-            self.rpc_failures += 1
-            self.get_logger().error(f"simGetImages: {exc}", throttle_duration_sec=5.0)
-            return None
+        _, rgb = self._rpc("simGetImages", lambda: scene_to_rgb(
+            self.client.scene_image(self.p["airsim_camera"], self.vehicle_name), self.p["airsim_channel_order"]))
+        return rgb
 
     def destroy_node(self) -> None:
         self.client.close()

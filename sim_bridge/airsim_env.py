@@ -17,13 +17,12 @@ from typing import Any
 import numpy as np
 
 from aeroact_ros.metrics import difficulty, episode_metrics
-from msg_adapters.airsim import scene_to_rgb
+from msg_adapters.airsim import EPISODE_FRAMES, scene_to_rgb
 from msg_adapters.frames import ned_to_enu, quaternion_to_yaw, yaw_ned_to_enu
 from sim_bridge.airsim_rpc import AirSimClient
 from sim_bridge.env import EnvError, NavEnv
 from sim_bridge.uav import NoObstacles, UAVState
 
-FRAMES = ("ned", "enu")
 
 
 @dataclass(frozen=True)
@@ -50,8 +49,8 @@ def load_aerialvln_episodes(path: str | Path, frame: str = "ned") -> list[Aerial
     instruction.instruction_text, start_position, start_rotation [w, x, y, z], goals[0].position,
     reference_path). frame "ned": positions are AirSim world coordinates, as in AerialVLN's files;
     "enu": this package's exports (`aeroact-sim-export`)."""
-    if frame not in FRAMES:
-        raise EnvError(f"episode frame must be one of {FRAMES}, got {frame!r}")
+    if frame not in EPISODE_FRAMES:
+        raise EnvError(f"episode frame must be one of {EPISODE_FRAMES}, got {frame!r}")
     try:
         entries = json.loads(Path(path).read_text())["episodes"]
     except (OSError, json.JSONDecodeError, KeyError, TypeError) as exc:

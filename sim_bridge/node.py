@@ -127,7 +127,7 @@ class EpisodeRun:
 class SimBridge(Node):
     """Our city: the UAV integrates cmd_vel (or MAVLink setpoints) against the scene, frames come
     from `Renderer`. `airsim_bridge.AirSimBridge` keeps all of it but asks an AirSim server for
-    the frames and collisions (the `_world`, `_frame` and `_moved` hooks)."""
+    the frames and collisions (the `_world`, `_started`, `_moved` and `_frame` hooks)."""
 
     NODE_NAME = "sim_bridge"
     PARAMETERS = PARAMETERS

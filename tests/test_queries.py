@@ -116,3 +116,13 @@ def test_bad_questions_are_refused(question: Any) -> None:
     desk = QueryDesk(DeskSettings(), TalkingPolicy(FORWARD))
     reply = desk.ask(question, 1.0, np.zeros((2, 2, 3), np.uint8), 1.0)
     assert reply is not None and reply["refused"] and desk.refused == 1
+
+
+def test_a_policy_with_only_the_base_class_methods_is_refused_at_once_and_sends_no_progress() -> None:
+    from aeroact_ros.policy import load_policy
+
+    desk = QueryDesk(DeskSettings(query_min_period=0.0), load_policy("random", seed=0))
+    reply = desk.ask("What is ahead?", 1.0, np.zeros((2, 2, 3), np.uint8), 1.0)
+    assert reply is not None and "RandomPolicy cannot answer" in reply["refused"]
+    desk.report_progress([np.zeros((2, 2, 3), np.uint8)], "go", 1, 0, 1.0)
+    assert desk._progress is None  # nothing queued for the policy thread

@@ -8,7 +8,7 @@ is always one of `action_candidates(space)`.
 """
 from __future__ import annotations
 
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from pathlib import Path
 from typing import Any
 
@@ -114,20 +114,22 @@ class HFVisionLanguagePolicy(Policy):
         """Stateless: every decision sees its frames and instruction afresh."""
 
     def decide(self, frames: Sequence[np.ndarray], instruction: str, previous: Sequence[str] = ()) -> str:
-        return self._generate(frames, navigation_prompt(instruction, len(frames)), self.constrained)
+        return self._generate(frames, lambda n: navigation_prompt(instruction, n), self.constrained)
 
     def answer(self, frame: np.ndarray, question: str) -> str:
-        return self._generate([frame], spatial_prompt(question), constrained=False)
+        return self._generate([frame], lambda n: spatial_prompt(question), constrained=False)
 
     def progress(self, frames: Sequence[np.ndarray], instruction: str) -> str:
-        return self._generate(frames, trajectory_prompt(len(frames), instruction), constrained=False)
+        return self._generate(frames, lambda n: trajectory_prompt(n, instruction), constrained=False)
 
-    def _generate(self, frames: Sequence[np.ndarray], prompt: str, constrained: bool) -> str:
-        """Greedy text for `prompt` over `frames`; `constrained`: only action label texts."""
+    def _generate(self, frames: Sequence[np.ndarray], prompt_for: Callable[[int], str], constrained: bool) -> str:
+        """Greedy text for the prompt `prompt_for(len(frames))` over `frames` (checked first: no frame
+        is a FrameError, never a prompt error); `constrained`: only action label texts."""
         if not frames:
             raise FrameError("the model needs at least one frame (the current view)")
         images = [Image.fromarray(check_frame(f)) for f in frames]
-        text = self.processor.apply_chat_template(chat_messages(prompt), add_generation_prompt=True, tokenize=False)
+        text = self.processor.apply_chat_template(chat_messages(prompt_for(len(images))), add_generation_prompt=True,
+                                                  tokenize=False)
         inputs = self.processor(text=[text], images=images, return_tensors="pt")
         inputs = {k: v.to(self.model.device) for k, v in inputs.items()}
         n_prompt = inputs["input_ids"].shape[1]

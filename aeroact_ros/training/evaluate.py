@@ -26,12 +26,13 @@ from tqdm import tqdm
 
 from aeroact_ros.actions import ACTION_SPACES, ActionParseError, action_text, parse_action
 from aeroact_ros.metrics import aggregate, aggregate_by_difficulty
-from aeroact_ros.safety import RepetitionRule
-from sim_bridge.env import EnvError
+from aeroact_ros.keyframes import select_history
 from aeroact_ros.policy import checkpoint_dir, read_provenance
 from aeroact_ros.policy.baselines import BaselineError
-from aeroact_ros.keyframes import select_history
+from aeroact_ros.safety import RepetitionRule
 from aeroact_ros.training.dataset import DEAF_INSTRUCTION, config_from_dict
+from msg_adapters.airsim import CHANNEL_ORDERS, EPISODE_FRAMES
+from sim_bridge.env import EnvError
 
 FALLBACKS = ("turn_right", "hold")
 ENVS = ("sim", "airsim")
@@ -144,7 +145,7 @@ def run_episode(episode: Any, policy: Any, env: Any, cfg: EvalConfig,
     executed: list[str] = []  # canonical texts of the merged actions flown, for `previous`
     parse_failures = 0
     budget = cfg.max_steps
-    fallback = ACTION_SPACES[cfg.space].primitive("turn_right")
+    fallback, stop = (ACTION_SPACES[cfg.space].primitive(name) for name in ("turn_right", "stop"))
     repetition = RepetitionRule(cfg.repeat_stop_identical, cfg.repeat_stop_turns)
     forced = ""  # why the loop, not the policy, ended the episode
     failed_in_a_row = 0
@@ -163,7 +164,7 @@ def run_episode(episode: Any, policy: Any, env: Any, cfg: EvalConfig,
                 decisions.append({"text": text, "primitives": [], "frames": chosen, "previous": previous})
                 if failed_in_a_row > cfg.max_decision_retries:
                     forced = f"{failed_in_a_row} failed decisions"
-                    obs = env.step(ACTION_SPACES[cfg.space].primitive("stop"))
+                    obs = env.step(stop)
                     break
                 continue
             primitives = [fallback]
@@ -182,7 +183,7 @@ def run_episode(episode: Any, policy: Any, env: Any, cfg: EvalConfig,
             executed.append(action_text(primitives[0].name, flown, cfg.space))
         forced = "" if obs.done else repetition.update([p.name for p in primitives[:flown]])
         if forced:  # the episode ends where the drone is, as if it had said stop
-            obs = env.step(ACTION_SPACES[cfg.space].primitive("stop"))
+            obs = env.step(stop)
             break
         if cfg.keyframe_selection:
             keyframes.append(obs.rgb)  # the frame after a decision's primitives is a keyframe
@@ -440,13 +441,13 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--env", choices=ENVS, help="sim: our city (default) | airsim: an AirSim server such as "
                                                "AerialVLN's, flying the episodes of --episodes-file")
     p.add_argument("--episodes-file", help="--env airsim: an AerialVLN episode JSON ({'episodes': [...]})")
-    p.add_argument("--episode-frame", choices=("ned", "enu"),
+    p.add_argument("--episode-frame", choices=EPISODE_FRAMES,
                    help="coordinates of --episodes-file: ned (AerialVLN's files, default) | enu (aeroact-sim-export's)")
     p.add_argument("--scene-id", help="--env airsim: only the episodes of this scene_id (the scene the server has open)")
     p.add_argument("--airsim", help="AirSim RPC server host:port (default 127.0.0.1:41451)")
     p.add_argument("--airsim-vehicle", help="vehicle name (default Drone_1, as AerialVLN)")
     p.add_argument("--airsim-camera", help="camera name (default front_0, as AerialVLN)")
-    p.add_argument("--airsim-channel-order", choices=("bgr", "rgb"),
+    p.add_argument("--airsim-channel-order", choices=CHANNEL_ORDERS,
                    help="byte order of uncompressed Scene images (default bgr; builds differ: check a frame)")
     p.add_argument("--stepwise", action="store_true",
                    help="instead of flying, score each decision on the expert's reference states "
