@@ -22,6 +22,15 @@ class NavState(str, Enum):
     ABORTED = "ABORTED"  # episode ended by the navigator: cancel, repeated failures, limits
 
 
+class Phase(str, Enum):
+    """Where the decide -> fly -> observe cycle is (finer than `NavState`; key `phase`)."""
+
+    IDLE = "idle"  # no active episode
+    WAIT_FRAME = "wait_frame"  # needs a frame stamped after the last motion (plus settle_time)
+    DECIDING = "deciding"  # the policy is running
+    MOVING = "moving"  # flying the accepted primitives
+
+
 #: States after which the episode is over and only a new instruction starts motion again.
 TERMINAL_STATES = frozenset({NavState.STOPPED, NavState.ABORTED})
 
@@ -60,6 +69,7 @@ class NavigatorStatus:
     """
 
     state: NavState = NavState.IDLE
+    phase: Phase = Phase.IDLE
     episode_id: int = 0  # increments with every accepted instruction
     episode_step: int = 0
     last_action: str = ""
@@ -93,6 +103,7 @@ class NavigatorStatus:
     def to_dict(self) -> dict[str, Any]:
         out = asdict(self)
         out["state"] = self.state.value
+        out["phase"] = self.phase.value
         return out
 
     def to_json(self) -> str:
@@ -112,6 +123,7 @@ class NavigatorStatus:
             data = json.loads(text)
             counters = Counters(**data.pop("counters"))
             data["state"] = NavState(data["state"])
+            data["phase"] = Phase(data.get("phase", Phase.IDLE.value))
             known = {f.name for f in fields(cls)}
             unknown = set(data) - known
             if unknown:

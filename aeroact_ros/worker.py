@@ -5,7 +5,8 @@ The navigator's control timer must never wait on inference, and a call that over
 daemon thread runs calls one at a time; a call the caller gives up on is *abandoned* — its
 result is discarded and counted as late when it finally returns — and no new call is accepted
 until the thread is free again. Nothing queues behind a hung call, and process exit never
-waits on it (daemon thread). Pure Python, no rclpy.
+waits on it (daemon thread). Pure Python, no rclpy. `ThreadDecider` and `InlineDecider` are the
+two ways `episode.EpisodeController` gets its decisions: on this thread (the node) or at once.
 """
 from __future__ import annotations
 
@@ -101,3 +102,62 @@ class DecisionWorker:
             self._jobs.put_nowait(None)
         except queue.Full:  # a call is queued/running; the daemon thread dies with the process
             pass
+
+
+def _decide(policy: Any, frames: list, instruction: str, previous: list[str], reset: bool) -> Any:
+    """On the caller's thread or the worker's: reset and decide can never overlap."""
+    if reset:
+        policy.reset()
+    return policy.decide(frames, instruction, previous)
+
+
+class ThreadDecider:
+    """`episode.Decider` on the node's policy thread, which the query desk shares: it only ever
+    takes or abandons its own call."""
+
+    def __init__(self, worker: DecisionWorker, policy: Any) -> None:
+        self.worker, self.policy = worker, policy
+        self._call: Call | None = None
+
+    @property
+    def late_results(self) -> int:
+        return self.worker.late_results
+
+    def submit(self, frames: list, instruction: str, previous: list[str], reset: bool) -> bool:
+        self._call = self.worker.submit(_decide, self.policy, frames, instruction, previous, reset)
+        return self._call is not None
+
+    def poll(self) -> Call | None:
+        call = self._call
+        if call is None or not call.done.is_set():
+            return None
+        self.worker.take()
+        self._call = None
+        return call
+
+    def abandon(self) -> None:
+        if self._call is not None:
+            self.worker.abandon()
+            self._call = None
+
+
+class InlineDecider:
+    """`episode.Decider` that decides at once, on the caller's thread (evaluation, DAgger)."""
+
+    late_results = 0
+
+    def __init__(self, policy: Any) -> None:
+        self.policy = policy
+        self._done: Call | None = None
+
+    def submit(self, frames: list, instruction: str, previous: list[str], reset: bool) -> bool:
+        self._done = Call(_decide, (self.policy, frames, instruction, previous, reset))
+        self._done.run()
+        return True
+
+    def poll(self) -> Call | None:
+        call, self._done = self._done, None
+        return call
+
+    def abandon(self) -> None:
+        self._done = None

@@ -10,6 +10,8 @@ navigator:
     num_frames: 0
     # Which keyframes a decision sees: uniform (AeroAct: K sampled, first and current kept) | fifo (the last K) | current; '' = the checkpoint's (its PROVENANCE.json), uniform without one
     history: ''
+    # Which frames join the history: decisions (AeroAct's keyframe selection: the observation of each decision) | primitives (also the frame after every primitive, the KS ablation); '' = the checkpoint's (its PROVENANCE.json), decisions without one
+    keyframes: ''
     # torch threads for inference (0 = torch's default). 1: measured on 2 cores, an embedded decision took p50 44 ms idle, 1.5 s with 2 threads next to two busy processes, 65 ms with 1 thread under the same load (a companion computer is rarely idle)
     num_threads: 1
     # Motion output: twist (TwistStamped on cmd_vel) | mavlink (setpoints to mavlink_url)

@@ -287,7 +287,7 @@ class Harness:
         msg.pose.pose.position.x, msg.pose.pose.position.y, msg.pose.pose.position.z = x, y, z
         msg.pose.pose.orientation.w = 1.0
         self._odom.publish(msg)
-        self.until(lambda: self.nav._odom is not None and self.nav._odom.y == y, "the odometry")
+        self.until(lambda: self.nav.controller.odom is not None and self.nav.controller.odom.y == y, "the odometry")
 
     def cancel(self) -> None:
         self._cancel.publish(self._empty())

@@ -199,7 +199,7 @@ def test_mavlink_mode_holds_until_the_vehicle_is_armed_in_that_mode(mode: str, c
 
     from pymavlink.dialects.v20 import common as mavlink
 
-    from aeroact_ros.navigator import NOT_ARMED, MavlinkOutput
+    from aeroact_ros.outputs import NOT_ARMED, MavlinkOutput
     from msg_adapters.mavlink import VehicleState
 
     out = MavlinkOutput("udpout:127.0.0.1:14999", 20.0, mode, 3.0)
@@ -236,13 +236,13 @@ def test_the_node_flies_the_history_the_checkpoint_was_trained_with(ros_context,
     (tmp_path / "PROVENANCE.json").write_text(json.dumps({"config": {"data": {"history": "fifo", "num_frames": 4}}}))
     nav = make_navigator(ros_context, TextPolicy("The next action is stop."), policy=str(tmp_path))
     try:
-        assert (nav._buffer.k, nav._buffer.strategy) == (4, "fifo")
+        assert (nav.settings.num_frames, nav.settings.history) == (4, "fifo")
     finally:
         nav.destroy_node()
     nav = make_navigator(ros_context, TextPolicy("The next action is stop."), policy=str(tmp_path),
                          history="current", num_frames=6)  # parameters win
     try:
-        assert (nav._buffer.k, nav._buffer.strategy) == (6, "current")
+        assert (nav.settings.num_frames, nav.settings.history) == (6, "current")
     finally:
         nav.destroy_node()
 
@@ -252,7 +252,7 @@ def test_numeric_parameters_have_ranges(ros_context) -> None:
 
     from conftest import TextPolicy, make_navigator
 
-    from aeroact_ros.navigator import PARAMETERS, RANGES
+    from aeroact_ros.parameters import PARAMETERS, RANGES
 
     numeric = {n for n, (d, _) in PARAMETERS.items() if isinstance(d, (int, float)) and not isinstance(d, bool)}
     assert numeric == set(RANGES)

@@ -19,7 +19,7 @@ FORWARD = "The next action is move forward 10 units."
 
 def test_a_question_gets_an_answer_about_the_current_frame(harness: Any) -> None:
     h = harness(TalkingPolicy(FORWARD))
-    h.until(lambda: h.nav._frame is not None, "a camera frame")
+    h.until(lambda: h.nav.controller.frame is not None, "a camera frame")
     h.ask("What colour is the building ahead?")
     h.until(lambda: h.probe.answers, "the answer")
     reply = h.probe.answers[0]
@@ -31,7 +31,7 @@ def test_a_question_gets_an_answer_about_the_current_frame(harness: Any) -> None
 
 def test_questions_are_refused_with_a_reason(harness: Any) -> None:
     h = harness(TalkingPolicy(FORWARD), query_min_period=30.0, query_max_frame_age=0.3)
-    h.until(lambda: h.nav._frame is not None, "a camera frame")
+    h.until(lambda: h.nav.controller.frame is not None, "a camera frame")
     h.ask("Where is the red tower?")
     h.until(lambda: h.probe.answers, "the first answer")
     h.ask("And now?")
@@ -49,12 +49,12 @@ def test_questions_are_refused_with_a_reason(harness: Any) -> None:
 
 def test_queries_off_and_a_policy_that_cannot_answer(harness: Any) -> None:
     off = harness(TalkingPolicy(FORWARD), queries_enabled=False)
-    off.until(lambda: off.nav._frame is not None, "a camera frame")
+    off.until(lambda: off.nav.controller.frame is not None, "a camera frame")
     off.ask("What is ahead?")
     off.until(lambda: off.probe.answers, "the refusal")
     assert "queries are off" in off.probe.answers[0]["refused"]
     mute = harness(TextPolicy(FORWARD))
-    mute.until(lambda: mute.nav._frame is not None, "a camera frame")
+    mute.until(lambda: mute.nav.controller.frame is not None, "a camera frame")
     mute.ask("What is ahead?")
     mute.until(lambda: mute.probe.answers, "the refusal")
     assert "cannot answer" in mute.probe.answers[-1]["refused"]
@@ -79,7 +79,7 @@ def test_the_embedded_model_answers_and_reports_through_the_node(harness: Any) -
     from aeroact_ros.policy import load_policy
 
     h = harness(load_policy("embedded"), camera_timeout=5.0)
-    h.until(lambda: h.nav._frame is not None, "a camera frame")
+    h.until(lambda: h.nav.controller.frame is not None, "a camera frame")
     h.ask("What is straight ahead of you?")
     h.until(lambda: h.probe.answers, "the answer", timeout=60.0)
     reply = h.probe.answers[0]
