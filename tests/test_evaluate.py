@@ -65,7 +65,8 @@ def test_unparseable_output_counted_and_bounded(fallback):
     # node (1 + max_decision_retries tries), then ends the episode where it is, never having moved.
     assert result["parse_failures"] == result["decisions"] == (12 if fallback == "turn_right" else 4)
     assert result["steps"] == (12 if fallback == "turn_right" else 1)
-    assert result["forced_stop"] == ("" if fallback == "turn_right" else "4 failed decisions")
+    assert result["forced_stop"].startswith("" if fallback == "turn_right" else "4 failed decisions; last: unparseable")
+    assert result["forced_stop"] or fallback == "turn_right"
     assert all(point == pytest.approx(episode.start_position) for point in result["path"])
 
 
@@ -158,7 +159,8 @@ def test_the_airvln_repetition_rule_ends_an_episode_offline_as_in_the_node():
     episode = generate_episodes("val_seen", 1, 0)[0]
     env = NavEnv(split="val_seen", max_steps=cfg.max_steps, image_size=cfg.image_size)
     result = run_episode(episode, Spinner(), env, cfg)
-    assert result["forced_stop"] == "30 turns in a row" and result["steps"] == 31  # 30 turns, then the stop
+    assert result["forced_stop"] == "forced stop: 30 turns in a row" and result["steps"] == 31  # 30 turns, then the stop
     off = run_episode(episode, Spinner(), env, EvalConfig(split="val_seen", image_size=16, max_steps=60,
                                                            repeat_stop_turns=0, repeat_stop_identical=0))
-    assert off["forced_stop"] == "" and off["steps"] == 60
+    # without the rule the step limit ends it, as the node's max_episode_steps does (then the stop)
+    assert off["forced_stop"] == "forced stop: reached max_episode_steps 60" and off["steps"] == 61

@@ -1,11 +1,12 @@
 """Closed-loop evaluation in the simulator (`aeroact-eval`).
 
-At each decision the policy sees K sampled keyframes (the frame at every decision is a
-keyframe) and the instruction; its text is parsed into primitives that run one by one in
-`NavEnv` until the policy stops, the UAV collides, or the step budget (500) is spent. Output
-that names no action is counted and handled by the configured fallback: "turn_right" (the
-paper's conservative action) or "hold" (decide again on the same view; the wasted decision
-still spends one step of the budget, so a policy stuck in bad output cannot loop forever).
+Episodes are flown by the navigator node's own loop (`aeroact_ros.episode.EpisodeController`)
+on a simulated clock: at each decision the policy sees K sampled keyframes and the instruction;
+its text is parsed into primitives that run one by one in `NavEnv` until the policy stops, the
+UAV collides, the repetition rule or the step budget (500) ends it. Output that names no action
+is counted and handled by the configured fallback: "turn_right" (the paper's conservative action)
+or "hold" (the node's rule: decide again on the same view, then end after
+`max_decision_retries`).
 
 Episodes run in parallel worker processes (spawn-safe: each worker builds its own policy).
 """
@@ -24,18 +25,22 @@ import numpy as np
 import yaml
 from tqdm import tqdm
 
-from aeroact_ros.actions import ACTION_SPACES, ActionParseError, action_text, parse_action
+from aeroact_ros.actions import ACTION_SPACES, ActionParseError, parse_action
+from aeroact_ros.episode import POLICY_STOP, Decision, EpisodeController, EpisodeSettings, episode_settings
 from aeroact_ros.metrics import aggregate, aggregate_by_difficulty
 from aeroact_ros.keyframes import select_history
 from aeroact_ros.policy import checkpoint_dir, read_provenance
 from aeroact_ros.policy.baselines import BaselineError
-from aeroact_ros.safety import RepetitionRule
+from aeroact_ros.safety import Pose
+from aeroact_ros.state import Phase
 from aeroact_ros.training.dataset import DEAF_INSTRUCTION, config_from_dict
+from aeroact_ros.worker import InlineDecider
 from msg_adapters.airsim import CHANNEL_ORDERS, EPISODE_FRAMES
 from sim_bridge.env import EnvError
 
 FALLBACKS = ("turn_right", "hold")
 ENVS = ("sim", "airsim")
+SIM_T0 = 1.0  # s: the simulated clock of an episode (ROS reads 0 as "unset")
 DEFAULT_CONFIG = Path(__file__).resolve().parents[2] / "config" / "eval.yaml"
 
 
@@ -130,67 +135,64 @@ def policy_factory(spec: str, cfg: EvalConfig) -> PolicyFactory:
     return reuse
 
 
+def settings_for(cfg: EvalConfig) -> EpisodeSettings:
+    """The navigator's episode loop with the evaluation's history, fallback and step limits (the
+    geofence, speeds and retries are the node's defaults)."""
+    return episode_settings({
+        "action_space": cfg.space, "num_frames": cfg.num_frames, "history": cfg.history,
+        "keyframes": "decisions" if cfg.keyframe_selection else "primitives",
+        "parse_failure_fallback": "turn_right" if cfg.fallback == "turn_right" else "",
+        "max_decision_retries": cfg.max_decision_retries, "max_primitives": cfg.max_primitives,
+        "max_episode_steps": cfg.max_steps, "repeat_stop_identical": cfg.repeat_stop_identical,
+        "repeat_stop_turns": cfg.repeat_stop_turns, "keyframe_size": 0})
+
+
 def run_episode(episode: Any, policy: Any, env: Any, cfg: EvalConfig,
                 keyframes: list[np.ndarray] | None = None) -> dict[str, Any]:
-    """Fly one episode closed loop; returns env metrics plus decision and parse statistics.
+    """Fly one episode closed loop through the navigator's `EpisodeController`, on a simulated
+    clock that each primitive advances by its duration; returns env metrics plus decisions.
 
     Each decision records the keyframe indices it was shown; pass a list as `keyframes` to get
-    the keyframes themselves (DAgger stores them).
+    the keyframes themselves (DAgger stores them). When the loop ends the episode (the policy's
+    stop, the repetition rule, failed decisions) the drone stops where it is, as AirVLN's stop.
     """
     obs = env.reset(episode)
-    instruction = DEAF_INSTRUCTION if cfg.deaf else episode.instruction
-    keyframes = [] if keyframes is None else keyframes
-    keyframes.append(obs.rgb)
-    decisions: list[dict[str, Any]] = []
-    executed: list[str] = []  # canonical texts of the merged actions flown, for `previous`
-    parse_failures = 0
-    budget = cfg.max_steps
-    fallback, stop = (ACTION_SPACES[cfg.space].primitive(name) for name in ("turn_right", "stop"))
-    repetition = RepetitionRule(cfg.repeat_stop_identical, cfg.repeat_stop_turns)
-    forced = ""  # why the loop, not the policy, ended the episode
-    failed_in_a_row = 0
-    while not obs.done and budget > 0:
-        chosen = select_history(range(len(keyframes)), cfg.history, cfg.num_frames)
-        frames = [np.zeros_like(keyframes[i]) if cfg.blind else keyframes[i] for i in chosen]
-        previous = list(executed)
-        text = policy.decide(frames, instruction, previous)
-        try:
-            primitives = parse_action(text, cfg.space, cfg.max_primitives)
-            failed_in_a_row = 0
-        except ActionParseError:
-            parse_failures += 1
-            failed_in_a_row += 1
-            if cfg.fallback == "hold":  # as the node: hold, re-decide on the same frames, then abort
-                decisions.append({"text": text, "primitives": [], "frames": chosen, "previous": previous})
-                if failed_in_a_row > cfg.max_decision_retries:
-                    forced = f"{failed_in_a_row} failed decisions"
-                    obs = env.step(stop)
-                    break
-                continue
-            primitives = [fallback]
-        decisions.append({"text": text, "primitives": [p.name for p in primitives], "frames": chosen,
-                          "previous": previous})
-        flown = 0
-        for primitive in primitives[:budget]:
+    seen = (lambda rgb: np.zeros_like(rgb)) if cfg.blind else (lambda rgb: rgb)
+    controller = EpisodeController(settings_for(cfg), InlineDecider(policy),
+                                   on_keyframe=None if keyframes is None else keyframes.append)
+    t = SIM_T0
+    controller.on_odom(Pose(*obs.position, obs.yaw))
+    controller.start(DEAF_INSTRUCTION if cfg.deaf else episode.instruction, t)
+    controller.on_frame(seen(obs.rgb), t, t)
+    decisions: list[Decision] = []
+    for _ in range(20 * (cfg.max_steps + 1) * (cfg.max_decision_retries + 2)):  # a bound, never reached
+        decisions += controller.tick(t).decisions
+        if not controller.active:
+            break
+        if controller.phase is not Phase.MOVING:
+            continue  # a retry: the next tick decides again
+        for primitive, end in controller.primitive_ends():
             obs = env.step(primitive)
-            budget -= 1
-            flown += 1
-            if not cfg.keyframe_selection:
-                keyframes.append(obs.rgb)
+            controller.on_odom(Pose(*obs.position, obs.yaw))
             if obs.done:
                 break
-        if flown and primitives[0].name != "stop":
-            executed.append(action_text(primitives[0].name, flown, cfg.space))
-        forced = "" if obs.done else repetition.update([p.name for p in primitives[:flown]])
-        if forced:  # the episode ends where the drone is, as if it had said stop
-            obs = env.step(stop)
+            controller.on_frame(seen(obs.rgb), end, end)  # a keyframe only without keyframe selection
+        if obs.done:  # collided, or the env's step budget is spent
             break
-        if cfg.keyframe_selection:
-            keyframes.append(obs.rgb)  # the frame after a decision's primitives is a keyframe
+        t = controller.motion_end + 1e-6  # past the plan's end despite float sums
+        controller.on_frame(seen(obs.rgb), t, t)
+    else:
+        raise RuntimeError(f"episode {episode.episode_id}: the episode loop did not finish")
+    status = controller.status
+    forced = "" if obs.done or status.reason == POLICY_STOP else status.reason
+    if not obs.done:
+        obs = env.step("stop")
     result = dict(env.metrics())
     result.update(episode_id=episode.episode_id, instruction=episode.instruction, difficulty=episode.difficulty,
-                  decisions=len(decisions), parse_failures=parse_failures, forced_stop=forced,
-                  actions=decisions, path=[list(p) for p in env.path])
+                  decisions=len(decisions), parse_failures=status.counters.parse_failures, forced_stop=forced,
+                  actions=[{"text": d.text, "primitives": list(d.primitives), "frames": list(d.frames),
+                            "previous": list(d.previous)} for d in decisions],
+                  path=[list(p) for p in env.path])
     return result
 
 
