@@ -113,6 +113,12 @@ def trajectory_prompt(num_frames: int, instruction: str | None = None) -> str:
     )
 
 
+def turns_prompt(instruction: str, done: int | None = None) -> str:
+    """Turn-word prompt (text only): the instruction's turns in order, or the one after `done` turns."""
+    ask = "Turns in order?" if done is None else f"Turns done: {done}. Next turn?"
+    return f'Task: "{clean_text(instruction)}". {ask}'
+
+
 def count_image_tokens(prompt: str) -> int:
     """How many frames a prompt expects."""
     return prompt.count(IMAGE_TOKEN)

@@ -222,3 +222,33 @@ def test_mirror_adds_the_same_flight_in_the_mirrored_city(export_dir):
     store = FrameStore(records, 24)
     eid = records[0].episode_id
     assert np.array_equal(store.get(eid, 3, mirrored=True), store.get(eid, 3)[:, ::-1])
+
+
+def test_turn_words_teach_reading_the_turns_from_text_only(export_dir):
+    from aeroact_ros.policy.processing import AeroActProcessor
+    from aeroact_ros.policy.tokenizer import build_tokenizer
+    from aeroact_ros.training.dataset import turn_samples, turn_words
+    from sim_bridge.export import load_dataset
+
+    text = ("Take off, then the river should be right in front of you. Turn back over your right until you see "
+            "the park, rotate slightly left to face the tower, then hover right above the tower.")
+    assert turn_words(text) == ["right", "left"]  # "right in front", "right above" are not turns
+    records = load_dataset(export_dir, "train")[:2]
+    record = records[0]
+    samples = turn_samples(record, DataConfig(mirror=True))
+    turns = turn_words(record.instruction)
+    assert len(samples) == 2 * (1 + len(turns)) and all(s.frames == () for s in samples)
+    assert samples[0].answer == (", then ".join(f"turn {w}" for w in turns) + "." if turns else "no turns.")
+    assert [s.answer for s in samples[1:1 + len(turns)]] == [f"turn {w}." for w in turns]
+    mirrored = samples[1 + len(turns):]
+    assert [s.answer for s in mirrored] == [mirror_text(s.answer) for s in samples[:1 + len(turns)]]
+    # off by default; with it on, text-only samples batch beside framed ones
+    assert "turns" not in build_samples(records, DataConfig()).task_counts
+    built = build_samples(records, DataConfig(turns=True, spatial=False, trajectory=False))
+    assert built.task_counts["turns"] == sum(1 + len(turn_words(r.instruction)) for r in records)
+    texts = [s.prompt for s in built.samples] + [s.answer for s in built.samples]
+    processor = AeroActProcessor(build_tokenizer(texts, vocab_size=400), image_size=32, patch_size=16)
+    ds = AeroActDataset(built.samples, processor, FrameStore(records, 32))
+    first_turns = next(i for i, s in enumerate(built.samples) if s.task == "turns")
+    batch = ds.collate([ds[0], ds[first_turns]])
+    assert batch["image_mask"][1].sum() == 0 and batch["image_mask"][0].sum() > 0

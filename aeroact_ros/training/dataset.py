@@ -8,7 +8,10 @@ Three sample kinds share one next-token format:
 - spatial perception: one frame + a question from ``spatial_qa.json``, weight ``lambda_sp``;
 - trajectory reasoning: a sub-trajectory's keyframes from ``labeled_segments.json`` -> its
   sub-instruction, plus compositions of 2-3 consecutive segments (paper appendix), weight
-  ``lambda_tr``.
+  ``lambda_tr``;
+- turn words (ours, off by default; text only): the instruction -> its turn directions in order,
+  and the next one after N turns, weight ``lambda_turns``: a dense signal for reading "left" and
+  "right" out of the instruction, which the navigation loss alone did not teach (README, "Learner").
 
 Samples hold frame *indices*; pixels are decoded lazily by `FrameStore` so a large export
 never has to fit in memory before training starts.
@@ -27,9 +30,9 @@ from PIL import Image
 
 from aeroact_ros.actions import action_weights, merge_actions
 from aeroact_ros.keyframes import HISTORY_STRATEGIES, sample_keyframe_indices, select_history
-from aeroact_ros.prompts import PROMPT_STYLES, navigation_prompt, spatial_prompt, trajectory_prompt
+from aeroact_ros.prompts import PROMPT_STYLES, navigation_prompt, spatial_prompt, trajectory_prompt, turns_prompt
 
-TASKS = ("nav", "sp", "tr")
+TASKS = ("nav", "sp", "tr", "turns")
 #: Instruction the "deaf" control sees instead of the real one.
 DEAF_INSTRUCTION = "Follow the route."
 
@@ -83,6 +86,8 @@ class DataConfig:
     sp_fraction: float = 1.0  # keep this share of the spatial-perception samples
     tr_fraction: float = 1.0  # keep this share of the trajectory-reasoning samples
     mirror: bool = False  # add every navigation sample mirrored: frames flipped, "left" <-> "right"
+    turns: bool = False  # turn-word task (text only), mirrored too when `mirror`
+    lambda_turns: float = 1.0
 
     def __post_init__(self) -> None:
         if self.max_merge < 1:
@@ -159,6 +164,29 @@ def navigation_samples(record: EpisodeRecord, cfg: DataConfig) -> list[Sample]:
                                   nav_prompt(text(instruction), len(frames), previous, cfg), text(step.text),
                                   mirrored=mirrored))
     return samples
+
+
+#: A turn: a side word after a turning verb ("turn right", "rotate slowly left", "swing to the right").
+_TURN = re.compile(r"\b(?:turn|rotate|yaw|swing|veer|bank|pivot|spin)\w*\b(?:\W+\w+){0,3}?\W+(left|right)\b", re.IGNORECASE)
+
+
+def turn_words(instruction: str) -> list[str]:
+    """The instruction's turn directions in order ("right in front of you" is not a turn)."""
+    return [m.group(1).lower() for m in _TURN.finditer(instruction)]
+
+
+def turn_samples(record: EpisodeRecord, cfg: DataConfig) -> list[Sample]:
+    """Text-only turn-word samples of one episode (and its mirror image with `cfg.mirror`)."""
+    out = []
+    for mirrored in (False, True) if cfg.mirror else (False,):
+        instruction = mirror_text(record.instruction) if mirrored else record.instruction
+        turns = turn_words(instruction)
+        listed = ", then ".join(f"turn {w}" for w in turns) + "." if turns else "no turns."
+        out.append(Sample("turns", record.episode_id, (), turns_prompt(instruction), listed, cfg.lambda_turns))
+        for done, word in enumerate(turns):
+            out.append(Sample("turns", record.episode_id, (), turns_prompt(instruction, done), f"turn {word}.",
+                              cfg.lambda_turns))
+    return out
 
 
 def label_counts(samples: Iterable[Sample]) -> dict[str, int]:
@@ -241,9 +269,11 @@ def build_samples(records: Sequence[EpisodeRecord], cfg: DataConfig) -> BuiltDat
         samples += _subsample([s for r in records for s in spatial_samples(r, cfg.lambda_sp)], cfg.sp_fraction, 1)
     if cfg.trajectory:
         samples += _subsample([s for r in records for s in trajectory_samples(r, cfg)], cfg.tr_fraction, 2)
+    if cfg.turns and not cfg.deaf:
+        samples += [s for r in records for s in turn_samples(r, cfg)]
     n_frames = {r.episode_id: len(r.frames) for r in records}
     for s in samples:
-        if max(s.frames) >= n_frames[s.episode_id] or min(s.frames) < 0:
+        if s.frames and (max(s.frames) >= n_frames[s.episode_id] or min(s.frames) < 0):
             raise DatasetError(f"{s.task} sample of {s.episode_id} uses frame {max(s.frames)} but the "
                                f"episode has {n_frames[s.episode_id]} frames")
     return BuiltDataset(samples, counts, weights, dict(Counter(s.task for s in samples)))
