@@ -32,6 +32,10 @@ airsim_bridge:
     uav_radius: 1.0
     # Sim s after the last velocity command before the UAV holds
     cmd_timeout: 0.5
+    # Advance sim time only once a cmd_vel stamped at the current sim time arrived (a navigator with use_sim_time and control_rate = physics_rate answers every /clock tick): the closed loop is then deterministic, whatever the CPU load, and flies exactly what aeroact-eval flies; real_time_factor becomes an upper bound
+    lockstep: false
+    # Wall s a lockstep tick waits for its cmd_vel before it goes on with the last command (no navigator yet, or a stalled one; counted in the log)
+    lockstep_timeout: 2.0
     # Sim s after which the episode ends as a timeout
     max_duration: 900.0
     # m between recorded path points while moving (rest poses are always recorded)

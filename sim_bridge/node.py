@@ -12,6 +12,7 @@ from __future__ import annotations
 import json
 import math
 import sys
+import time
 from dataclasses import dataclass
 from typing import Any, Sequence
 
@@ -29,7 +30,7 @@ from aeroact_ros.interface import INSTRUCTION, LATCHED_QOS, SIM_EPISODE, SIM_PAT
 from aeroact_ros.metrics import episode_metrics
 from msg_adapters.frames import yaw_to_quaternion
 from msg_adapters.image import rgb_to_image
-from msg_adapters.stamps import time_msg
+from msg_adapters.stamps import stamp_seconds, time_msg
 from msg_adapters.twist import twist_to_command
 from sim_bridge.episodes import Episode, load_episode
 from sim_bridge.render import Camera, Renderer
@@ -59,6 +60,12 @@ PARAMETERS: dict[str, tuple[Any, str]] = {
     "hfov_deg": (90.0, "Camera horizontal field of view"),
     "uav_radius": (1.0, "Collision radius of the UAV, m"),
     "cmd_timeout": (0.5, "Sim s after the last velocity command before the UAV holds"),
+    "lockstep": (False, "Advance sim time only once a cmd_vel stamped at the current sim time arrived (a navigator "
+                        "with use_sim_time and control_rate = physics_rate answers every /clock tick): the closed "
+                        "loop is then deterministic, whatever the CPU load, and flies exactly what aeroact-eval "
+                        "flies; real_time_factor becomes an upper bound"),
+    "lockstep_timeout": (2.0, "Wall s a lockstep tick waits for its cmd_vel before it goes on with the last command "
+                              "(no navigator yet, or a stalled one; counted in the log)"),
     "max_duration": (900.0, "Sim s after which the episode ends as a timeout"),
     "path_spacing": (5.0, "m between recorded path points while moving (rest poses are always recorded)"),
     "success_radius": (20.0, "Success radius for the episode metrics, m"),
@@ -70,6 +77,7 @@ class Command:
     linear: Vec3
     yaw_rate: float
     t: float  # sim time it arrived
+    stamp: float = 0.0  # its header stamp (sim time the sender computed it for)
 
 
 class EpisodeRun:
@@ -141,6 +149,9 @@ class SimBridge(Node):
         self.p = p
         self.dt = 1.0 / p["physics_rate"]
         self.sim_t = SIM_T0
+        self._ticks = 0  # sim_t = SIM_T0 + ticks * dt exactly, so /clock lands on the navigator's timer
+        self._waiting_since: float | None = None  # wall time a lockstep tick began to wait
+        self.lockstep_misses = 0
         self._camera = Camera(p["image_width"], p["image_height"], p["hfov_deg"])
         self._next_camera = self.sim_t
         self._next_odom = self.sim_t
@@ -176,7 +187,7 @@ class SimBridge(Node):
     def _on_cmd_vel(self, msg: TwistStamped) -> None:
         linear, yaw_rate = twist_to_command(msg)
         if all(math.isfinite(v) for v in (*linear, yaw_rate)):
-            self._command = Command(linear, yaw_rate, self.sim_t)
+            self._command = Command(linear, yaw_rate, self.sim_t, stamp_seconds(msg.header.stamp))
         else:
             self.get_logger().warning("ignored non-finite cmd_vel", throttle_duration_sec=5.0)
 
@@ -229,12 +240,33 @@ class SimBridge(Node):
             return _ZERO
         return command.linear, command.yaw_rate
 
+    def _lockstep_wait(self) -> bool:
+        """True while this tick's cmd_vel (stamped at the current sim time) has not arrived yet."""
+        command = self._command
+        if command is not None and abs(command.stamp - self.sim_t) < 0.5 * self.dt:
+            self._waiting_since = None
+            return False
+        now = time.monotonic()
+        if self._waiting_since is None:
+            self._waiting_since = now
+        if now - self._waiting_since < self.p["lockstep_timeout"]:
+            return True
+        self._waiting_since = None
+        self.lockstep_misses += 1
+        self.get_logger().warning(f"lockstep: no cmd_vel for sim time {self.sim_t:.2f} within "
+                                  f"{self.p['lockstep_timeout']:g} s wall ({self.lockstep_misses} so far)",
+                                  throttle_duration_sec=5.0)
+        return False
+
     def _tick(self) -> None:
         if self._reload:
             self._load()
         run = self.run
         assert run is not None
-        self.sim_t += self.dt
+        if self.p["lockstep"] and not run.done and self._lockstep_wait():
+            return
+        self._ticks += 1
+        self.sim_t = SIM_T0 + self._ticks * self.dt
         stamp = time_msg(self.sim_t)
         self._clock_pub.publish(Clock(clock=stamp))
         linear, yaw_rate = self._current_command() if not run.done else _ZERO
