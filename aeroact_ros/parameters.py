@@ -103,11 +103,13 @@ RANGES: dict[str, tuple[float, float]] = {
 }
 
 
-def descriptor(name: str, default: Any, description: str) -> ParameterDescriptor:
-    """Read-only (read once at start), with the parameter's range when it is numeric."""
-    d = ParameterDescriptor(description=description, read_only=True)
-    if name in RANGES:
-        lo, hi = RANGES[name]
+def descriptor(name: str, default: Any, description: str, ranges: dict[str, tuple[float, float]] = RANGES,
+               read_only: bool = True) -> ParameterDescriptor:
+    """Read-only (read once at start) unless said otherwise, with the parameter's range when it is
+    numeric (rclpy then refuses a value outside it, naming the parameter)."""
+    d = ParameterDescriptor(description=description, read_only=read_only)
+    if name in ranges:
+        lo, hi = ranges[name]
         if isinstance(default, int) and not isinstance(default, bool):
             d.integer_range = [IntegerRange(from_value=int(lo), to_value=int(hi), step=0)]
         else:

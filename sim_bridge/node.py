@@ -19,7 +19,7 @@ from typing import Any, Sequence
 import numpy as np
 from geometry_msgs.msg import PoseStamped, TwistStamped
 from nav_msgs.msg import Odometry, Path
-from rcl_interfaces.msg import ParameterDescriptor, SetParametersResult
+from rcl_interfaces.msg import SetParametersResult
 from rclpy.node import Node
 from rclpy.qos import qos_profile_sensor_data
 from rosgraph_msgs.msg import Clock
@@ -28,6 +28,7 @@ from std_msgs.msg import String
 
 from aeroact_ros.interface import INSTRUCTION, LATCHED_QOS, SIM_EPISODE, SIM_PATH, STATE, run_node
 from aeroact_ros.metrics import episode_metrics
+from aeroact_ros.parameters import descriptor
 from msg_adapters.frames import yaw_to_quaternion
 from msg_adapters.image import rgb_to_image
 from msg_adapters.stamps import stamp_seconds, time_msg
@@ -69,6 +70,16 @@ PARAMETERS: dict[str, tuple[Any, str]] = {
     "max_duration": (900.0, "Sim s after which the episode ends as a timeout"),
     "path_spacing": (5.0, "m between recorded path points while moving (rest poses are always recorded)"),
     "success_radius": (20.0, "Success radius for the episode metrics, m"),
+}
+
+#: Ranges of the numeric parameters (node and AirSim bridge).
+RANGES: dict[str, tuple[float, float]] = {
+    "seed": (0, 1 << 30), "episode_index": (0, 1 << 30), "real_time_factor": (0.01, 1000.0),
+    "physics_rate": (1.0, 1000.0), "camera_rate": (0.1, 1000.0), "odom_rate": (0.1, 1000.0),
+    "image_width": (8, 4096), "image_height": (8, 4096), "hfov_deg": (10.0, 160.0), "uav_radius": (0.0, 100.0),
+    "cmd_timeout": (0.0, 3600.0), "lockstep_timeout": (0.01, 3600.0), "max_duration": (1.0, 1e7),
+    "path_spacing": (0.01, 1000.0), "success_radius": (0.1, 10000.0), "airsim_port": (1, 65535),
+    "airsim_timeout": (0.01, 600.0),
 }
 
 
@@ -143,8 +154,8 @@ class SimBridge(Node):
     def __init__(self, **node_kwargs: Any) -> None:
         super().__init__(self.NODE_NAME, **node_kwargs)
         for name, (default, description) in self.PARAMETERS.items():
-            self.declare_parameter(name, default, ParameterDescriptor(description=description,
-                                                                      read_only=name not in RELOADABLE))
+            self.declare_parameter(name, default, descriptor(name, default, description, RANGES,
+                                                             read_only=name not in RELOADABLE))
         p = {name: self.get_parameter(name).value for name in self.PARAMETERS}
         self.p = p
         self.dt = 1.0 / p["physics_rate"]

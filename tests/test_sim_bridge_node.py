@@ -139,3 +139,34 @@ def test_episode_run_records_rest_poses() -> None:
     assert len(run.path) == 2 and run.path[1][2] == pytest.approx(episode.start_position[2] + 2.0)
     result = run.result(3.0, 20.0)
     assert result["sim_duration"] == 2.0 and result["end_reason"] == ""
+
+
+def test_lockstep_waits_for_the_command_of_each_tick_and_parameters_have_ranges(ros_context: Any) -> None:
+    from rclpy.exceptions import InvalidParameterValueException
+
+    from msg_adapters.twist import segment_to_twist
+    from sim_bridge.node import PARAMETERS, RANGES
+
+    numeric = {n for n, (d, _) in PARAMETERS.items() if isinstance(d, (int, float)) and not isinstance(d, bool)}
+    assert numeric <= set(RANGES) and all(lo <= PARAMETERS[n][0] <= hi for n, (lo, hi) in RANGES.items()
+                                          if n in PARAMETERS)
+    with pytest.raises(InvalidParameterValueException, match="physics_rate"):
+        SimHarness(ros_context, physics_rate=0.0)
+    h = SimHarness(ros_context, split="val_unseen", seed=0, episode_index=1, lockstep=True, lockstep_timeout=30.0)
+    try:
+        h.until(lambda: h.sim.run is not None, "the episode")
+        for _ in range(20):  # no command for this tick: sim time stands still
+            h.executor.spin_once(timeout_sec=0.01)
+        start = h.sim.sim_t
+        assert h.clock == [] or max(h.clock) <= start
+        for k in range(10):  # one command per tick, stamped with the sim time it is for: one tick each
+            t = h.sim.sim_t
+            h.cmd.publish(segment_to_twist((2.0, 0.0, 0.0), 0.0, t))
+            h.until(lambda: h.sim.sim_t > t, "the next tick", 10.0)
+            assert h.sim.sim_t == pytest.approx(start + (k + 1) * h.sim.dt, abs=1e-9)
+        x0 = load_episode("val_unseen", 0, 1)[1].start_position
+        moved = math.dist(h.sim.run.position, x0)
+        assert moved == pytest.approx(10 * h.sim.dt * 2.0, abs=1e-9)  # exactly the commanded 10 ticks
+        assert h.sim.lockstep_misses == 0
+    finally:
+        h.close()
