@@ -5,7 +5,11 @@
 - the label, the model's choice, and its choice with "left" and "right" swapped in the instruction
   (a model that reads the direction from the words changes its choice);
 - the logit of " left" minus " right" after "The next action is turn", and how much of the
-  gradient x input of that difference falls on the visual tokens and on the text tokens.
+  gradient x input of that difference falls on the visual tokens and on the text tokens;
+
+then a summary (first turns right, decisions that follow the swapped words) and, with
+`--turn-words N`, how well the model answers the text-only turn-word task (`data.turns`) on the
+instructions of the first N episodes of the split: all turns in order, and the first turn.
 
     .venv/bin/python scripts/turn_direction_probe.py runs/mirror_1700 --episodes 12 --seed 2028
 """
@@ -19,8 +23,9 @@ import torch
 from aeroact_ros.actions import merge_actions
 from aeroact_ros.keyframes import select_history
 from aeroact_ros.policy import load_policy
-from aeroact_ros.policy.decoding import candidate_token_logprobs, action_candidates
-from aeroact_ros.training.dataset import mirror_text
+from aeroact_ros.policy.decoding import action_candidates, answer, candidate_token_logprobs
+from aeroact_ros.prompts import turns_prompt
+from aeroact_ros.training.dataset import mirror_text, turn_words
 from sim_bridge.env import NavEnv
 from sim_bridge.episodes import generate_episodes
 
@@ -31,6 +36,8 @@ def main() -> None:
     ap.add_argument("--split", default="train")
     ap.add_argument("--seed", type=int, default=2028, help="episode seed (2028: config/train_embedded.yaml's export)")
     ap.add_argument("--episodes", type=int, default=12, help="episodes to look at (those with a turn are probed)")
+    ap.add_argument("--turn-words", type=int, default=0, metavar="N",
+                    help="also score the turn-word task on the instructions of the first N episodes")
     args = ap.parse_args()
     torch.set_num_threads(1)
     policy = load_policy(args.policy)
@@ -43,6 +50,7 @@ def main() -> None:
         _, lps = candidate_token_logprobs(model, proc, frames, instruction, candidates, None, previous)
         return candidates[int(torch.stack([lp.sum() for lp in lps]).argmax())].removeprefix("The next action is ")
 
+    right_turns = followed = probed = 0
     for episode in generate_episodes(args.split, args.episodes, args.seed):
         steps = merge_actions(list(episode.actions), max_merge=3)
         t = next((i for i, s in enumerate(steps) if s.name in ("turn_left", "turn_right")), None)
@@ -64,10 +72,27 @@ def main() -> None:
         difference = logits[left] - logits[right]
         difference.backward()
         attribution = (embeds.grad[0] * embeds[0]).sum(-1).abs().detach()
+        probed += 1
+        right_turns += f"turn {steps[t].name.split('_')[1]}" in chosen
+        followed += chosen != swapped
         visual = ids == proc.image_token_id
         print(f"{episode.episode_id} {steps[t].name:10s} chose {chosen:24s} swapped-instruction {swapped:24s} "
               f"L-R logit {difference.item():+.2f}  attribution visual {attribution[visual].sum():.3f} "
               f"text {attribution[~visual].sum():.3f}")
+
+    print(f"first turns: {right_turns} of {probed} in the labelled direction; {followed} of {probed} decisions "
+          f"change with left and right swapped in the instruction")
+    if args.turn_words:
+        episodes = generate_episodes(args.split, args.turn_words, args.seed)
+        lists = firsts = with_turns = 0
+        for episode in episodes:
+            words = turn_words(episode.instruction)
+            listed = ", then ".join(f"turn {w}" for w in words) + "." if words else "no turns."
+            lists += answer(model, proc, [], turns_prompt(episode.instruction)).strip() == listed
+            if words:
+                with_turns += 1
+                firsts += answer(model, proc, [], turns_prompt(episode.instruction, 0)).strip() == f"turn {words[0]}."
+        print(f"turn-word task: all turns in order {lists} of {len(episodes)}, first turn {firsts} of {with_turns}")
 
 
 if __name__ == "__main__":
