@@ -25,7 +25,7 @@ run() {  # run NAME ARGS...: one aeroact-eval into $OUT/NAME
   done
   [ -d runs/embedded_v4 ] && run v4_3400_val_unseen --policy runs/embedded_v4 --split val_unseen --episodes 100
   run shipped_val_seen --policy embedded --split val_seen --episodes 40
-  for model in embedded_v4_1700 embedded_v4 ablation_paper_prompt mirror_1700 embedded_turns; do
+  for model in embedded_v4_1700 embedded_v4 ablation_paper_prompt mirror_1700 embedded_turns embedded_turns_warm; do
     [ -d "runs/$model" ] && run "${model}_val_seen" --policy "runs/$model" --split val_seen --episodes 40
   done
   echo "== done"

@@ -77,7 +77,7 @@ RANGES: dict[str, tuple[float, float]] = {
     "seed": (0, 1 << 30), "episode_index": (0, 1 << 30), "real_time_factor": (0.01, 1000.0),
     "physics_rate": (1.0, 1000.0), "camera_rate": (0.1, 1000.0), "odom_rate": (0.1, 1000.0),
     "image_width": (8, 4096), "image_height": (8, 4096), "hfov_deg": (10.0, 160.0), "uav_radius": (0.0, 100.0),
-    "cmd_timeout": (0.0, 3600.0), "lockstep_timeout": (0.01, 3600.0), "max_duration": (1.0, 1e7),
+    "cmd_timeout": (0.0, 1e9), "lockstep_timeout": (0.01, 3600.0), "max_duration": (1.0, 1e7),
     "path_spacing": (0.01, 1000.0), "success_radius": (0.1, 10000.0), "airsim_port": (1, 65535),
     "airsim_timeout": (0.01, 600.0),
 }

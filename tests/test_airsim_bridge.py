@@ -140,18 +140,18 @@ def test_bad_server_answers_hold_and_never_crash(ros_context: Any, standin: Stan
 @pytest.mark.timeout(180)
 def test_an_episode_through_airsim_bridge_scores_as_through_sim_bridge(ros_context: Any, launch: Any,
                                                                       standin: StandInAirSim) -> None:
-    _, through_sim, sim, nav = fly_episode(ros_context, launch, {**SIM, "episode_index": 1}, expert_navigator(1), 90)
+    # lockstep: sim time waits for each tick's command, so both runs fly the same commands exactly
+    _, through_sim, sim, nav = fly_episode(ros_context, launch, {**SIM, "episode_index": 1, "lockstep": True},
+                                           expert_navigator(1), 90)
     sim.stop(), nav.stop()  # their latched result must not answer for the second run
     standin.position, standin.yaw, standin.collided = (0.0, 0.0, 0.0), 0.0, False
-    bridge_params = {**SIM, "episode_index": 1, "airsim_port": standin.port}
+    bridge_params = {**SIM, "episode_index": 1, "airsim_port": standin.port, "lockstep": True}
     _, through_airsim, bridge, _ = fly_episode(ros_context, launch, bridge_params, expert_navigator(1), 90,
                                           sim_module="sim_bridge.airsim_bridge")
     a, b = through_sim["metrics"], through_airsim["metrics"]
     assert (a["success"], a["oracle_success"], a["collision"]) == (b["success"], b["oracle_success"], b["collision"]) == (1, 1, 0)
-    # Same renderer, same integration; the DDS timing of commands against the physics ticks moves the
-    # stopping point by a few metres between any two runs (sim_bridge against itself too). The exact
-    # check, deterministic, is the aeroact-eval test below: identical decisions and metrics.
-    assert b["ne"] == pytest.approx(a["ne"], abs=5.0) and b["ndtw"] == pytest.approx(a["ndtw"], abs=0.05)
+    # Same renderer, same integration, same commands: the same path (AirSim's pose round trip is float32)
+    assert b["ne"] == pytest.approx(a["ne"], abs=1e-3) and b["ndtw"] == pytest.approx(a["ndtw"], abs=1e-3)
     assert {"simSetVehiclePose", "simGetImages", "simGetCollisionInfo"} <= set(standin.calls), bridge.output()
 
 
