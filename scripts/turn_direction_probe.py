@@ -23,9 +23,9 @@ import torch
 from aeroact_ros.actions import merge_actions
 from aeroact_ros.keyframes import select_history
 from aeroact_ros.policy import load_policy
-from aeroact_ros.policy.decoding import action_candidates, answer, candidate_token_logprobs
-from aeroact_ros.prompts import turns_prompt
-from aeroact_ros.training.dataset import mirror_text, turn_words
+from aeroact_ros.policy.decoding import action_candidates, candidate_token_logprobs
+from aeroact_ros.training.dataset import mirror_text
+from aeroact_ros.training.evaluate import turn_word_answers
 from sim_bridge.env import NavEnv
 from sim_bridge.episodes import generate_episodes
 
@@ -84,14 +84,10 @@ def main() -> None:
           f"change with left and right swapped in the instruction")
     if args.turn_words:
         episodes = generate_episodes(args.split, args.turn_words, args.seed)
-        lists = firsts = with_turns = 0
-        for episode in episodes:
-            words = turn_words(episode.instruction)
-            listed = ", then ".join(f"turn {w}" for w in words) + "." if words else "no turns."
-            lists += answer(model, proc, [], turns_prompt(episode.instruction)).strip() == listed
-            if words:
-                with_turns += 1
-                firsts += answer(model, proc, [], turns_prompt(episode.instruction, 0)).strip() == f"turn {words[0]}."
+        scores = [turn_word_answers(model, proc, episode.instruction) for episode in episodes]
+        lists = sum(in_order for in_order, _ in scores)
+        firsts = sum(bool(first) for _, first in scores)
+        with_turns = sum(first is not None for _, first in scores)
         print(f"turn-word task: all turns in order {lists} of {len(episodes)}, first turn {firsts} of {with_turns}")
 
 

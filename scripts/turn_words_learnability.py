@@ -21,9 +21,8 @@ import time
 
 import torch
 
-from aeroact_ros.policy.decoding import answer
-from aeroact_ros.prompts import turns_prompt
 from aeroact_ros.training.dataset import DataConfig, turn_samples, turn_words
+from aeroact_ros.training.evaluate import turn_word_answers
 from aeroact_ros.training.train import weighted_causal_lm_loss
 from sim_bridge.episodes import generate_episodes
 from sim_bridge.export import load_dataset
@@ -31,14 +30,10 @@ from sim_bridge.export import load_dataset
 
 def score(model, proc, instructions: list[str]) -> tuple[float, float]:
     """(first turn right, all turns right) in percent over the instructions that name a turn."""
-    firsts = lists = n = 0
-    for text in instructions:
-        words = turn_words(text)
-        if not words:
-            continue
-        n += 1
-        firsts += answer(model, proc, [], turns_prompt(text, 0)).strip() == f"turn {words[0]}."
-        lists += answer(model, proc, [], turns_prompt(text)).strip() == ", then ".join(f"turn {w}" for w in words) + "."
+    scores = [turn_word_answers(model, proc, text) for text in instructions if turn_words(text)]
+    n = len(scores)
+    firsts = sum(bool(first) for _, first in scores)
+    lists = sum(in_order for in_order, _ in scores)
     return 100.0 * firsts / max(1, n), 100.0 * lists / max(1, n)
 
 

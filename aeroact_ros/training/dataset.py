@@ -175,17 +175,22 @@ def turn_words(instruction: str) -> list[str]:
     return [m.group(1).lower() for m in _TURN.finditer(instruction)]
 
 
+def turn_answers(instruction: str) -> tuple[str, list[str]]:
+    """The turn-word task's answers for `instruction`: all its turns in order, and each k-th turn."""
+    turns = turn_words(instruction)
+    listed = ", then ".join(f"turn {w}" for w in turns) + "." if turns else "no turns."
+    return listed, [f"turn {w}." for w in turns]
+
+
 def turn_samples(record: EpisodeRecord, cfg: DataConfig) -> list[Sample]:
     """Text-only turn-word samples of one episode (and its mirror image with `cfg.mirror`)."""
     out = []
     for mirrored in (False, True) if cfg.mirror else (False,):
         instruction = mirror_text(record.instruction) if mirrored else record.instruction
-        turns = turn_words(instruction)
-        listed = ", then ".join(f"turn {w}" for w in turns) + "." if turns else "no turns."
+        listed, each = turn_answers(instruction)
         out.append(Sample("turns", record.episode_id, (), turns_prompt(instruction), listed, cfg.lambda_turns))
-        for done, word in enumerate(turns):
-            out.append(Sample("turns", record.episode_id, (), turns_prompt(instruction, done), f"turn {word}.",
-                              cfg.lambda_turns))
+        for done, one in enumerate(each):
+            out.append(Sample("turns", record.episode_id, (), turns_prompt(instruction, done), one, cfg.lambda_turns))
     return out
 
 

@@ -360,6 +360,19 @@ def spatial_accuracy(spec: str, cfg: EvalConfig) -> dict[str, Any]:
             "blind": cfg.blind}
 
 
+def turn_word_answers(model: Any, processor: Any, instruction: str) -> tuple[bool, bool | None]:
+    """Whether an AeroAct model answers the text-only turn-word task (`data.turns`) right on
+    `instruction`: (all turns in order, the first turn; None when it names no turn)."""
+    from aeroact_ros.policy.decoding import answer
+    from aeroact_ros.prompts import turns_prompt
+    from aeroact_ros.training.dataset import turn_answers
+
+    listed, each = turn_answers(instruction)
+    in_order = answer(model, processor, [], turns_prompt(instruction)).strip() == listed
+    first = answer(model, processor, [], turns_prompt(instruction, 0)).strip() == each[0] if each else None
+    return in_order, first
+
+
 def summarize(spec: str, cfg: EvalConfig, results: Sequence[dict[str, Any]]) -> dict[str, Any]:
     metric_keys = ("ne", "success", "oracle_success", "ndtw", "sdtw", "spl", "path_length", "collision")
     rows = [{k: r[k] for k in metric_keys if k in r} for r in results]
