@@ -89,9 +89,7 @@ def episode_settings(params: Mapping[str, Any], provenance: Mapping[str, Any] | 
     d = EpisodeSettings()
     data = (provenance or {}).get("config", {}).get("data", {})
 
-    def get(name: str, default: Any) -> Any:
-        return params.get(name, default)
-
+    get = params.get
     keyframes = get("keyframes", "") or ("decisions" if data.get("keyframe_selection", True) else "primitives")
     if keyframes not in KEYFRAME_MODES:
         raise SafetyError(f"keyframes must be '' or one of {KEYFRAME_MODES}, got {keyframes!r}")
@@ -152,19 +150,20 @@ class Frame:
     stamp: float  # seconds on the caller's clock (the header stamp, or receipt time when unset)
 
 
-def _quiet(level: str, message: str) -> None:
+def _quiet(level: str, message: str, repeats: bool = False) -> None:
     """Default log: the evaluator needs none."""
 
 
 class EpisodeController:
     """The decide -> fly -> observe state machine. `status` is its one state object.
 
-    `log(level, message)` receives what an operator should read ("info" | "warning" | "error");
+    `log(level, message, repeats)` receives what an operator should read ("info" | "warning" |
+    "error"; `repeats`: it can come at camera rate, so a node should throttle it);
     `on_keyframe(rgb)` every keyframe as it joins the history (DAgger stores them).
     """
 
     def __init__(self, settings: EpisodeSettings, decider: Decider, status: NavigatorStatus | None = None,
-                 log: Callable[[str, str], None] = _quiet,
+                 log: Callable[[str, str, bool], None] = _quiet,
                  on_keyframe: Callable[[np.ndarray], None] | None = None) -> None:
         self.settings = settings
         self.status = status or NavigatorStatus()
@@ -285,8 +284,7 @@ class EpisodeController:
         self.status.counters.frames += 1
         self._watchdog.feed(now)
         if self._boundaries and self.frame.stamp >= self._boundaries[0]:  # keyframe_selection off
-            while self._boundaries and self.frame.stamp >= self._boundaries[0]:
-                self._boundaries.pop(0)
+            self._boundaries = [t for t in self._boundaries if t > self.frame.stamp]
             self._keyframe(self.frame, now)
         return True
 
@@ -421,7 +419,7 @@ class EpisodeController:
         try:
             self._buffer.add(rgb, frame.stamp)
         except ValueError as exc:  # stamp went backwards (clock reset, bag loop): wait for a newer one
-            self._log("warning", f"frame not used: {exc}")
+            self._log("warning", f"frame not used: {exc}", True)
             self._frame_after = now
             return False
         if self._on_keyframe is not None:

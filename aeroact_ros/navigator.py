@@ -129,10 +129,10 @@ class Navigator(Node):
     def now(self) -> float:
         return node_seconds(self)
 
-    def _log(self, level: str, message: str) -> None:
+    def _log(self, level: str, message: str, repeats: bool = False) -> None:
         # One call per severity: rclpy fixes a call site's severity and filters on first use.
         logger = self.get_logger()
-        if message.startswith("frame not used"):  # a looping bag repeats it at camera rate
+        if repeats:  # e.g. a looping bag's stamps going back, at camera rate
             logger.warning(message, throttle_duration_sec=5.0)
         elif level == "error":
             logger.error(message)
