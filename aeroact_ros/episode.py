@@ -182,6 +182,7 @@ class EpisodeController:
         self._origin = self._pose
         self._origin_from_odom = False
         self._frame_after = 0.0
+        self._next_frame: Frame | None = None  # the first usable frame stamped at or after _frame_after
         self._plan: list[Primitive] = []
         self._motion: PrimitiveExecutor | None = None
         self._motion_start = 0.0
@@ -245,7 +246,7 @@ class EpisodeController:
         self._pose = self.odom or Pose(0.0, 0.0, self.settings.start_altitude, 0.0)
         self._origin = self._pose
         self._origin_from_odom = self.odom is not None
-        self._frame_after = now
+        self._observe_after(now)
         self._watchdog.last = None
         self._watchdog.arm(now)
         self.status.new_episode(instruction)
@@ -283,6 +284,8 @@ class EpisodeController:
         self.frame = Frame(rgb, stamp if stamp > 0 else now)
         self.status.counters.frames += 1
         self._watchdog.feed(now)
+        if self._next_frame is None and self.frame.stamp >= self._frame_after:
+            self._next_frame = self.frame
         if self._boundaries and self.frame.stamp >= self._boundaries[0]:  # keyframe_selection off
             self._boundaries = [t for t in self._boundaries if t > self.frame.stamp]
             self._keyframe(self.frame, now)
@@ -354,7 +357,7 @@ class EpisodeController:
         self._log("info", f"vehicle ready again ({previous} cleared)")
         if self.status.reason == previous:
             self.status.set(NavState.NAVIGATING if self.active else NavState.IDLE)
-        self._frame_after = now
+        self._observe_after(now)
         return True
 
     def _camera_lost(self, now: float) -> bool:
@@ -384,7 +387,7 @@ class EpisodeController:
             self._submitted = False
         if self.active:
             self.status.phase = Phase.WAIT_FRAME
-            self._frame_after = now
+            self._observe_after(now)
 
     def _fly(self, now: float) -> Command | None:
         assert self._motion is not None
@@ -401,9 +404,15 @@ class EpisodeController:
             self._motion_done(now)
         return command
 
+    def _observe_after(self, t: float) -> None:
+        """The next observation is the first frame stamped at or after `t`: by stamp, not by when a
+        tick looks, so a busy machine or a replayed bag picks the same frame."""
+        self._frame_after = t
+        self._next_frame = self.frame if self.frame is not None and self.frame.stamp >= t else None
+
     def _await_frame(self, now: float) -> None:
-        frame = self.frame
-        if frame is None or frame.stamp < self._frame_after:
+        frame = self._next_frame
+        if frame is None:
             return
         if self.status.state is NavState.WAITING_FOR_CAMERA:
             self.status.set(NavState.NAVIGATING)
@@ -420,7 +429,7 @@ class EpisodeController:
             self._buffer.add(rgb, frame.stamp)
         except ValueError as exc:  # stamp went backwards (clock reset, bag loop): wait for a newer one
             self._log("warning", f"frame not used: {exc}", True)
-            self._frame_after = now
+            self._observe_after(now)
             return False
         if self._on_keyframe is not None:
             self._on_keyframe(rgb)
@@ -495,6 +504,8 @@ class EpisodeController:
         latency = s.fixed_decision_latency
         self._motion_start = max(now, self._observed_at + latency) if latency > 0 else now
         self._motion.start(self._motion_start)
+        # Planned, not noticed, end: the tick that sees the motion over may come late.
+        self._observe_after(self._motion_start + self._motion.total_duration + s.settle_time)
         self._boundaries = [] if s.keyframe_selection else [t for _, t in self.primitive_ends()[:-1]]
         self.status.phase = Phase.MOVING
         if self._motion.done:  # a bare "stop" has no motion
@@ -533,7 +544,6 @@ class EpisodeController:
             self.status.counters.forced_stops += 1
             self._end(NavState.STOPPED, f"forced stop: {forced}")
             return
-        self._frame_after = now + self.settings.settle_time
         self.status.phase = Phase.WAIT_FRAME
 
     def _end(self, state: NavState, reason: str) -> None:

@@ -86,6 +86,16 @@ def test_decide_fly_observe_then_stop():
     assert c.status.counters.decisions == 2 and not c.active
 
 
+def test_the_observation_is_the_first_frame_after_the_planned_end_however_late_the_tick():
+    """By stamp, not by when a tick looks: a busy node or a replayed bag sees the same frame."""
+    c, policy = started(FORWARD, STOP, settle_time=0.5)
+    c.tick(1.0)  # flies until 5.0; the observation is the first frame stamped at or after 5.5
+    for value, stamp in ((1, 5.4), (2, 5.6), (3, 5.8), (4, 6.0)):
+        c.on_frame(np.full((8, 8, 3), value, np.uint8), stamp, stamp)
+    tick = c.tick(6.1)  # the first tick after the motion ended
+    assert tick.decisions[0].text == STOP and int(c.sample[-1].max()) == 2
+
+
 def test_unparseable_output_is_retried_then_aborts_or_flies_the_fallback():
     c, policy = started("I am not sure.", max_decision_retries=2)
     c.tick(1.0)
