@@ -4,12 +4,13 @@ from __future__ import annotations
 import json
 
 import numpy as np
+import pytest
 import torch
 
 from aeroact_ros.actions import merge_actions
 from aeroact_ros.training.dagger import DaggerPilot, DaggerRecord, dagger_samples, expert_label
 from aeroact_ros.training.dataset import DataConfig
-from aeroact_ros.training.train import PROVENANCE, RunConfig, train
+from aeroact_ros.training.train import PROVENANCE, RunConfig, TrainConfigError, train
 from sim_bridge.env import NavEnv
 from sim_bridge.episodes import generate_episode, scene_for
 from sim_bridge.uav import UAVState
@@ -64,6 +65,12 @@ def test_dagger_samples_use_the_demonstration_weights(tmp_path):
     # With the drone's progress in the prompt, each relabelled state shows the actions flown before it.
     shown = dagger_samples([rec], weights, DataConfig(action_history=4))
     assert "not moved yet" in shown[0].prompt and "Last actions: ascend 6 units." in shown[1].prompt
+    # Mirrored like the demonstrations: the same states in the mirror-image city, left <-> right.
+    turn = DaggerRecord("d-2", "turn left at the tower", [tmp_path / "a.jpg"] * 2,
+                        [((0,), "The next action is turn left 30 degrees.", ["The next action is turn right 15 degrees."])])
+    plain, mirrored = dagger_samples([turn], {}, DataConfig(mirror=True, action_history=4))
+    assert not plain.mirrored and mirrored.mirrored and mirrored.answer == "The next action is turn right 30 degrees."
+    assert "turn right at the tower" in mirrored.prompt and "Last actions: turn left 15 degrees." in mirrored.prompt
 
 
 def test_one_dagger_round_collects_relabels_and_fine_tunes(tmp_path):
@@ -103,3 +110,13 @@ def test_one_dagger_round_collects_relabels_and_fine_tunes(tmp_path):
     assert (tmp_path / "model" / "model.safetensors").read_bytes() == \
         (tmp_path / "run1" / f"round-{shipped}" / "model.safetensors").read_bytes()
     assert json.loads((tmp_path / "model" / PROVENANCE).read_text())["steps"] == [4, 4 + 3][shipped]
+    # train.max_steps 0: DAgger on an existing model; round 0 is that model, untrained.
+    cfg = RunConfig.from_dict({
+        **tiny_recipe(tmp_path, 2, out="model2", run="run2", max_steps=0, init_from=str(tmp_path / "base")),
+        "dagger": {"rounds": 1, "episodes": 1, "steps": 2, "max_steps": 12, "workers": 1},
+    })
+    assert [r["steps"] for r in train(cfg)["rounds"]] == [0, 2]
+    assert (tmp_path / "run2" / "round-0" / "model.safetensors").read_bytes() == \
+        (tmp_path / "base" / "model.safetensors").read_bytes()
+    with pytest.raises(TrainConfigError, match="max_steps: 0"):
+        RunConfig.from_dict(tiny_recipe(tmp_path, 2, max_steps=0))

@@ -22,7 +22,7 @@ from PIL import Image
 from tqdm import tqdm
 
 from aeroact_ros.actions import ACTION_SPACES, action_text
-from aeroact_ros.training.dataset import DataConfig, Sample, instruction_for, nav_prompt, reweight
+from aeroact_ros.training.dataset import DataConfig, Sample, instruction_for, nav_prompt, reweight, sides
 from sim_bridge.export import FRAME_DIR, frame_name
 
 DAGGER_FILE = "dagger.json"
@@ -115,10 +115,12 @@ class Collected:
 
 
 def dagger_samples(records: Sequence[DaggerRecord], weights: dict[str, float], cfg: DataConfig) -> list[Sample]:
-    """Navigation samples of relabelled states, weighted w(a) with the demonstrations' label weights."""
-    samples = [Sample("nav", rec.episode_id, tuple(frames), nav_prompt(instruction_for(rec, cfg), len(frames), previous, cfg),
-                      answer)
-               for rec in records for frames, answer, previous in rec.decisions]
+    """Navigation samples of relabelled states, weighted w(a) with the demonstrations' label
+    weights; with `cfg.mirror` each also mirrored, as the demonstrations are."""
+    samples = [Sample("nav", rec.episode_id, tuple(frames),
+                      nav_prompt(text(instruction_for(rec, cfg)), len(frames), [text(p) for p in previous], cfg),
+                      text(answer), mirrored=mirrored)
+               for mirrored, text in sides(cfg) for rec in records for frames, answer, previous in rec.decisions]
     return reweight(samples, weights) if cfg.reweight else samples
 
 

@@ -20,7 +20,7 @@ from __future__ import annotations
 
 import re
 from collections import Counter
-from collections.abc import Iterable, Sequence
+from collections.abc import Callable, Iterable, Sequence
 from dataclasses import dataclass, field, fields, replace
 from pathlib import Path
 from typing import Any, Protocol
@@ -142,6 +142,11 @@ def mirror_text(text: str) -> str:
     return _SIDES.sub(swap, text)
 
 
+def sides(cfg: DataConfig) -> list[tuple[bool, Callable[[str], str]]]:
+    """(mirrored, how text reads there) for the world as flown and, with `cfg.mirror`, its mirror image."""
+    return [(False, str), (True, mirror_text)] if cfg.mirror else [(False, str)]
+
+
 def navigation_samples(record: EpisodeRecord, cfg: DataConfig) -> list[Sample]:
     """Step-wise tuples (tau_t, I, a_t) of one episode; weights are set later by `reweight`.
 
@@ -154,8 +159,7 @@ def navigation_samples(record: EpisodeRecord, cfg: DataConfig) -> list[Sample]:
     boundaries = [m.start for m in merged]
     instruction = instruction_for(record, cfg)
     samples = []
-    for mirrored in (False, True) if cfg.mirror else (False,):
-        text = mirror_text if mirrored else str
+    for mirrored, text in sides(cfg):
         for t, step in enumerate(merged):
             pool = boundaries[: t + 1] if cfg.keyframe_selection else list(range(step.start + 1))
             frames = select_history(pool, cfg.history, cfg.num_frames)
@@ -185,8 +189,8 @@ def turn_answers(instruction: str) -> tuple[str, list[str]]:
 def turn_samples(record: EpisodeRecord, cfg: DataConfig) -> list[Sample]:
     """Text-only turn-word samples of one episode (and its mirror image with `cfg.mirror`)."""
     out = []
-    for mirrored in (False, True) if cfg.mirror else (False,):
-        instruction = mirror_text(record.instruction) if mirrored else record.instruction
+    for _, text in sides(cfg):
+        instruction = text(record.instruction)
         listed, each = turn_answers(instruction)
         out.append(Sample("turns", record.episode_id, (), turns_prompt(instruction), listed, cfg.lambda_turns))
         for done, one in enumerate(each):

@@ -72,7 +72,7 @@ class OptimConfig:
     work_dir: str = "runs/embedded"  # checkpoints and logs; --resume continues from here
     learning_rate: float = 2e-5  # the paper's fine-tuning lr; from-scratch wants ~1e-3
     epochs: float = 1.0
-    max_steps: int = -1  # > 0 overrides epochs
+    max_steps: int = -1  # > 0 overrides epochs; 0: no behaviour cloning (DAgger rounds on init_from as it is)
     batch_size: int = 8
     grad_accum: int = 1
     warmup_ratio: float = 0.03
@@ -104,7 +104,7 @@ class RunConfig:
         unknown = set(d) - {"export", "data", "train", "model", "tokenizer", "dagger", "vision"}
         if unknown:
             raise TrainConfigError(f"unknown top-level config keys {sorted(unknown)}")
-        return cls(
+        run = cls(
             export=config_from_dict(ExportConfig, d.get("export"), "export:", TrainConfigError),
             data=config_from_dict(DataConfig, d.get("data"), "data:", TrainConfigError),
             optim=config_from_dict(OptimConfig, d.get("train"), "train:", TrainConfigError),
@@ -113,6 +113,9 @@ class RunConfig:
             dagger=config_from_dict(DaggerConfig, d.get("dagger"), "dagger:", TrainConfigError),
             vision=config_from_dict(VisionConfig, d.get("vision"), "vision:", TrainConfigError),
         )
+        if run.optim.max_steps == 0 and not (run.optim.init_from and run.dagger.rounds):
+            raise TrainConfigError("train.max_steps: 0 (no behaviour cloning) needs train.init_from and dagger.rounds >= 1")
+        return run
 
     def to_dict(self) -> dict[str, Any]:
         return {"export": asdict(self.export), "data": asdict(self.data), "train": asdict(self.optim),
@@ -335,6 +338,8 @@ def _fit(model: Any, dataset: AeroActDataset, o: OptimConfig, work_dir: Path, re
     # Warm-up as a ratio of the real step count (portable across transformers versions).
     args.warmup_steps = math.ceil(o.warmup_ratio * _total_steps(len(dataset), o, args.world_size))
     trainer = _trainer_class()(model=model, args=args, train_dataset=dataset, data_collator=dataset.collate)
+    if o.max_steps == 0:  # no behaviour cloning: round 0 is the init_from model as it is
+        return trainer, None
     has_checkpoint = any(work_dir.glob("checkpoint-*"))
     result = trainer.train(resume_from_checkpoint=resume if resume and has_checkpoint else None)
     return trainer, result
@@ -349,7 +354,7 @@ def _save_round(trainer: Any, processor: Any, result: Any, directory: Path, summ
         (directory / "training_args.bin").unlink(missing_ok=True)  # not needed to load, not shipped
         processor.save_pretrained(directory)
         losses = [h["loss"] for h in trainer.state.log_history if "loss" in h]
-        summary = {**summary, "steps": trainer.state.global_step, "train_loss": result.training_loss,
+        summary = {**summary, "steps": trainer.state.global_step, "train_loss": result.training_loss if result else None,
                    "first_logged_loss": losses[0] if losses else None,
                    "final_logged_loss": losses[-1] if losses else None}
         (directory / PROVENANCE).write_text(json.dumps({"config": config, **summary}, indent=2) + "\n")
