@@ -1,8 +1,8 @@
 # Experiment (#12), second try: the turn-word task first, alone, then navigation. Fine-tuning with
 # the task mixed in (config/train_embedded_turns.yaml) saw ~1 700 turn-word samples in 1200 steps
 # and learnt neither the task nor the turn directions; the embedded LM alone learns the task in
-# 500 steps of 32 (scripts/turn_words_learnability.py: first turn 95 % on val_unseen).
-#   .venv/bin/python scripts/turn_words_learnability.py --init runs/embedded_v4_1700 \
+# 500 steps of 32 (scripts/learnability.py --task turns: first turn 95 % on val_unseen).
+#   .venv/bin/python scripts/learnability.py --task turns --init runs/embedded_v4_1700 \
 #       --save runs/embedded_v4_turnwarm --steps 600 --every 300 --mirror
 #   CONFIG=config/train_embedded_turns_warm.yaml LOG=runs/train_turns_warm.log scripts/train_embedded.sh
 # then scripts/turn_direction_probe.py runs/embedded_turns_warm --episodes 12 --turn-words 40.

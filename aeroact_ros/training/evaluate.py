@@ -16,7 +16,7 @@ import argparse
 import json
 import multiprocessing as mp
 from collections import Counter
-from collections.abc import Callable, Sequence
+from collections.abc import Callable, Iterable, Sequence
 from dataclasses import asdict, dataclass, replace
 from pathlib import Path
 from typing import Any
@@ -335,29 +335,36 @@ def spatial_accuracy(spec: str, cfg: EvalConfig) -> dict[str, Any]:
     """Exact-answer accuracy of an AeroAct checkpoint on the simulator's spatial QA of `cfg.split`
     episodes (at their reference frames), by question kind: the perception navigation rests on."""
     from aeroact_ros.policy import AeroActPolicy, load_policy
-    from aeroact_ros.policy.decoding import answer
-    from aeroact_ros.prompts import spatial_prompt
-    from sim_bridge.env import NavEnv
     from sim_bridge.episodes import generate_episodes
 
     policy = load_policy(spec) if checkpoint_dir(spec) is not None else None
     if not isinstance(policy, AeroActPolicy):
         raise EvalError(f"--spatial-qa needs an AeroAct checkpoint ('embedded' or its directory), not {spec!r}")
+    episodes = tqdm(generate_episodes(cfg.split, cfg.episodes, cfg.seed, space=cfg.space),
+                    desc=f"spatial QA {spec} {cfg.split}", unit="ep")
+    return {"policy": spec, "split": cfg.split, "episodes": cfg.episodes,
+            **spatial_scores(policy.model, policy.processor, episodes, cfg), "blind": cfg.blind}
+
+
+def spatial_scores(model: Any, processor: Any, episodes: Iterable[Any], cfg: EvalConfig) -> dict[str, Any]:
+    """{questions, accuracy, by_kind: {kind: {n, accuracy}}} of `model` answering the spatial QA
+    of `episodes` at their reference frames (blacked out with `cfg.blind`)."""
+    from aeroact_ros.policy.decoding import answer
+    from aeroact_ros.prompts import spatial_prompt
+    from sim_bridge.env import NavEnv
+
     env = NavEnv(split=cfg.split, image_size=cfg.image_size, space=cfg.space)
     hits: dict[str, list[bool]] = {}
-    for episode in tqdm(generate_episodes(cfg.split, cfg.episodes, cfg.seed, space=cfg.space),
-                        desc=f"spatial QA {spec} {cfg.split}", unit="ep"):
+    for episode in episodes:
         render = env.renderer(episode.scene_seed).render
         for q in episode.qa:
             frame = render(np.array(episode.reference_path[q["frame"]]), episode.reference_yaw[q["frame"]])
             frames = [np.zeros_like(frame) if cfg.blind else frame]
-            text = answer(policy.model, policy.processor, frames, spatial_prompt(q["question"]))
+            text = answer(model, processor, frames, spatial_prompt(q["question"]))
             hits.setdefault(q["kind"], []).append(text.strip() == q["answer"])
     every = [h for v in hits.values() for h in v]
-    return {"policy": spec, "split": cfg.split, "episodes": cfg.episodes, "questions": len(every),
-            "accuracy": 100.0 * float(np.mean(every)) if every else 0.0,
-            "by_kind": {k: {"n": len(v), "accuracy": 100.0 * float(np.mean(v))} for k, v in sorted(hits.items())},
-            "blind": cfg.blind}
+    return {"questions": len(every), "accuracy": 100.0 * float(np.mean(every)) if every else 0.0,
+            "by_kind": {k: {"n": len(v), "accuracy": 100.0 * float(np.mean(v))} for k, v in sorted(hits.items())}}
 
 
 def turn_word_answers(model: Any, processor: Any, instruction: str) -> tuple[bool, bool | None]:

@@ -1,0 +1,163 @@
+#!/usr/bin/env python
+"""Can the embedded model learn one sub-skill of navigation on its own, and how fast?
+
+Trains a fresh `embedded`-preset model (or the checkpoint `--init`) on one task alone, with the
+vision tower frozen, and scores it every `--every` steps on unseen episodes (by default
+val_unseen, seed 0):
+
+- `--task turns`: the text-only turn-word task (`data.turns`: "Turns in order?", "Turns done: k.
+  Next turn?") of the training export's instructions; scored on the first turn and all turns.
+  A navigation model cannot copy the direction of the clause it flies without it.
+- `--task spatial`: the spatial-perception questions (`data.spatial`: "Where is the river?",
+  "Which landmark is in front of you?", ...) on the export's frames; scored on the unseen
+  episodes' questions by kind. A navigation model cannot know when the river "is in front of
+  you" without it.
+
+    .venv/bin/python scripts/learnability.py --task turns --steps 500 --tokenizer runs/embedded_v4_1700
+
+With `--init DIR --save OUT` it warms a trained checkpoint up on the task and saves the result
+(config/train_embedded_turns_warm.yaml then fine-tunes navigation from such a model).
+"""
+from __future__ import annotations
+
+import argparse
+import json
+import random
+import sys
+import time
+from dataclasses import replace
+from pathlib import Path
+
+import torch
+
+from aeroact_ros.training.dataset import DataConfig, FrameStore, sides, spatial_samples, turn_samples, turn_words
+from aeroact_ros.training.evaluate import EvalConfig, spatial_scores, turn_word_answers
+from aeroact_ros.training.train import weighted_causal_lm_loss
+from sim_bridge.episodes import generate_episodes
+from sim_bridge.export import load_dataset
+
+TASKS = ("turns", "spatial")
+
+
+def turn_scores(model, proc, instructions: list[str]) -> tuple[float, float]:
+    """(first turn right, all turns right) in percent over the instructions that name a turn."""
+    scores = [turn_word_answers(model, proc, text) for text in instructions if turn_words(text)]
+    n = len(scores)
+    firsts = sum(bool(first) for _, first in scores)
+    lists = sum(in_order for in_order, _ in scores)
+    return 100.0 * firsts / max(1, n), 100.0 * lists / max(1, n)
+
+
+def task_samples(task: str, records, mirror: bool):
+    cfg = DataConfig(mirror=mirror)
+    if task == "turns":
+        return [s for r in records for s in turn_samples(r, cfg)]
+    # Mirrored like the navigation samples: the frame flipped, "left" <-> "right" in question and answer.
+    return [replace(s, prompt=text(s.prompt), answer=text(s.answer), mirrored=mirrored)
+            for r in records for s in spatial_samples(r, 1.0) for mirrored, text in sides(cfg)]
+
+
+def scorer(task: str, args: argparse.Namespace, records, image_size: int):
+    """A function (model, processor) -> (one-line report, result dict) for `task`."""
+    unseen = generate_episodes(args.eval_split, args.eval_episodes, 0)
+    if task == "turns":
+        train_texts = [r.instruction for r in records[:args.eval_episodes]]
+
+        def score(model, proc):
+            seen_first, seen_all = turn_scores(model, proc, train_texts)
+            first, every = turn_scores(model, proc, [e.instruction for e in unseen])
+            line = (f"training instructions: first turn {seen_first:.0f} %, all turns {seen_all:.0f} % | "
+                    f"{args.eval_split}: first turn {first:.0f} %, all turns {every:.0f} %")
+            return line, {"first_turn": first, "all_turns": every}
+        return score
+    cfg = EvalConfig(split=args.eval_split, image_size=image_size)
+
+    def score(model, proc):
+        result = spatial_scores(model, proc, unseen, cfg)
+        kinds = ", ".join(f"{k} {v['accuracy']:.0f}" for k, v in result["by_kind"].items())
+        return f"{args.eval_split} spatial QA: {result['accuracy']:.1f} % of {result['questions']} ({kinds})", result
+    return score
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap.add_argument("--task", choices=TASKS, default="turns")
+    ap.add_argument("--data", default="data/sim_train_v4", help="training export (its train split)")
+    ap.add_argument("--tokenizer", default="runs/embedded_v4_1700", help="a checkpoint whose tokenizer to use")
+    ap.add_argument("--steps", type=int, default=3000)
+    ap.add_argument("--batch", type=int, default=32)
+    ap.add_argument("--lr", type=float, default=1e-3)
+    ap.add_argument("--every", type=int, default=500)
+    ap.add_argument("--eval-split", default="val_unseen")
+    ap.add_argument("--eval-episodes", type=int, default=None,
+                    help="unseen episodes scored (default: 60 instructions for turns, 10 episodes' questions for spatial)")
+    ap.add_argument("--mirror", action="store_true", help="also the mirrored samples (as data.mirror)")
+    ap.add_argument("--threads", type=int, default=2)
+    ap.add_argument("--init", help="train this checkpoint instead of a fresh model (its tokenizer is used)")
+    ap.add_argument("--save", help="write the trained checkpoint here (with PROVENANCE.json)")
+    args = ap.parse_args()
+    if args.eval_episodes is None:
+        args.eval_episodes = 60 if args.task == "turns" else 10
+    torch.set_num_threads(args.threads)
+    torch.manual_seed(0)
+    random.seed(0)
+
+    from aeroact_ros.policy.cache import FrozenTowerCache
+    from aeroact_ros.policy.configuration import config_for_tokenizer
+    from aeroact_ros.policy.modeling import AeroActForCausalLM
+    from aeroact_ros.policy.processing import AeroActProcessor
+
+    if args.init:
+        model, proc = AeroActForCausalLM.from_pretrained(args.init), AeroActProcessor.from_pretrained(args.init)
+    else:
+        source = AeroActProcessor.from_pretrained(args.tokenizer)
+        model = AeroActForCausalLM(config_for_tokenizer(source.tokenizer, "embedded"))
+        proc = AeroActProcessor.for_config(source.tokenizer, model.config)
+    model.vision_tower.requires_grad_(False)  # as vision.freeze: the projector and the LM learn
+    model.tower_cache = FrozenTowerCache(model)
+    records = load_dataset(args.data, "train")
+    frames = FrameStore(records, proc.image_size)
+    samples = task_samples(args.task, records, args.mirror)
+    score = scorer(args.task, args, records, proc.image_size)
+    print(f"{len(samples)} {args.task} samples from {len(records)} episodes; {args.init or 'a fresh embedded model'}, "
+          f"batch {args.batch}, lr {args.lr}")
+    optimizer = torch.optim.AdamW([p for p in model.parameters() if p.requires_grad], lr=args.lr, weight_decay=0.01)
+    schedule = torch.optim.lr_scheduler.LambdaLR(optimizer, lambda s: min(1.0, (s + 1) / 100))
+    start = time.time()
+    for step in range(1, args.steps + 1):
+        model.train()
+        batch = proc.collate([proc(s.prompt, [frames.get(s.episode_id, j, s.mirrored) for j in s.frames], s.answer)
+                              for s in random.sample(samples, args.batch)])
+        inputs = {k: v for k, v in batch.items() if k != "labels"}
+        loss = weighted_causal_lm_loss(model(**inputs).logits, batch["labels"], torch.ones(args.batch))
+        optimizer.zero_grad()
+        loss.backward()
+        torch.nn.utils.clip_grad_norm_(model.parameters(), 1.0)
+        optimizer.step()
+        schedule.step()
+        if step % args.every == 0 or step == args.steps:
+            model.eval()
+            with torch.no_grad():
+                line, result = score(model, proc)
+            print(f"step {step:5d} loss {loss.item():.3f} | {line} | {time.time() - start:.0f} s", flush=True)
+    if args.save:
+        model.tower_cache = None
+        save(model, proc, args, {**result, "wall_time_s": time.time() - start})
+
+
+def save(model, proc, args: argparse.Namespace, result: dict) -> None:
+    """The checkpoint plus a PROVENANCE.json: the source's (so K and history stay) and this warm-up."""
+    from aeroact_ros.policy import read_provenance
+    from aeroact_ros.training.train import git_commit
+
+    out = Path(args.save)
+    model.save_pretrained(out)
+    proc.save_pretrained(out)
+    provenance = read_provenance(args.init) if args.init else {}
+    provenance[f"{args.task}_warmup"] = {"command": " ".join(sys.argv), "source": args.init, "steps": args.steps,
+                                         "batch": args.batch, "lr": args.lr, "git_commit": git_commit(), **result}
+    (out / "PROVENANCE.json").write_text(json.dumps(provenance, indent=2))
+
+
+if __name__ == "__main__":
+    main()
