@@ -17,6 +17,10 @@ val_unseen, seed 0):
 
 With `--init DIR --save OUT` it warms a trained checkpoint up on the task and saves the result
 (config/train_embedded_turns_warm.yaml then fine-tunes navigation from such a model).
+
+`--stc-grid G` measures the visual readout: the checkpoint's tower and LM with a fresh projector
+over G x G patches per visual token (the embedded preset has 2: 9 tokens per 96 px frame; 1
+gives 36), so two runs compare how well the same LM reads the same tower through each.
 """
 from __future__ import annotations
 
@@ -95,7 +99,10 @@ def main() -> None:
     ap.add_argument("--threads", type=int, default=2)
     ap.add_argument("--init", help="train this checkpoint instead of a fresh model (its tokenizer is used)")
     ap.add_argument("--save", help="write the trained checkpoint here (with PROVENANCE.json)")
+    ap.add_argument("--stc-grid", type=int, help="with --init: a fresh projector over this STC grid (see above)")
     args = ap.parse_args()
+    if args.stc_grid and not args.init:
+        ap.error("--stc-grid needs --init (the tower and LM it keeps)")
     if args.eval_episodes is None:
         args.eval_episodes = 60 if args.task == "turns" else 10
     torch.set_num_threads(args.threads)
@@ -109,6 +116,9 @@ def main() -> None:
 
     if args.init:
         model, proc = AeroActForCausalLM.from_pretrained(args.init), AeroActProcessor.from_pretrained(args.init)
+        if args.stc_grid:
+            model = with_fresh_projector(model, args.stc_grid)
+            proc = AeroActProcessor.for_config(proc.tokenizer, model.config)
     else:
         source = AeroActProcessor.from_pretrained(args.tokenizer)
         model = AeroActForCausalLM(config_for_tokenizer(source.tokenizer, "embedded"))
@@ -143,6 +153,21 @@ def main() -> None:
     if args.save:
         model.tower_cache = None
         save(model, proc, args, {**result, "wall_time_s": time.time() - start})
+
+
+def with_fresh_projector(model, stc_grid: int):
+    """`model`'s tower and LM under a new, randomly initialised projector over `stc_grid`."""
+    import copy
+
+    from aeroact_ros.policy.modeling import AeroActForCausalLM
+
+    config = copy.deepcopy(model.config)
+    config.stc_grid = stc_grid
+    fresh = AeroActForCausalLM(config)
+    kept = {k: v for k, v in model.state_dict().items() if not k.startswith("projector.")}
+    missing, unexpected = fresh.load_state_dict(kept, strict=False)
+    assert not unexpected and all(k.startswith("projector.") for k in missing), (missing, unexpected)
+    return fresh
 
 
 def save(model, proc, args: argparse.Namespace, result: dict) -> None:
