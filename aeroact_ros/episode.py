@@ -401,7 +401,7 @@ class EpisodeController:
             return None
         command = self._motion.command(now, s.control_period)
         if command is None:
-            self._motion_done(now)
+            self._motion_done()
         return command
 
     def _observe_after(self, t: float) -> None:
@@ -505,11 +505,11 @@ class EpisodeController:
         self._motion_start = max(now, self._observed_at + latency) if latency > 0 else now
         self._motion.start(self._motion_start)
         # Planned, not noticed, end: the tick that sees the motion over may come late.
-        self._observe_after(self._motion_start + self._motion.total_duration + s.settle_time)
+        self._observe_after(self.motion_end + s.settle_time)
         self._boundaries = [] if s.keyframe_selection else [t for _, t in self.primitive_ends()[:-1]]
         self.status.phase = Phase.MOVING
         if self._motion.done:  # a bare "stop" has no motion
-            self._motion_done(now)
+            self._motion_done()
 
     def _retry(self, reason: str, now: float) -> None:
         """Hold and decide again on the same frames, at most `max_decision_retries` times."""
@@ -521,7 +521,7 @@ class EpisodeController:
         self.status.set(NavState.HOLDING, reason)
         self._submit(now)
 
-    def _motion_done(self, now: float) -> None:
+    def _motion_done(self) -> None:
         moving = []
         for primitive in self._plan:
             if primitive.name == "stop":
