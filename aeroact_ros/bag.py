@@ -12,7 +12,7 @@ import importlib
 import sys
 import time
 from pathlib import Path
-from typing import Any, Sequence
+from typing import Any, Callable, Sequence
 
 import rclpy
 from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
@@ -149,12 +149,39 @@ def record(out: Path, topics: Sequence[str], duration: float | None = None, stor
     return counts
 
 
+class PlayClock:
+    """Bag time during `play`: the recorded spacing divided by `rate`, slipping rather than bursting.
+
+    A player that falls behind (a busy machine) sets bag time back to the message it is late for,
+    so /clock stays continuous and messages keep their spacing: the replay runs slower instead of
+    jumping ahead in bursts that overrun the subscribers' queues and camera watchdogs.
+    """
+
+    def __init__(self, start_ns: int, rate: float, slack: float, monotonic: Callable[[], float] = time.monotonic):
+        self._monotonic = monotonic
+        self._rate = rate
+        self._slack_ns = int(slack * rate * 1e9)  # lateness (bag ns) still played on time: sleep granularity
+        self._anchor = (monotonic(), start_ns)
+
+    def now(self) -> int:
+        wall, bag = self._anchor
+        return bag + int((self._monotonic() - wall) * self._rate * 1e9)
+
+    def reach(self, stamp: int) -> int:
+        """Bag time now, but never past `stamp` (the next message): later, the clock slips back to it."""
+        now = self.now()
+        if now > stamp + self._slack_ns:
+            self._anchor = (self._monotonic(), stamp)
+        return min(now, stamp)
+
+
 def play(bag: Path, rate: float = 1.0, clock_hz: float = 0.0, topics: Sequence[str] = (), delay: float = 1.0,
          linger: float = 0.0, context: Any = None) -> int:
     """Publish the bag's messages at their recorded spacing divided by `rate`.
 
     With `clock_hz` > 0, `/clock` is published at that wall rate with the bag time, never ahead
-    of the next message, and for `linger` bag seconds after the last one. `delay` wall seconds
+    of the next message, and for `linger` bag seconds after the last one. A player that cannot keep
+    up runs slower rather than in bursts (`PlayClock`). `delay` wall seconds
     let subscribers discover the publishers first. Returns the number of messages published.
     """
     if rate <= 0:
@@ -176,18 +203,14 @@ def play(bag: Path, rate: float = 1.0, clock_hz: float = 0.0, topics: Sequence[s
                                                          qos_profile(reliable, latched))
             clock_pub = node.create_publisher(Clock, "/clock", 10) if clock_hz > 0 else None
             time.sleep(delay)
-            t0 = reader.start_time
-            start = time.monotonic()
-
-            def bag_now() -> int:
-                return t0 + int((time.monotonic() - start) * rate * 1e9)
+            clock = PlayClock(reader.start_time, rate, slack=1.0 / clock_hz if clock_hz > 0 else 0.01)
 
             def wait_until(stamp: int) -> None:
                 """Sleep until bag time `stamp`, ticking /clock on the way."""
                 while True:
-                    now = bag_now()
+                    now = clock.reach(stamp)
                     if clock_pub is not None:
-                        clock_pub.publish(Clock(clock=time_from_ns(min(now, stamp))))
+                        clock_pub.publish(Clock(clock=time_from_ns(now)))
                     if now >= stamp:
                         return
                     step = (stamp - now) / rate * 1e-9

@@ -502,7 +502,14 @@ class EpisodeController:
         self._pose = pose
         self._motion = PrimitiveExecutor(primitives_to_segments(plan, s.speeds))
         latency = s.fixed_decision_latency
-        self._motion_start = max(now, self._observed_at + latency) if latency > 0 else now
+        # Fixed latency: the timeline hangs on the observed frame's stamp alone, even when the decision
+        # came late (the late part of the first primitive is not flown), so a replay picks the same frames.
+        self._motion_start = self._observed_at + latency if latency > 0 else now
+        if now > self._motion_start:
+            self.status.counters.latency_overruns += 1
+            self._log("warning", f"decision took {now - self._observed_at:.2f} s > fixed_decision_latency "
+                                 f"{latency:g} s: {now - self._motion_start:.2f} s of motion not flown; raise "
+                                 "fixed_decision_latency")
         self._motion.start(self._motion_start)
         # Planned, not noticed, end: the tick that sees the motion over may come late.
         self._observe_after(self.motion_end + s.settle_time)

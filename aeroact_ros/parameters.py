@@ -40,9 +40,9 @@ PARAMETERS: dict[str, tuple[Any, str]] = {
     "vertical_speed": (1.0, "m/s for ascend/descend primitives"),
     "yaw_rate_deg": (30.0, "deg/s for turn primitives"),
     "settle_time": (0.0, "s to wait after a motion ends before the next frame counts as the observation"),
-    "fixed_decision_latency": (0.0, "If > 0: motion starts this many s after the observed frame's stamp (at once if "
-                                    "the decision took longer), so timing does not depend on inference jitter and "
-                                    "replays are reproducible"),
+    "fixed_decision_latency": (0.0, "If > 0: motion starts this many s after the observed frame's stamp, also when "
+                                    "the decision took longer (that much motion is then not flown, and counted in "
+                                    "latency_overruns), so timing depends on stamps only and replays are reproducible"),
     "camera_timeout": (2.0, "s without a valid frame before holding in WAITING_FOR_CAMERA (also mid-primitive: "
                             "motion stops and the rest of the plan is re-decided when frames return)"),
     "max_clock_skew": (5.0, "s a frame stamp may differ from the node clock, either way (0 = no check). Further "

@@ -45,6 +45,7 @@ class Counters:
     policy_errors: int = 0  # exceptions raised by Policy.decide
     decision_timeouts: int = 0  # decisions slower than decision_timeout
     late_decisions: int = 0  # abandoned (timed-out) policy calls that returned later; result discarded
+    latency_overruns: int = 0  # decisions slower than fixed_decision_latency (that much motion not flown)
     geofence_refusals: int = 0  # decisions refused because a primitive would leave the fence
     fence_breaches: int = 0  # odometry left the fence during motion (motion stopped, episode aborted)
     camera_timeouts: int = 0  # times the camera watchdog expired

@@ -3,10 +3,11 @@
 
 A structured, language-conditioned linear probe: each of a frame's patch tokens is scored against
 the named landmark (a colour vector plus a kind vector, shared over positions), the scores are
-pooled per image column, and a small head picks one of the six answers ("It is not in view.",
-"It is slightly to your left.", ...). With a few thousand parameters it cannot memorise frames,
-so its val_unseen accuracy bounds what a readout of these tokens can get without learning more
-than where the landmark's patches are. Trained on the export's "where" questions, scored on
+pooled per image column, the tokens are averaged with the scores as attention and read out
+linearly (what the tokens say about where their landmark is, finer than a column), and a small
+head picks one of the six answers ("It is not in view.", "It is slightly to your left.", ...).
+With a few thousand parameters it cannot memorise frames, so its val_unseen accuracy bounds what
+a readout of these tokens can get without learning more than where the landmark's patches are. Trained on the export's "where" questions, scored on
 `--episodes` val_unseen episodes (seed 0).
 
     .venv/bin/python scripts/where_probe.py runs/embedded_turns_warm2 [--random-init]
@@ -46,19 +47,22 @@ def patch_tokens(model, frames: list[np.ndarray], image_size: int) -> torch.Tens
 
 
 class WhereProbe(torch.nn.Module):
-    """Patch scores against (colour + kind) vectors, log-sum-exp per column, then a 6-way head."""
+    """Patch scores against (colour + kind) vectors, log-sum-exp per column, plus a linear read-out
+    of the score-weighted mean token, then a 6-way head."""
 
-    def __init__(self, colours: int, kinds: int, width: int, side: int, answers: int) -> None:
+    def __init__(self, colours: int, kinds: int, width: int, side: int, answers: int, readout: int = 4) -> None:
         super().__init__()
         self.colour = torch.nn.Parameter(torch.zeros(colours, width))
         self.kind = torch.nn.Parameter(0.01 * torch.randn(kinds, width))
         self.side = side
-        self.head = torch.nn.Linear(side + 1, answers)
+        self.readout = torch.nn.Linear(width, readout)
+        self.head = torch.nn.Linear(side + 1 + readout, answers)
 
     def forward(self, tokens: torch.Tensor, colour: torch.Tensor, kind: torch.Tensor) -> torch.Tensor:
-        scores = torch.einsum("ntd,nd->nt", tokens, self.colour[colour] + self.kind[kind]).view(-1, self.side, self.side)
-        columns = torch.logsumexp(scores, 1)
-        return self.head(torch.cat([columns, torch.logsumexp(columns, 1, keepdim=True)], 1))
+        flat = torch.einsum("ntd,nd->nt", tokens, self.colour[colour] + self.kind[kind])
+        columns = torch.logsumexp(flat.view(-1, self.side, self.side), 1)
+        pooled = torch.einsum("nt,ntd->nd", flat.softmax(1), tokens)
+        return self.head(torch.cat([columns, torch.logsumexp(columns, 1, keepdim=True), self.readout(pooled)], 1))
 
 
 def main() -> None:

@@ -112,7 +112,7 @@ def test_record_closed_loop_then_replay_same_actions(ros_context: Any, ros_env: 
     bag = tmp_path / "episode_bag"
     # A fixed decision latency makes frame selection independent of how fast each run decides.
     nav_params = {"use_sim_time": True, "odom_topic": "", "settle_time": 0.5, "fixed_decision_latency": 2.0}
-    sim = launch("sim_bridge.node", {"split": "val_unseen", "seed": 0, "episode_index": 1, "real_time_factor": 10.0,
+    sim = launch("sim_bridge.node", {"split": "val_unseen", "seed": 0, "episode_index": 1, "real_time_factor": 5.0,
                                      "camera_rate": 4.0, "publish_instruction": False})
     probe = TopicProbe(ros_context)
     executor = executor_for(ros_context, probe.node)
@@ -132,7 +132,7 @@ def test_record_closed_loop_then_replay_same_actions(ros_context: Any, ros_env: 
     spin_until(executor, lambda: probe.node.count_subscribers("camera/image_raw") >= 2, 30, "the recorder")
     instruction.publish(String(data="Take off, then turn towards the brighter side and stop after six moves."))
     try:
-        spin_until(executor, lambda: probe.state == "STOPPED", 60, "the recorded episode's stop")
+        spin_until(executor, lambda: probe.state == "STOPPED", 120, "the recorded episode's stop")
         until = time.monotonic() + 1.0  # keep recording: the replay may observe a frame or two later
         spin_until(executor, lambda: time.monotonic() > until, 5, "the recording tail")
     finally:
@@ -154,11 +154,11 @@ def test_record_closed_loop_then_replay_same_actions(ros_context: Any, ros_env: 
         probe = TopicProbe(context)
         executor = executor_for(context, nav, probe.node)
         player = subprocess.Popen(
-            bag_command("play", str(bag), "--rate", "5", "--clock", "200", "--delay", "1", "--linger", "5",
+            bag_command("play", str(bag), "--rate", "2", "--clock", "200", "--delay", "1", "--linger", "5",
                         "--topics", "camera/image_raw", "/aeroact/instruction"),
             env=ros_env, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
         try:
-            spin_until(executor, lambda: probe.state == "STOPPED", 60, "the replayed episode's stop")
+            spin_until(executor, lambda: probe.state == "STOPPED", 120, "the replayed episode's stop")
         finally:
             executor.shutdown()
             player.wait(timeout=30)
@@ -200,3 +200,19 @@ def test_record_duration_counts_from_the_start_of_recording(ros_context: Any, tm
         node.destroy_node()
     assert 3.0 <= elapsed < 12.0
     assert counts["/aeroact/test_duration"] >= 20  # ~60 at 20 Hz
+
+
+def test_a_late_player_slips_bag_time_instead_of_bursting() -> None:
+    """A player 3 s late for a message plays it at its stamp and keeps the spacing after it."""
+    from aeroact_ros.bag import PlayClock
+
+    wall = [0.0]
+    clock = PlayClock(start_ns=0, rate=2.0, slack=0.1, monotonic=lambda: wall[0])
+    wall[0] = 1.0
+    assert clock.reach(5_000_000_000) == 2_000_000_000  # on time: 1 wall s is 2 bag s
+    wall[0] = 3.55  # 7.1 bag s: 2.1 s late for the message at 5 s
+    assert clock.reach(5_000_000_000) == 5_000_000_000
+    wall[0] = 3.8
+    assert clock.now() == 5_500_000_000  # bag time went on from 5 s, not from 7.6 s
+    wall[0] = 3.84  # within the slack: played on time, no slip
+    assert clock.reach(5_550_000_000) == 5_550_000_000 and clock.now() == 5_580_000_000

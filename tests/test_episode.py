@@ -96,6 +96,17 @@ def test_the_observation_is_the_first_frame_after_the_planned_end_however_late_t
     assert tick.decisions[0].text == STOP and int(c.sample[-1].max()) == 2
 
 
+def test_a_fixed_decision_latency_hangs_the_timeline_on_the_observed_stamp():
+    """On time it holds until stamp + latency; late, it keeps that timeline and counts the overrun."""
+    c, _ = started(FORWARD, STOP, fixed_decision_latency=0.5)
+    assert c.tick(1.0).command is None and c.motion_end == pytest.approx(5.5)
+    assert flat(c.tick(1.5).command) == pytest.approx([2.5, 0.0, 0.0, 0.0])
+    assert c.status.counters.latency_overruns == 0
+    late, _ = started(FORWARD, STOP, fixed_decision_latency=0.5)
+    assert late.tick(2.0).command is not None and late.motion_end == pytest.approx(5.5)
+    assert late.status.counters.latency_overruns == 1
+
+
 def test_unparseable_output_is_retried_then_aborts_or_flies_the_fallback():
     c, policy = started("I am not sure.", max_decision_retries=2)
     c.tick(1.0)

@@ -19,7 +19,7 @@ from aeroact_ros.training.vision_pretrain import (
     render_dense_set,
 )
 from sim_bridge.render import Camera, Renderer
-from sim_bridge.world import Box, Patch, Scene
+from sim_bridge.world import Box, Landmark, Patch, Scene
 
 torch.set_num_threads(1)
 
@@ -31,11 +31,12 @@ def _names(fractions: np.ndarray, vocab: tuple[str, ...]) -> np.ndarray:
 def test_patch_targets_follow_the_geometry():
     # Looking east from 10 m: a wide red tower 30 m ahead, water on the left (north), bare ground on the right.
     tower = Box((35.0, 0.0), (10.0, 32.0), 0.0, 100.0, "red", "tower", "the tall red tower")
-    scene = Scene(0, (-200.0, -200.0, 200.0, 200.0), [tower], [Patch("water", 0, 8, 200, 200)], [])
+    lake = Landmark("the lake", "lake", "blue", (100.0, 104.0), 0.0, [], [0])
+    scene = Scene(0, (-200.0, -200.0, 200.0, 200.0), [tower], [Patch("water", 0, 8, 200, 200)], [lake])
     pos, yaw = (0.0, 0.0, 10.0), 0.0
     renderer = Renderer(scene, Camera(64, 64))
     layers = renderer.render_layers(pos, yaw)
-    surface, colour, depth = patch_targets(renderer, layers, pos, yaw, patch=16)
+    surface, colour, depth, bearing = patch_targets(renderer, layers, pos, yaw, patch=16)
     assert surface.shape == (16, len(SURFACES)) and colour.shape == (16, len(COLOURS))
     np.testing.assert_allclose(surface.sum(1), 1.0, atol=1e-6)
     np.testing.assert_allclose(colour.sum(1), 1.0, atol=1e-6)
@@ -47,6 +48,14 @@ def test_patch_targets_follow_the_geometry():
     ahead = depth.reshape(4, 4)[1, 2] * math.log1p(MAX_DEPTH)
     assert math.log1p(30.0) <= ahead <= math.log1p(37.0)
     assert depth.reshape(4, 4)[0, 0] > 0.9  # mostly sky: the depth cap
+    # Bearing / 45 degrees and the share of the patch that shows a landmark: the tower (a box outside
+    # every landmark counts as its own) is dead ahead, the lake's centre 46 degrees to the left.
+    value, shown = bearing[:, 0].reshape(4, 4), bearing[:, 1].reshape(4, 4)
+    assert shown[1, 1] == 1.0 and value[1, 1] == pytest.approx(0.0, abs=1e-6)
+    assert shown[3, 0] > 0.5 and value[3, 0] == pytest.approx(math.degrees(math.atan2(104, 100)) / 45, abs=1e-3)
+    # Every pixel but sky and bare ground belongs to a landmark here.
+    np.testing.assert_allclose(bearing[:, 1], 1 - surface[:, SURFACES.index("sky")] - surface[:, SURFACES.index("ground")],
+                               atol=1e-6)
 
 
 @pytest.fixture(scope="module")
@@ -73,13 +82,14 @@ def test_tower_learns_the_patch_labels(episodes):
     torch.manual_seed(0)
     tower = SiglipVisionModel(SiglipVisionConfig(hidden_size=32, num_hidden_layers=1, num_attention_heads=2,
                                                  intermediate_size=64, image_size=32, patch_size=16))
-    cfg = VisionConfig(frames=400, steps=120, batch_size=32, learning_rate=3e-3, workers=1)
+    cfg = VisionConfig(frames=400, steps=120, batch_size=32, learning_rate=3e-3, workers=1, bearing_weight=1.0)
     summary = pretrain_tower(tower, render_dense_set(episodes, cfg, 32, 16), cfg, 32)
     before, after = summary["before"], summary["after"]
     assert summary["final_loss"] < 0.6 * summary["first_loss"]
     assert after["surface_acc"] > before["surface_acc"] + 0.3
     assert after["colour_acc"] > before["colour_acc"] + 0.1
     assert after["log_depth_mae"] < 0.5 * before["log_depth_mae"]
+    assert after["bearing_mae_deg"] < 0.7 * before["bearing_mae_deg"]
     with pytest.raises(VisionPretrainError, match="too few"):
         pretrain_tower(tower, render_dense_set(episodes, VisionConfig(frames=8, workers=1), 32, 16), cfg, 32)
 

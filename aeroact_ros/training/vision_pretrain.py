@@ -3,7 +3,8 @@
 Why: trained from scratch on next-token loss alone, the embedded tower named the colour of the
 building ahead 21 % of the time (12 colours), so "turn towards the red tower" could not be
 grounded. The renderer knows what every pixel shows, so each frame gives one label per patch
-(what kind of surface, which colour, how far) instead of one answer per sample. The tower learns
+(what kind of surface, which colour, how far, and with `bearing_weight` where the landmark it
+belongs to lies) instead of one answer per sample. The tower learns
 these first; the VLM is then trained from it as usual (the `vision:` section of a training YAML).
 
 Poses are the training episodes' reference poses, jittered so that the off-route views a
@@ -26,7 +27,7 @@ import torch
 import torch.nn.functional as F
 from tqdm import tqdm
 
-from sim_bridge.episodes import MAX_ALT, START_Z
+from sim_bridge.episodes import MAX_ALT, START_Z, anchor_point, local_landmarks, relative_bearing
 from sim_bridge.world import PALETTE, PATCH_KINDS
 
 #: Per-patch classes: sky, untextured ground, ground patch kinds, box kinds.
@@ -35,6 +36,7 @@ SURFACES = ("sky", "ground", *PATCH_KINDS, *BOX_KINDS)
 COLOURS = ("none", *PALETTE)  # "none": not a box
 MAX_DEPTH = 400.0  # metres; depth targets are log(1 + d) / log(1 + MAX_DEPTH)
 JPEG_QUALITY = 90  # as sim_bridge.export writes frames
+BEARING_UNIT = 45.0  # degrees; bearing targets are bearing / 45 (half the field of view), clipped to +-2
 
 
 class VisionPretrainError(ValueError):
@@ -57,6 +59,9 @@ class VisionConfig:
     seed: int = 0
     workers: int = 2  # render processes
     freeze: bool = False  # keep the tower fixed while the VLM trains (DAgger rounds too): ~1/3 faster steps
+    # Loss weight of each patch's landmark bearing (0 = off, the shipped tower): where a "where is X"
+    # answer comes from, finer than the patch grid (a 15-degree patch against 7.5-degree answer bands).
+    bearing_weight: float = 0.0
 
 
 @dataclass(frozen=True)
@@ -67,12 +72,34 @@ class DenseSet:
     surface: np.ndarray  # (N, P, len(SURFACES)) float32 pixel fractions
     colour: np.ndarray  # (N, P, len(COLOURS)) float32 pixel fractions
     depth: np.ndarray  # (N, P) float32 normalised mean log depth
+    bearing: np.ndarray  # (N, P, 2) float32: mean landmark bearing / BEARING_UNIT, fraction of pixels with one
+
+
+def pixel_bearings(scene: Any, position: Sequence[float], yaw: float, box: np.ndarray,
+                   ground_patch: np.ndarray) -> np.ndarray:
+    """Per pixel, the bearing (degrees, CCW+) of the landmark it shows, as the spatial QA measures
+    it (`anchor_point`); a box outside every landmark counts as its own; NaN for other ground and sky."""
+    xy = np.asarray(position[:2], np.float64)
+    of_box: dict[int, np.ndarray] = {}
+    of_patch: dict[int, np.ndarray] = {}
+    for lm in local_landmarks(scene, xy):
+        anchor = anchor_point(scene, lm, xy)
+        for i in lm.box_ids:
+            of_box.setdefault(i, anchor)
+        for i in lm.patch_ids:
+            of_patch.setdefault(i, anchor)
+    box_deg = np.array([math.degrees(relative_bearing(position, yaw, of_box.get(i, np.asarray(b.center))))
+                        for i, b in enumerate(scene.boxes)] + [np.nan])
+    patch_deg = np.array([math.degrees(relative_bearing(position, yaw, of_patch[i])) if i in of_patch else np.nan
+                          for i in range(len(scene.patches))] + [np.nan])
+    return np.where(box >= 0, box_deg[box], np.where(box == -1, patch_deg[ground_patch], np.nan))
 
 
 def patch_targets(renderer: Any, layers: Any, position: Sequence[float], yaw: float,
-                  patch: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """Surface and colour pixel fractions and mean log depth of each patch of a level frame that
-    `renderer` (a `sim_bridge.render.Renderer`) drew at `position`, `yaw` as `layers`."""
+                  patch: int) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """Surface and colour pixel fractions, mean log depth and landmark bearing (`DenseSet.bearing`)
+    of each patch of a level frame that `renderer` (a `sim_bridge.render.Renderer`) drew at
+    `position`, `yaw` as `layers`."""
     scene = renderer.scene
     size = layers.box_index.shape[0]
     box = layers.box_index.ravel()
@@ -84,12 +111,14 @@ def patch_targets(renderer: Any, layers: Any, position: Sequence[float], yaw: fl
         colours = np.array([1 + list(PALETTE).index(b.color) for b in scene.boxes])
         surface[boxed], colour[boxed] = kinds[box[boxed]], colours[box[boxed]]
     ground = np.flatnonzero(box == -1)
+    ground_patch = np.full(box.shape, -1)
     if ground.size:
         hit = layers.depth.ravel()[ground, None] * renderer.ray_directions(yaw)[ground]
         gx, gy = position[0] + hit[:, 0], position[1] + hit[:, 1]
         for p in scene.patches:  # later patches are drawn over earlier ones, as in the texture
             inside = (gx >= p.xmin) & (gx <= p.xmax) & (gy >= p.ymin) & (gy <= p.ymax)
             surface[ground[inside]] = 2 + PATCH_KINDS.index(p.kind)
+            ground_patch[ground[inside]] = scene.patches.index(p)
     grid = size // patch
     cells = (np.arange(size) // patch).clip(max=grid - 1)
     cell = (cells[:, None] * grid + cells[None, :]).ravel()
@@ -101,7 +130,13 @@ def patch_targets(renderer: Any, layers: Any, position: Sequence[float], yaw: fl
     np.add.at(c, (cell, colour), 1.0)
     depth = np.minimum(layers.depth.ravel(), MAX_DEPTH)
     d = np.bincount(cell, np.log1p(depth), minlength=n) / counts[:, 0] / math.log1p(MAX_DEPTH)
-    return s / counts, c / counts, d.astype(np.float32)
+    deg = pixel_bearings(scene, position, yaw, box, ground_patch)
+    known = ~np.isnan(deg)
+    with_bearing = np.bincount(cell, known, minlength=n)
+    unit = np.clip(np.nan_to_num(deg) / BEARING_UNIT, -2.0, 2.0)
+    b = np.bincount(cell, np.where(known, unit, 0.0), minlength=n) / np.maximum(with_bearing, 1)
+    bearing = np.stack([b, with_bearing / counts[:, 0]], 1).astype(np.float32)
+    return s / counts, c / counts, d.astype(np.float32), bearing
 
 
 def _poses(episodes: Sequence[dict[str, Any]], n: int, cfg: VisionConfig) -> list[tuple[int, list[float], float]]:
@@ -147,57 +182,67 @@ def render_dense_set(episodes: Sequence[dict[str, Any]], cfg: VisionConfig, imag
             rows += got
             bar.update(len(chunk))
     order = np.random.default_rng(cfg.seed + 1).permutation(len(rows))  # held-out part spans all scenes
-    return DenseSet(*(np.stack([rows[i][k] for i in order]) for k in range(4)))
+    return DenseSet(*(np.stack([rows[i][k] for i in order]) for k in range(5)))
 
 
 class DenseHead(torch.nn.Module):
-    """Linear read-out of each patch token: surface logits, colour logits, depth."""
+    """Linear read-out of each patch token: surface logits, colour logits, depth, bearing."""
 
     def __init__(self, hidden: int) -> None:
         super().__init__()
-        self.proj = torch.nn.Linear(hidden, len(SURFACES) + len(COLOURS) + 1)
+        self.proj = torch.nn.Linear(hidden, len(SURFACES) + len(COLOURS) + 2)
 
-    def forward(self, tokens: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+    def forward(self, tokens: torch.Tensor) -> tuple[torch.Tensor, ...]:
         out = self.proj(tokens)
         ns = len(SURFACES)
-        return out[..., :ns], out[..., ns:ns + len(COLOURS)], out[..., -1]
+        return out[..., :ns], out[..., ns:ns + len(COLOURS)], out[..., -2], out[..., -1]
 
 
 def dense_loss(outputs: tuple[torch.Tensor, ...], surface: torch.Tensor, colour: torch.Tensor,
-               depth: torch.Tensor) -> torch.Tensor:
-    """Soft-target CE on surface and colour fractions plus squared error on depth."""
-    s_logits, c_logits, d_pred = outputs
+               depth: torch.Tensor, bearing: torch.Tensor, bearing_weight: float = 0.0) -> torch.Tensor:
+    """Soft-target CE on surface and colour fractions, squared error on depth and (weighted by the
+    share of the patch that shows a landmark) on bearing."""
+    s_logits, c_logits, d_pred, b_pred = outputs
     ce_s = -(surface * F.log_softmax(s_logits, -1)).sum(-1).mean()
     ce_c = -(colour * F.log_softmax(c_logits, -1)).sum(-1).mean()
-    return ce_s + ce_c + 10.0 * F.mse_loss(d_pred, depth)
+    loss = ce_s + ce_c + 10.0 * F.mse_loss(d_pred, depth)
+    if bearing_weight > 0:
+        shown = bearing[..., 1]
+        loss = loss + bearing_weight * (shown * (b_pred - bearing[..., 0]) ** 2).sum() / shown.sum().clamp(min=1.0)
+    return loss
 
 
 def _batches(data: DenseSet, idx: np.ndarray, image_size: int) -> tuple[torch.Tensor, ...]:
     from aeroact_ros.policy.processing import preprocess_frames
 
     return (preprocess_frames(list(data.frames[idx]), image_size), torch.from_numpy(data.surface[idx]),
-            torch.from_numpy(data.colour[idx]), torch.from_numpy(data.depth[idx]))
+            torch.from_numpy(data.colour[idx]), torch.from_numpy(data.depth[idx]), torch.from_numpy(data.bearing[idx]))
 
 
 @torch.no_grad()
 def dense_accuracy(tower: torch.nn.Module, head: DenseHead, data: DenseSet, idx: np.ndarray,
                    image_size: int) -> dict[str, float]:
-    """Held-out patch accuracy: majority surface, majority colour of patches at least half box, depth error."""
+    """Held-out patch accuracy: majority surface, majority colour of patches at least half box, depth
+    error, and bearing error (degrees) of patches at least half landmark."""
     tower.eval()
     hits_s = hits_c = n_c = 0
-    err = []
+    err, b_err = [], []
     for start in range(0, len(idx), 128):
-        px, surface, colour, depth = _batches(data, idx[start:start + 128], image_size)
-        s, c, d = head(tower(pixel_values=px).last_hidden_state)
+        px, surface, colour, depth, bearing = _batches(data, idx[start:start + 128], image_size)
+        s, c, d, b = head(tower(pixel_values=px).last_hidden_state)
         hits_s += int((s.argmax(-1) == surface.argmax(-1)).sum())
         boxed = colour[..., 0] <= 0.5
         hits_c += int((c[..., 1:].argmax(-1) == colour[..., 1:].argmax(-1))[boxed].sum())
         n_c += int(boxed.sum())
         err.append((d - depth).abs().flatten() * math.log1p(MAX_DEPTH))
+        b_err.append((b - bearing[..., 0]).abs()[bearing[..., 1] >= 0.5] * BEARING_UNIT)
     tower.train()
     n = len(idx) * data.surface.shape[1]
+    b_err_all = torch.cat(b_err)
     return {"surface_acc": round(hits_s / max(n, 1), 4), "colour_acc": round(hits_c / max(n_c, 1), 4),
-            "log_depth_mae": round(float(torch.cat(err).mean()), 4), "patches": n, "box_patches": n_c}
+            "log_depth_mae": round(float(torch.cat(err).mean()), 4),
+            "bearing_mae_deg": round(float(b_err_all.mean()), 2) if len(b_err_all) else None,
+            "patches": n, "box_patches": n_c, "landmark_patches": len(b_err_all)}
 
 
 def pretrain_tower(tower: torch.nn.Module, data: DenseSet, cfg: VisionConfig, image_size: int,
@@ -222,10 +267,10 @@ def pretrain_tower(tower: torch.nn.Module, data: DenseSet, cfg: VisionConfig, im
     losses = []
     for _ in tqdm(range(cfg.steps), desc="probe vision tower" if probe else "pretrain vision tower", unit="step"):
         idx = train[torch.randint(len(train), (cfg.batch_size,), generator=gen).numpy()]
-        px, surface, colour, depth = _batches(data, idx, image_size)
+        px, surface, colour, depth, bearing = _batches(data, idx, image_size)
         with torch.set_grad_enabled(not probe):
             tokens = tower(pixel_values=px).last_hidden_state
-        loss = dense_loss(head(tokens), surface, colour, depth)
+        loss = dense_loss(head(tokens), surface, colour, depth, bearing, cfg.bearing_weight)
         opt.zero_grad()
         loss.backward()
         torch.nn.utils.clip_grad_norm_(params, 1.0)
@@ -256,7 +301,8 @@ def pretrain_vision(model: Any, data_dir: Path, split: str, cfg: VisionConfig, i
 
 
 def main(argv: Sequence[str] | None = None) -> int:
-    """Linear probe of a checkpoint's tower: how well its patch tokens encode surface, colour and depth."""
+    """Linear probe of a checkpoint's tower: how well its patch tokens encode surface, colour, depth
+    and landmark bearing."""
     import argparse
 
     from aeroact_ros.policy.modeling import AeroActForCausalLM
@@ -283,7 +329,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     if args.random_init:
         torch.manual_seed(args.seed)
         model = AeroActForCausalLM(model.config)
-    cfg = VisionConfig(frames=args.frames, steps=args.steps, seed=args.seed)
+    cfg = VisionConfig(frames=args.frames, steps=args.steps, seed=args.seed, bearing_weight=1.0)
     try:
         summary = pretrain_vision(model, Path(args.data), args.split, cfg, model.config.vision_config.image_size,
                                   probe=True)
