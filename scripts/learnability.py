@@ -18,6 +18,9 @@ val_unseen, seed 0):
 With `--init DIR --save OUT` it warms a trained checkpoint up on the task and saves the result
 (config/train_embedded_turns_warm.yaml then fine-tunes navigation from such a model).
 
+`--tower DIR` swaps in another checkpoint's tower (e.g. one pre-trained with `vision.bearing_weight`)
+under `--init`'s projector and LM, to measure what a better tower gives the same readout.
+
 `--stc-grid G` measures the visual readout: the checkpoint's tower and LM with a fresh projector
 over G x G patches per visual token (the embedded preset has 2: 9 tokens per 96 px frame; 1
 gives 36), so two runs compare how well the same LM reads the same tower through each.
@@ -100,9 +103,11 @@ def main() -> None:
     ap.add_argument("--init", help="train this checkpoint instead of a fresh model (its tokenizer is used)")
     ap.add_argument("--save", help="write the trained checkpoint here (with PROVENANCE.json)")
     ap.add_argument("--stc-grid", type=int, help="with --init: a fresh projector over this STC grid (see above)")
+    ap.add_argument("--tower", help="with --init: use this checkpoint's vision tower instead (same shape; its "
+                                    "projector and LM stay --init's)")
     args = ap.parse_args()
-    if args.stc_grid and not args.init:
-        ap.error("--stc-grid needs --init (the tower and LM it keeps)")
+    if (args.stc_grid or args.tower) and not args.init:
+        ap.error("--stc-grid and --tower need --init (the model they change)")
     if args.eval_episodes is None:
         args.eval_episodes = 60 if args.task == "turns" else 10
     torch.set_num_threads(args.threads)
@@ -119,6 +124,8 @@ def main() -> None:
         if args.stc_grid:
             model = with_fresh_projector(model, args.stc_grid)
             proc = AeroActProcessor.for_config(proc.tokenizer, model.config)
+        if args.tower:
+            model.vision_tower.load_state_dict(AeroActForCausalLM.from_pretrained(args.tower).vision_tower.state_dict())
     else:
         source = AeroActProcessor.from_pretrained(args.tokenizer)
         model = AeroActForCausalLM(config_for_tokenizer(source.tokenizer, "embedded"))

@@ -6,9 +6,9 @@ the named landmark (a colour vector plus a kind vector, shared over positions), 
 pooled per image column, the tokens are averaged with the scores as attention and read out
 linearly (what the tokens say about where their landmark is, finer than a column), and a small
 head picks one of the six answers ("It is not in view.", "It is slightly to your left.", ...).
-With a few thousand parameters it cannot memorise frames, so its val_unseen accuracy bounds what
-a readout of these tokens can get without learning more than where the landmark's patches are. Trained on the export's "where" questions, scored on
-`--episodes` val_unseen episodes (seed 0).
+With a few thousand parameters it cannot memorise frames, so its val_unseen accuracy bounds what a
+readout of these tokens can get without learning more than where the landmark's patches are.
+Trained on the export's "where" questions, scored on `--episodes` val_unseen episodes (seed 0).
 
     .venv/bin/python scripts/where_probe.py runs/embedded_turns_warm2 [--random-init]
 """

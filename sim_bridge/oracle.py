@@ -52,12 +52,15 @@ def _in_patches(scene: Scene, lm: Landmark, xy: np.ndarray) -> np.ndarray:
 
 
 def perceive(renderer: Renderer, scene: Scene, position: np.ndarray, yaw: float, names: Sequence[str],
-             reach: float, stride: int = 2) -> Sight:
-    """Read the frame at the camera pose: the pose only renders the view, it is not returned."""
+             reach: float, stride: int = 2, grid: int = 0) -> Sight:
+    """Read the frame at the camera pose: the pose only renders the view, it is not returned.
+
+    `grid` > 0 reads it as a vision tower's patch tokens can at best: grid x grid cells, each one
+    point (its pixels' mean) that belongs to a landmark when the landmark covers half the cell."""
     layers = renderer.render_layers(position, yaw)
     h, w = layers.depth.shape
-    keep = (np.arange(h)[:, None] % stride == 0) & (np.arange(w)[None] % stride == 0)
-    keep &= np.isfinite(layers.depth)
+    sampled = (np.arange(h)[:, None] % stride == 0) & (np.arange(w)[None] % stride == 0)
+    keep = sampled & np.isfinite(layers.depth)
     depth = layers.depth[keep]
     ids = layers.box_index[keep]
     rays = renderer.ray_directions(yaw)[keep.ravel()]
@@ -65,7 +68,7 @@ def perceive(renderer: Renderer, scene: Scene, position: np.ndarray, yaw: float,
     c, s = math.cos(yaw), math.sin(yaw)
     body = np.column_stack([c * offset[:, 0] + s * offset[:, 1], -s * offset[:, 0] + c * offset[:, 1], offset[:, 2]])
     known = {lm.name: lm for lm in local_landmarks(scene, np.asarray(position)[:2])}
-    points = {}
+    masks = {}
     for name in names:
         lm = known.get(name)
         if lm is None:
@@ -74,11 +77,30 @@ def perceive(renderer: Renderer, scene: Scene, position: np.ndarray, yaw: float,
         if lm.patch_ids:
             ground = ids == -1
             mask[ground] |= _in_patches(scene, lm, position[:2] + offset[ground, :2])
-        if mask.any():
-            points[name] = body[mask]
+        masks[name] = mask
+    if grid > 0:
+        cells = (np.arange(h)[:, None] * grid // h) * grid + np.arange(w)[None] * grid // w
+        body, masks = _pooled(body, depth, masks, cells[keep], np.bincount(cells[sampled], minlength=grid * grid))
+    points = {name: body[mask] for name, mask in masks.items() if mask.any()}
     margin = RADIUS + 1.0
     ahead = (body[:, 0] > 0) & (body[:, 0] <= reach + margin) & (np.abs(body[:, 1]) <= margin) & (np.abs(body[:, 2]) <= margin)
     return Sight(points, bool(ahead.any()))
+
+
+def _pooled(body: np.ndarray, depth: np.ndarray, masks: dict[str, np.ndarray], cell: np.ndarray,
+            pixels: np.ndarray) -> tuple[np.ndarray, dict[str, np.ndarray]]:
+    """Per-pixel points and landmark masks -> one point per cell with a finite pixel, its median-depth
+    pixel (the surface that fills most of the cell; a mean would float between a landmark's edge and
+    what is behind it), and the cells at least half covered by each landmark (of all the cell's
+    pixels, sky too)."""
+    n = len(pixels)
+    finite = np.bincount(cell, minlength=n)
+    used = np.flatnonzero(finite)
+    order = np.lexsort((depth, cell))  # by cell, then by depth
+    first = np.concatenate([[0], np.cumsum(finite)[:-1]])
+    median = order[first[used] + finite[used] // 2]
+    return body[median], {name: (np.bincount(cell, mask, minlength=n) >= 0.5 * pixels)[used]
+                          for name, mask in masks.items()}
 
 
 @dataclass
@@ -102,9 +124,10 @@ class PerceptionOraclePolicy(Policy):
     """One primitive per decision. `situation()` gives the renderer, scene, episode and true state:
     the state only places the camera and, at the first decision, reads the altimeter and compass."""
 
-    def __init__(self, situation: Situation, space: str = "aerialvln") -> None:
+    def __init__(self, situation: Situation, space: str = "aerialvln", grid: int = 0) -> None:
         self._situation = situation
         self._space = ACTION_SPACES[space]
+        self._grid = grid  # > 0: see the frame as grid x grid cells (`perceive`)
         self.reset()
 
     def reset(self) -> None:
@@ -131,7 +154,8 @@ class PerceptionOraclePolicy(Policy):
         altitude = specs[self._segment]["altitude"] or {}
         if altitude.get("kind") == "climb_roof":
             names.add(altitude["x"])
-        sight = perceive(renderer, scene, state.position, state.yaw, sorted(names), self._space.steps["forward"])
+        sight = perceive(renderer, scene, state.position, state.yaw, sorted(names), self._space.steps["forward"],
+                         grid=self._grid)
         self._remember(sight)
         name = self._next(specs)
         if name == "forward" and sight.blocked:

@@ -55,3 +55,29 @@ def test_oracle_looks_for_an_unseen_landmark_on_the_named_side(episodes):
     env.reset(episode)
     assert policy.decide([np.zeros((8, 8, 3), np.uint8)], episode.instruction).endswith(
         f"turn {spec['turn']['side']} 15 degrees.")
+
+
+def test_a_coarse_grid_sees_one_point_per_cell_and_loses_what_covers_less_than_half_a_cell():
+    from sim_bridge.oracle import perceive
+    from sim_bridge.render import Camera, Renderer
+    from sim_bridge.world import Box, Landmark, Scene
+
+    # Looking east from 10 m: a wide red tower 30 m ahead, a small water tank 100 m away on the right.
+    boxes = [Box((35.0, 0.0), (10.0, 32.0), 0.0, 100.0, "red", "tower", "the tall red tower"),
+             Box((100.0, -60.0), (6.0, 6.0), 0.0, 12.0, "orange", "water_tank", "the orange water tank")]
+    landmarks = [Landmark("the tall red tower", "tower", "red", (35.0, 0.0), 100.0, [0], []),
+                 Landmark("the orange water tank", "water_tank", "orange", (100.0, -60.0), 12.0, [1], [])]
+    scene = Scene(0, (-200.0, -200.0, 200.0, 200.0), boxes, [], landmarks)
+    renderer, pos = Renderer(scene, Camera(64, 64)), np.array([0.0, 0.0, 10.0])
+    names = ["the orange water tank", "the tall red tower"]
+    pixels = perceive(renderer, scene, pos, 0.0, names, reach=5.0)
+    cells = perceive(renderer, scene, pos, 0.0, names, reach=5.0, grid=4)
+    assert set(pixels.points) == set(names) and set(cells.points) == {"the tall red tower"}
+    tower = cells.points["the tall red tower"]
+    assert 2 <= len(tower) <= 6 < len(pixels.points["the tall red tower"])
+    # Each cell's point is a pixel of the surface filling it (median depth), on the tower's face, not behind it.
+    assert np.all((tower[:, 0] >= 29.9) & (tower[:, 0] <= 30.1))
+    from aeroact_ros.training.evaluate import EvalError
+
+    with pytest.raises(EvalError, match="oracle_grid"):
+        EvalConfig(oracle_grid=-1)

@@ -68,6 +68,7 @@ class EvalConfig:
     repeat_stop_turns: int = 30
     blind: bool = False
     deaf: bool = False
+    oracle_grid: int = 0  # perception-oracle: read each frame as G x G cells, as a vision tower's patches (0: pixels)
     label_counts: str = ""  # PROVENANCE.json / label-count JSON for "action-sampling"
     quantize: str | None = None  # "int8": CPU dynamic quantization of a model policy
     env: str = "sim"  # sim: our city | airsim: an AirSim server (AerialVLN), episodes from episodes_file
@@ -86,6 +87,8 @@ class EvalConfig:
             raise EvalError(f"unknown action space {self.space!r}")
         if self.episodes < 1 or self.max_steps < 1:
             raise EvalError("episodes and max_steps must be >= 1")
+        if self.oracle_grid < 0:
+            raise EvalError(f"oracle_grid must be >= 0 (0: per pixel), got {self.oracle_grid}")
         if self.env not in ENVS:
             raise EvalError(f"env must be one of {ENVS}, got {self.env!r}")
         if self.env == "airsim" and not self.episodes_file:
@@ -118,7 +121,7 @@ def policy_factory(spec: str, cfg: EvalConfig) -> PolicyFactory:
     if spec == "perception-oracle":
         return lambda env, seed: load_policy(
             spec, situation=lambda: (env.renderer(env.episode.scene_seed), env.scene, env.episode, env.uav.state),
-            space=cfg.space)
+            space=cfg.space, grid=cfg.oracle_grid)
     if spec in BASELINES:  # seeded per episode: results do not depend on the worker count
         from aeroact_ros.policy.baselines import load_label_counts
 
@@ -460,6 +463,9 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--quantize", choices=["int8"], help="quantize a model policy (int8: CPU dynamic, Linear layers)")
     p.add_argument("--blind", action="store_true", help="black out the frames the policy sees (input ablation)")
     p.add_argument("--deaf", action="store_true", help=f"replace the instruction with {DEAF_INSTRUCTION!r}")
+    p.add_argument("--oracle-grid", type=int, metavar="G",
+                   help="perception-oracle: see each frame as G x G cells, one point and one label each, as a "
+                        "vision tower's patch tokens at best (6: the embedded model's 16 px patches of 96 px)")
     p.add_argument("--env", choices=ENVS, help="sim: our city (default) | airsim: an AirSim server such as "
                                                "AerialVLN's, flying the episodes of --episodes-file")
     p.add_argument("--episodes-file", help="--env airsim: an AerialVLN episode JSON ({'episodes': [...]})")
@@ -488,6 +494,7 @@ def main(argv: Sequence[str] | None = None) -> int:
         cli = {"split": args.split, "episodes": args.episodes, "seed": args.seed,
                "fallback": args.fallback, "label_counts": args.label_counts, "max_steps": args.max_steps,
                "quantize": args.quantize, "blind": args.blind or None, "deaf": args.deaf or None,
+               "oracle_grid": args.oracle_grid,
                "env": args.env, "episodes_file": args.episodes_file, "episode_frame": args.episode_frame,
                "scene_id": args.scene_id, "airsim": args.airsim, "airsim_vehicle": args.airsim_vehicle,
                "airsim_camera": args.airsim_camera,
