@@ -11,6 +11,13 @@ readout of these tokens can get without learning more than where the landmark's 
 Trained on the export's "where" questions, scored on `--episodes` val_unseen episodes (seed 0).
 
     .venv/bin/python scripts/where_probe.py runs/embedded_turns_warm2 [--random-init]
+
+`--pixels` scores no tower: it answers from the exact pixels of the named landmark (the perception
+oracle's `perceive`): not in view when they cover under 0.5 % of the frame, else by the bearing of
+their mean point. How far that agrees with the answers (which come from geometry: the landmark's
+centre, one line of sight) bounds any reader of the image.
+
+    .venv/bin/python scripts/where_probe.py --pixels
 """
 import argparse
 import collections
@@ -26,8 +33,9 @@ from aeroact_ros.policy.modeling import AeroActForCausalLM
 from aeroact_ros.policy.processing import preprocess_frames
 from aeroact_ros.training.dataset import FrameStore
 from sim_bridge.env import NavEnv
-from sim_bridge.episodes import generate_episodes
+from sim_bridge.episodes import generate_episodes, where_answer
 from sim_bridge.export import load_dataset
+from sim_bridge.oracle import perceive
 from sim_bridge.world import PALETTE
 
 PATTERN = re.compile(r"(?:Where is|In which direction is|Is) the (.+?)(?: to your left, to your right or straight ahead)?\?$")
@@ -65,14 +73,54 @@ class WhereProbe(torch.nn.Module):
         return self.head(torch.cat([columns, torch.logsumexp(columns, 1, keepdim=True), self.readout(pooled)], 1))
 
 
+def pixel_answer(env: NavEnv, episode, question: dict, min_share: float = 0.005) -> str:
+    """The answer the named landmark's exact pixels give (see --pixels)."""
+    renderer = env.renderer(episode.scene_seed)
+    size = renderer.camera.width * renderer.camera.height // 4  # perceive samples every 2nd row and column
+    name = "the " + PATTERN.match(question["question"]).group(1)
+    sight = perceive(renderer, env.scene, np.array(episode.reference_path[question["frame"]]),
+                     episode.reference_yaw[question["frame"]], [name], reach=0.0)
+    points = sight.points.get(name)
+    if points is None or len(points) < min_share * size:
+        return where_answer(None)
+    forward, left = points[:, 0].mean(), points[:, 1].mean()
+    return where_answer(float(np.degrees(np.arctan2(left, forward))))
+
+
+def report(title: str, predicted: torch.Tensor, truth: torch.Tensor, answers: list[str]) -> None:
+    print(f"{title}: val_unseen {100 * float((predicted == truth).float().mean()):.1f} % ({len(truth)})")
+    for i, answer in enumerate(answers):
+        mask = truth == i
+        recall = 100 * float((predicted[mask] == i).float().mean()) if mask.any() else 0.0
+        print(f"  {answer:32s} n={int(mask.sum()):3d} recall {recall:.0f} %")
+
+
+def pixels_only(episodes: int) -> None:
+    env = NavEnv(split="val_unseen", image_size=96)
+    truth, predicted = [], []
+    for episode in generate_episodes("val_unseen", episodes, 0):
+        env.reset(episode)
+        for q in (q for q in episode.qa if q["kind"] == "where"):
+            truth.append(q["answer"])
+            predicted.append(pixel_answer(env, episode, q))
+    answers = sorted(set(truth) | set(predicted))
+    report("where from the exact landmark pixels", torch.tensor([answers.index(a) for a in predicted]),
+           torch.tensor([answers.index(a) for a in truth]), answers)
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    ap.add_argument("policy", help="an AeroAct checkpoint directory (its vision tower is probed)")
+    ap.add_argument("policy", nargs="?", help="an AeroAct checkpoint directory (its vision tower is probed)")
+    ap.add_argument("--pixels", action="store_true", help="no tower: answer from the exact landmark pixels")
     ap.add_argument("--data", default="data/sim_train_v4", help="training export (its spatial_qa.json and frames)")
     ap.add_argument("--episodes", type=int, default=60, help="val_unseen episodes scored")
     ap.add_argument("--random-init", action="store_true", help="probe a randomly initialised tower of the same shape")
     ap.add_argument("--steps", type=int, default=600)
     args = ap.parse_args()
+    if args.pixels:
+        return pixels_only(args.episodes)
+    if not args.policy:
+        ap.error("give a checkpoint directory, or --pixels")
     torch.set_num_threads(2)
     torch.manual_seed(0)
     started = time.time()
@@ -116,13 +164,9 @@ def main() -> None:
         predicted = probe(x_unseen, c_unseen, k_unseen).argmax(1)
     prior = collections.Counter(y_train.tolist()).most_common(1)[0][0]
     tower = "random" if args.random_init else "trained"
-    print(f"where-probe, {args.policy} ({tower} tower): training questions {on_train:.1f} % ({len(y_train)}), "
-          f"val_unseen {100 * float((predicted == y_unseen).float().mean()):.1f} % ({len(y_unseen)}); "
-          f"prior {100 * float((y_unseen == prior).float().mean()):.1f} %; {time.time() - started:.0f} s")
-    for i, answer in enumerate(answers):
-        mask = y_unseen == i
-        recall = 100 * float((predicted[mask] == i).float().mean()) if mask.any() else 0.0
-        print(f"  {answer:32s} n={int(mask.sum()):3d} recall {recall:.0f} %")
+    print(f"training questions {on_train:.1f} % ({len(y_train)}); prior {100 * float((y_unseen == prior).float().mean()):.1f} "
+          f"% on val_unseen; {time.time() - started:.0f} s")
+    report(f"where-probe, {args.policy} ({tower} tower)", predicted, y_unseen, answers)
 
 
 if __name__ == "__main__":
