@@ -112,6 +112,7 @@ def test_probe_trains_only_the_head(episodes, tmp_path):
                                                                   config.vision_config.patch_size),
                              cfg, config.vision_config.image_size, probe=True)
     assert summary["probe"] and summary["after"]["surface_acc"] > summary["before"]["surface_acc"]
+    assert "bearing_mae_deg" not in summary["after"]  # an untrained bearing output says nothing
     for k, v in model.vision_tower.state_dict().items():
         assert torch.equal(v, before[k]), k
     for extra in ([], ["--random-init"]):

@@ -221,9 +221,10 @@ def _batches(data: DenseSet, idx: np.ndarray, image_size: int) -> tuple[torch.Te
 
 @torch.no_grad()
 def dense_accuracy(tower: torch.nn.Module, head: DenseHead, data: DenseSet, idx: np.ndarray,
-                   image_size: int) -> dict[str, float]:
+                   image_size: int, with_bearing: bool = False) -> dict[str, Any]:
     """Held-out patch accuracy: majority surface, majority colour of patches at least half box, depth
-    error, and bearing error (degrees) of patches at least half landmark."""
+    error, and with `with_bearing` (only meaningful when the head learns it) the bearing error in degrees
+    of patches at least half landmark."""
     tower.eval()
     hits_s = hits_c = n_c = 0
     err, b_err = [], []
@@ -238,11 +239,12 @@ def dense_accuracy(tower: torch.nn.Module, head: DenseHead, data: DenseSet, idx:
         b_err.append((b - bearing[..., 0]).abs()[bearing[..., 1] >= 0.5] * BEARING_UNIT)
     tower.train()
     n = len(idx) * data.surface.shape[1]
+    out = {"surface_acc": round(hits_s / max(n, 1), 4), "colour_acc": round(hits_c / max(n_c, 1), 4),
+           "log_depth_mae": round(float(torch.cat(err).mean()), 4), "patches": n, "box_patches": n_c}
     b_err_all = torch.cat(b_err)
-    return {"surface_acc": round(hits_s / max(n, 1), 4), "colour_acc": round(hits_c / max(n_c, 1), 4),
-            "log_depth_mae": round(float(torch.cat(err).mean()), 4),
-            "bearing_mae_deg": round(float(b_err_all.mean()), 2) if len(b_err_all) else None,
-            "patches": n, "box_patches": n_c, "landmark_patches": len(b_err_all)}
+    if with_bearing and len(b_err_all):
+        out.update(bearing_mae_deg=round(float(b_err_all.mean()), 2), landmark_patches=len(b_err_all))
+    return out
 
 
 def pretrain_tower(tower: torch.nn.Module, data: DenseSet, cfg: VisionConfig, image_size: int,
@@ -262,7 +264,8 @@ def pretrain_tower(tower: torch.nn.Module, data: DenseSet, cfg: VisionConfig, im
     warm = max(1, int(cfg.warmup_ratio * cfg.steps))
     sched = torch.optim.lr_scheduler.LambdaLR(
         opt, lambda s: min(1.0, (s + 1) / warm) * 0.5 * (1 + math.cos(math.pi * min(s, cfg.steps) / cfg.steps)))
-    before = dense_accuracy(tower, head, data, val, image_size)
+    with_bearing = cfg.bearing_weight > 0
+    before = dense_accuracy(tower, head, data, val, image_size, with_bearing)
     tower.train()
     losses = []
     for _ in tqdm(range(cfg.steps), desc="probe vision tower" if probe else "pretrain vision tower", unit="step"):
@@ -278,7 +281,7 @@ def pretrain_tower(tower: torch.nn.Module, data: DenseSet, cfg: VisionConfig, im
         sched.step()
         losses.append(loss.item())
     return {"config": asdict(cfg), "probe": probe, "frames": len(data.frames), "held_out": n_val, "before": before,
-            "after": dense_accuracy(tower, head, data, val, image_size),
+            "after": dense_accuracy(tower, head, data, val, image_size, with_bearing),
             "first_loss": round(float(np.mean(losses[:20])), 4), "final_loss": round(float(np.mean(losses[-20:])), 4),
             "wall_time_s": round(time.time() - started, 1)}
 
