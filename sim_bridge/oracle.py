@@ -81,10 +81,14 @@ def perceive(renderer: Renderer, scene: Scene, position: np.ndarray, yaw: float,
     if grid > 0:
         cells = (np.arange(h)[:, None] * grid // h) * grid + np.arange(w)[None] * grid // w
         body, masks = _pooled(body, depth, masks, cells[keep], np.bincount(cells[sampled], minlength=grid * grid))
-    points = {name: body[mask] for name, mask in masks.items() if mask.any()}
+    return sight_of(body, masks, reach)
+
+
+def sight_of(body: np.ndarray, masks: dict[str, np.ndarray], reach: float) -> Sight:
+    """Body-frame points and each named landmark's mask over them -> what the frame shows."""
     margin = RADIUS + 1.0
     ahead = (body[:, 0] > 0) & (body[:, 0] <= reach + margin) & (np.abs(body[:, 1]) <= margin) & (np.abs(body[:, 2]) <= margin)
-    return Sight(points, bool(ahead.any()))
+    return Sight({name: body[mask] for name, mask in masks.items() if mask.any()}, bool(ahead.any()))
 
 
 def _pooled(body: np.ndarray, depth: np.ndarray, masks: dict[str, np.ndarray], cell: np.ndarray,
@@ -118,16 +122,20 @@ class _Seen:
 
 
 Situation = Callable[[], "tuple[Renderer, Scene, Episode, UAVState] | None"]
+#: Another reader of the frame: (frame, scene, position, names, reach) -> Sight. The scene and
+#: position only say which landmarks the names mean nearby (what the words refer to).
+Reader = Callable[[np.ndarray, Scene, np.ndarray, Sequence[str], float], Sight]
 
 
 class PerceptionOraclePolicy(Policy):
     """One primitive per decision. `situation()` gives the renderer, scene, episode and true state:
     the state only places the camera and, at the first decision, reads the altimeter and compass."""
 
-    def __init__(self, situation: Situation, space: str = "aerialvln", grid: int = 0) -> None:
+    def __init__(self, situation: Situation, space: str = "aerialvln", grid: int = 0, reader: Reader | None = None) -> None:
         self._situation = situation
         self._space = ACTION_SPACES[space]
         self._grid = grid  # > 0: see the frame as grid x grid cells (`perceive`)
+        self._reader = reader  # None: the renderer's exact layers
         self.reset()
 
     def reset(self) -> None:
@@ -154,8 +162,9 @@ class PerceptionOraclePolicy(Policy):
         altitude = specs[self._segment]["altitude"] or {}
         if altitude.get("kind") == "climb_roof":
             names.add(altitude["x"])
-        sight = perceive(renderer, scene, state.position, state.yaw, sorted(names), self._space.steps["forward"],
-                         grid=self._grid)
+        reach = self._space.steps["forward"]
+        sight = (self._reader(frames[-1], scene, state.position, sorted(names), reach) if self._reader else
+                 perceive(renderer, scene, state.position, state.yaw, sorted(names), reach, grid=self._grid))
         self._remember(sight)
         name = self._next(specs)
         if name == "forward" and sight.blocked:

@@ -115,8 +115,32 @@ def test_probe_trains_only_the_head(episodes, tmp_path):
     assert "bearing_mae_deg" not in summary["after"]  # an untrained bearing output says nothing
     for k, v in model.vision_tower.state_dict().items():
         assert torch.equal(v, before[k]), k
-    for extra in ([], ["--random-init"]):
+    for extra in (["--save-head", str(tmp_path / "head.pt")], ["--random-init"]):
         assert main(["--policy", str(tmp_path / "ckpt"), "--data", str(data), "--frames", "120", "--steps", "2",
                      "--threads", "1", *extra]) == 0
+    _flies_with_the_saved_head(tmp_path / "head.pt", episodes)
     with pytest.raises(SystemExit, match="not an AeroAct checkpoint"):
         main(["--policy", str(data), "--data", str(data)])
+
+
+def _flies_with_the_saved_head(head, episodes):
+    """The oracle reading a (barely trained) tower's tokens flies a whole episode through the shared loop."""
+    from aeroact_ros.training.evaluate import EvalConfig, policy_factory, run_episode
+    from sim_bridge.env import NavEnv
+    from sim_bridge.episodes import generate_episodes
+
+    cfg = EvalConfig(split="val_unseen", max_steps=30, oracle_tower=str(head))
+    episode = generate_episodes("val_unseen", 1, 5)[0]
+    env = NavEnv(split="val_unseen", image_size=64)
+    result = run_episode(episode, policy_factory("perception-oracle", cfg)(env, 0), env, cfg)
+    assert result["actions"] and result["steps"] >= 1
+
+
+def test_cell_rays_point_through_the_patch_centres():
+    from aeroact_ros.training.tower_sight import cell_rays
+
+    rays = cell_rays(2)  # row-major: top-left, top-right, bottom-left, bottom-right
+    np.testing.assert_allclose(np.linalg.norm(rays, axis=1), 1.0)
+    np.testing.assert_allclose(np.sign(rays[:, 1:]), [[1, 1], [-1, 1], [1, -1], [-1, -1]])  # (left, up)
+    # 90 degrees over 2 cells: each centre is atan(0.5) off the axis in both directions.
+    assert math.degrees(math.atan2(rays[0, 1], rays[0, 0])) == pytest.approx(math.degrees(math.atan(0.5)))

@@ -69,6 +69,7 @@ class EvalConfig:
     blind: bool = False
     deaf: bool = False
     oracle_grid: int = 0  # perception-oracle: read each frame as G x G cells, as a vision tower's patches (0: pixels)
+    oracle_tower: str = ""  # perception-oracle: read each frame through this saved tower + dense head (tower_sight)
     label_counts: str = ""  # PROVENANCE.json / label-count JSON for "action-sampling"
     quantize: str | None = None  # "int8": CPU dynamic quantization of a model policy
     env: str = "sim"  # sim: our city | airsim: an AirSim server (AerialVLN), episodes from episodes_file
@@ -89,6 +90,8 @@ class EvalConfig:
             raise EvalError("episodes and max_steps must be >= 1")
         if self.oracle_grid < 0:
             raise EvalError(f"oracle_grid must be >= 0 (0: per pixel), got {self.oracle_grid}")
+        if self.oracle_grid and self.oracle_tower:
+            raise EvalError("give oracle_grid (perfect cells) or oracle_tower (a tower's cells), not both")
         if self.env not in ENVS:
             raise EvalError(f"env must be one of {ENVS}, got {self.env!r}")
         if self.env == "airsim" and not self.episodes_file:
@@ -119,9 +122,14 @@ def policy_factory(spec: str, cfg: EvalConfig) -> PolicyFactory:
         return lambda env, seed: load_policy(
             "expert", situation=lambda: (env.scene, env.episode, env.uav.state), space=cfg.space)
     if spec == "perception-oracle":
+        reader = None
+        if cfg.oracle_tower:  # loaded once per worker
+            from aeroact_ros.training.tower_sight import TowerSight
+
+            reader = TowerSight(cfg.oracle_tower)
         return lambda env, seed: load_policy(
             spec, situation=lambda: (env.renderer(env.episode.scene_seed), env.scene, env.episode, env.uav.state),
-            space=cfg.space, grid=cfg.oracle_grid)
+            space=cfg.space, grid=cfg.oracle_grid, reader=reader)
     if spec in BASELINES:  # seeded per episode: results do not depend on the worker count
         from aeroact_ros.policy.baselines import load_label_counts
 
@@ -466,6 +474,9 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--oracle-grid", type=int, metavar="G",
                    help="perception-oracle: see each frame as G x G cells, one point and one label each, as a "
                         "vision tower's patch tokens at best (6: the embedded model's 16 px patches of 96 px)")
+    p.add_argument("--oracle-tower", metavar="HEAD",
+                   help="perception-oracle: see each frame through a trained tower's patch tokens, read by the dense "
+                        "head saved with `python -m aeroact_ros.training.vision_pretrain --save-head HEAD`")
     p.add_argument("--env", choices=ENVS, help="sim: our city (default) | airsim: an AirSim server such as "
                                                "AerialVLN's, flying the episodes of --episodes-file")
     p.add_argument("--episodes-file", help="--env airsim: an AerialVLN episode JSON ({'episodes': [...]})")
@@ -494,7 +505,7 @@ def main(argv: Sequence[str] | None = None) -> int:
         cli = {"split": args.split, "episodes": args.episodes, "seed": args.seed,
                "fallback": args.fallback, "label_counts": args.label_counts, "max_steps": args.max_steps,
                "quantize": args.quantize, "blind": args.blind or None, "deaf": args.deaf or None,
-               "oracle_grid": args.oracle_grid,
+               "oracle_grid": args.oracle_grid, "oracle_tower": args.oracle_tower,
                "env": args.env, "episodes_file": args.episodes_file, "episode_frame": args.episode_frame,
                "scene_id": args.scene_id, "airsim": args.airsim, "airsim_vehicle": args.airsim_vehicle,
                "airsim_camera": args.airsim_camera,

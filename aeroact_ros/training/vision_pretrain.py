@@ -248,7 +248,7 @@ def dense_accuracy(tower: torch.nn.Module, head: DenseHead, data: DenseSet, idx:
 
 
 def pretrain_tower(tower: torch.nn.Module, data: DenseSet, cfg: VisionConfig, image_size: int,
-                   probe: bool = False) -> dict[str, Any]:
+                   probe: bool = False, head: DenseHead | None = None) -> dict[str, Any]:
     """Train `tower` (a SiglipVisionModel, in place) with a linear dense head; returns a summary.
 
     `probe` trains only the head: a linear probe of what a frozen tower already encodes."""
@@ -258,7 +258,7 @@ def pretrain_tower(tower: torch.nn.Module, data: DenseSet, cfg: VisionConfig, im
     val, train = np.arange(n_val), np.arange(n_val, len(data.frames))
     if len(train) < cfg.batch_size:
         raise VisionPretrainError(f"{len(data.frames)} frames are too few for batch size {cfg.batch_size}")
-    head = DenseHead(tower.config.hidden_size)
+    head = head or DenseHead(tower.config.hidden_size)  # the caller's, to keep it
     params = [*head.parameters()] if probe else [*tower.parameters(), *head.parameters()]
     opt = torch.optim.AdamW(params, lr=cfg.learning_rate, weight_decay=cfg.weight_decay)
     warm = max(1, int(cfg.warmup_ratio * cfg.steps))
@@ -287,7 +287,7 @@ def pretrain_tower(tower: torch.nn.Module, data: DenseSet, cfg: VisionConfig, im
 
 
 def pretrain_vision(model: Any, data_dir: Path, split: str, cfg: VisionConfig, image_size: int,
-                    summary_path: Path | None = None, probe: bool = False) -> dict[str, Any]:
+                    summary_path: Path | None = None, probe: bool = False, head: DenseHead | None = None) -> dict[str, Any]:
     """Render dense labels for the episodes in `data_dir/<split>.json` and pre-train (or probe)
     `model.vision_tower`."""
     split_json = data_dir / f"{split}.json"
@@ -297,7 +297,7 @@ def pretrain_vision(model: Any, data_dir: Path, split: str, cfg: VisionConfig, i
         raise VisionPretrainError(f"vision pre-training reads poses from {split_json}: {exc}") from exc
     patch = model.config.vision_config.patch_size
     data = render_dense_set(episodes, cfg, image_size, patch)
-    summary = pretrain_tower(model.vision_tower, data, cfg, image_size, probe)
+    summary = pretrain_tower(model.vision_tower, data, cfg, image_size, probe, head)
     if summary_path is not None:
         summary_path.write_text(json.dumps(summary, indent=2) + "\n")
     return summary
@@ -323,7 +323,12 @@ def main(argv: Sequence[str] | None = None) -> int:
     p.add_argument("--random-init", action="store_true",
                    help="probe a freshly initialised tower of the checkpoint's size instead (the baseline)")
     p.add_argument("--seed", type=int, default=0, help="frame sampling, training and --random-init seed")
+    p.add_argument("--save-head", type=Path, metavar="PATH",
+                   help="keep the trained head (with the tower's path) for `aeroact-eval --policy perception-oracle "
+                        "--oracle-tower PATH`: the oracle then sees what this tower's patch tokens say")
     args = p.parse_args(argv)
+    if args.save_head and args.random_init:
+        p.error("--save-head keeps a head for the checkpoint's own tower, not a random one")
     torch.set_num_threads(args.threads)
     directory = checkpoint_dir(args.policy)
     if directory is None or not (directory / "config.json").is_file():
@@ -333,11 +338,15 @@ def main(argv: Sequence[str] | None = None) -> int:
         torch.manual_seed(args.seed)
         model = AeroActForCausalLM(model.config)
     cfg = VisionConfig(frames=args.frames, steps=args.steps, seed=args.seed, bearing_weight=1.0)
+    head = DenseHead(model.config.vision_config.hidden_size)
     try:
         summary = pretrain_vision(model, Path(args.data), args.split, cfg, model.config.vision_config.image_size,
-                                  probe=True)
+                                  probe=True, head=head)
     except VisionPretrainError as exc:
         raise SystemExit(f"vision probe: {exc}") from exc
+    if args.save_head:
+        torch.save({"tower": str(directory.resolve()), "head": head.state_dict(), "after": summary["after"]},
+                   args.save_head)
     print(json.dumps({"policy": args.policy, "random_init": args.random_init,
                       **{k: summary[k] for k in ("frames", "before", "after")}}, indent=2))
     return 0
