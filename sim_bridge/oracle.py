@@ -56,7 +56,7 @@ def perceive(renderer: Renderer, scene: Scene, position: np.ndarray, yaw: float,
     """Read the frame at the camera pose: the pose only renders the view, it is not returned.
 
     `grid` > 0 reads it as a vision tower's patch tokens can at best: grid x grid cells, each one
-    point (its pixels' mean) that belongs to a landmark when the landmark covers half the cell."""
+    point (`_pooled`) that belongs to a landmark when the landmark covers half the cell."""
     layers = renderer.render_layers(position, yaw)
     h, w = layers.depth.shape
     sampled = (np.arange(h)[:, None] % stride == 0) & (np.arange(w)[None] % stride == 0)
