@@ -67,12 +67,8 @@ def perceive(renderer: Renderer, scene: Scene, position: np.ndarray, yaw: float,
     offset = depth[:, None] * rays  # ENU, camera to pixel point
     c, s = math.cos(yaw), math.sin(yaw)
     body = np.column_stack([c * offset[:, 0] + s * offset[:, 1], -s * offset[:, 0] + c * offset[:, 1], offset[:, 2]])
-    known = {lm.name: lm for lm in local_landmarks(scene, np.asarray(position)[:2])}
     masks = {}
-    for name in names:
-        lm = known.get(name)
-        if lm is None:
-            continue
+    for name, lm in named_landmarks(scene, position, names):
         mask = np.isin(ids, lm.box_ids)
         if lm.patch_ids:
             ground = ids == -1
@@ -82,6 +78,12 @@ def perceive(renderer: Renderer, scene: Scene, position: np.ndarray, yaw: float,
         cells = (np.arange(h)[:, None] * grid // h) * grid + np.arange(w)[None] * grid // w
         body, masks = _pooled(body, depth, masks, cells[keep], np.bincount(cells[sampled], minlength=grid * grid))
     return sight_of(body, masks, reach)
+
+
+def named_landmarks(scene: Scene, position: np.ndarray, names: Sequence[str]) -> list[tuple[str, Landmark]]:
+    """The `names` that mean a landmark near `position`, with it (what the instruction's words refer to)."""
+    known = {lm.name: lm for lm in local_landmarks(scene, np.asarray(position)[:2])}
+    return [(name, known[name]) for name in names if name in known]
 
 
 def sight_of(body: np.ndarray, masks: dict[str, np.ndarray], reach: float) -> Sight:

@@ -18,8 +18,8 @@ import numpy as np
 import torch
 
 from aeroact_ros.training.vision_pretrain import COLOURS, MAX_DEPTH, SURFACES, DenseHead
-from sim_bridge.episodes import HFOV_DEG, local_landmarks
-from sim_bridge.oracle import Sight, sight_of
+from sim_bridge.episodes import HFOV_DEG
+from sim_bridge.oracle import Sight, named_landmarks, sight_of
 from sim_bridge.world import Scene
 
 
@@ -57,12 +57,8 @@ class TowerSight:
         surface, colour = surface.argmax(-1), colour.argmax(-1)
         shown = surface != SURFACES.index("sky")
         body = self.rays * np.expm1(depth.clip(0.0, 1.0) * math.log1p(MAX_DEPTH))[:, None]
-        known = {lm.name: lm for lm in local_landmarks(scene, np.asarray(position)[:2])}
         masks = {}
-        for name in names:
-            lm = known.get(name)
-            if lm is None:
-                continue
+        for name, lm in named_landmarks(scene, position, names):
             boxes = [scene.boxes[i] for i in lm.box_ids]
             boxed = (np.isin(surface, [SURFACES.index(b.kind) for b in boxes])
                      & np.isin(colour, [COLOURS.index(b.color) for b in boxes]))
