@@ -115,10 +115,10 @@ def patch_targets(renderer: Any, layers: Any, position: Sequence[float], yaw: fl
     if ground.size:
         hit = layers.depth.ravel()[ground, None] * renderer.ray_directions(yaw)[ground]
         gx, gy = position[0] + hit[:, 0], position[1] + hit[:, 1]
-        for p in scene.patches:  # later patches are drawn over earlier ones, as in the texture
+        for j, p in enumerate(scene.patches):  # later patches are drawn over earlier ones, as in the texture
             inside = (gx >= p.xmin) & (gx <= p.xmax) & (gy >= p.ymin) & (gy <= p.ymax)
             surface[ground[inside]] = 2 + PATCH_KINDS.index(p.kind)
-            ground_patch[ground[inside]] = scene.patches.index(p)
+            ground_patch[ground[inside]] = j
     grid = size // patch
     cells = (np.arange(size) // patch).clip(max=grid - 1)
     cell = (cells[:, None] * grid + cells[None, :]).ravel()
@@ -258,7 +258,8 @@ def pretrain_tower(tower: torch.nn.Module, data: DenseSet, cfg: VisionConfig, im
     val, train = np.arange(n_val), np.arange(n_val, len(data.frames))
     if len(train) < cfg.batch_size:
         raise VisionPretrainError(f"{len(data.frames)} frames are too few for batch size {cfg.batch_size}")
-    head = head or DenseHead(tower.config.hidden_size)  # the caller's, to keep it
+    if head is None:  # a caller that passes its own keeps it
+        head = DenseHead(tower.config.hidden_size)
     params = [*head.parameters()] if probe else [*tower.parameters(), *head.parameters()]
     opt = torch.optim.AdamW(params, lr=cfg.learning_rate, weight_decay=cfg.weight_decay)
     warm = max(1, int(cfg.warmup_ratio * cfg.steps))
