@@ -6,7 +6,7 @@ import json
 import pytest
 
 from aeroact_ros.policy.baselines import ActionSamplingPolicy, BaselineError, RandomPolicy
-from aeroact_ros.training.evaluate import EvalConfig, EvalError, evaluate, main, run_episode
+from aeroact_ros.training.evaluate import EvalConfig, EvalError, evaluate, main, policy_factory, run_episode
 
 
 def test_expert_policy_succeeds_and_writes_metrics(tmp_path):
@@ -79,6 +79,8 @@ def test_bad_configuration_is_rejected(tmp_path):
         main(["--policy", "action-sampling", "--label-counts", str(tmp_path / "none.json"),
               "--episodes", "1", "--out", str(tmp_path / "x")])
     assert RandomPolicy(0).decide([], "x").startswith("The next action is")
+    with pytest.raises(EvalError, match="perception-oracle"):  # an oracle setting never silently ignored
+        policy_factory("random", EvalConfig(oracle_grid=6))
 
 
 def test_baselines_are_policies_by_name():

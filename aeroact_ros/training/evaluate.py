@@ -116,6 +116,9 @@ def policy_factory(spec: str, cfg: EvalConfig) -> PolicyFactory:
     """Build policies for one worker: a model is loaded once, baselines are seeded per episode."""
     from aeroact_ros.policy import BASELINES, load_policy
 
+    if (cfg.oracle_grid or cfg.oracle_tower) and spec != "perception-oracle":
+        raise EvalError(f"--oracle-grid and --oracle-tower set what the perception-oracle sees; {spec} does not read "
+                        "them: drop them, or fly --policy perception-oracle")
     if spec in ("expert", "perception-oracle") and cfg.env != "sim":
         raise EvalError(f"{spec} reads our simulator's ground truth; it cannot fly --env {cfg.env}")
     if spec == "expert":
