@@ -25,7 +25,7 @@ import numpy as np
 
 from aeroact_ros.actions import ACTION_SPACES, action_text
 from aeroact_ros.policy import Policy
-from sim_bridge.episodes import ROOF_MARGIN, RADIUS, Episode, leg_waypoint, local_landmarks, rect_anchor
+from sim_bridge.episodes import HFOV_DEG, ROOF_MARGIN, RADIUS, Episode, leg_waypoint, local_landmarks, rect_anchor
 from sim_bridge.expert import greedy_action, tolerances
 from sim_bridge.render import Renderer
 from sim_bridge.uav import UAV, NoObstacles, UAVState
@@ -52,11 +52,12 @@ def _in_patches(scene: Scene, lm: Landmark, xy: np.ndarray) -> np.ndarray:
 
 
 def perceive(renderer: Renderer, scene: Scene, position: np.ndarray, yaw: float, names: Sequence[str],
-             reach: float, stride: int = 2, grid: int = 0) -> Sight:
+             reach: float, stride: int = 2, grid: int = 0, cover: float = 0.5) -> Sight:
     """Read the frame at the camera pose: the pose only renders the view, it is not returned.
 
     `grid` > 0 reads it as a vision tower's patch tokens can at best: grid x grid cells, each one
-    point (`_pooled`) that belongs to a landmark when the landmark covers half the cell."""
+    point of the surface that fills most of it, and one point of each named landmark that covers at
+    least `cover` of it (`_pooled`; 0: any pixel), on the cell centre's ray."""
     layers = renderer.render_layers(position, yaw)
     h, w = layers.depth.shape
     sampled = (np.arange(h)[:, None] % stride == 0) & (np.arange(w)[None] % stride == 0)
@@ -76,7 +77,7 @@ def perceive(renderer: Renderer, scene: Scene, position: np.ndarray, yaw: float,
         masks[name] = mask
     if grid > 0:
         cells = (np.arange(h)[:, None] * grid // h) * grid + np.arange(w)[None] * grid // w
-        body, masks = _pooled(body, depth, masks, cells[keep], np.bincount(cells[sampled], minlength=grid * grid))
+        body, masks = _pooled(depth, masks, cells[keep], np.bincount(cells[sampled], minlength=grid * grid), cover)
     return sight_of(body, masks, reach)
 
 
@@ -93,20 +94,44 @@ def sight_of(body: np.ndarray, masks: dict[str, np.ndarray], reach: float) -> Si
     return Sight({name: body[mask] for name, mask in masks.items() if mask.any()}, bool(ahead.any()))
 
 
-def _pooled(body: np.ndarray, depth: np.ndarray, masks: dict[str, np.ndarray], cell: np.ndarray,
-            pixels: np.ndarray) -> tuple[np.ndarray, dict[str, np.ndarray]]:
-    """Per-pixel points and landmark masks -> one point per cell with a finite pixel, its median-depth
-    pixel (the surface that fills most of the cell; a mean would float between a landmark's edge and
-    what is behind it), and the cells at least half covered by each landmark (of all the cell's
-    pixels, sky too)."""
-    n = len(pixels)
-    finite = np.bincount(cell, minlength=n)
-    used = np.flatnonzero(finite)
+def cell_rays(grid: int, hfov_deg: float = HFOV_DEG) -> np.ndarray:
+    """(grid*grid, 3) body-frame (forward, left, up) unit rays through the cell centres, row-major."""
+    t = math.tan(math.radians(hfov_deg) / 2)
+    c = ((np.arange(grid) + 0.5) / grid * 2 - 1) * t
+    up, right = np.meshgrid(-c, c, indexing="ij")
+    rays = np.stack([np.ones_like(up), -right, up], -1).reshape(-1, 3)
+    return rays / np.linalg.norm(rays, axis=1, keepdims=True)
+
+
+def _medians(cell: np.ndarray, depth: np.ndarray, n: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """The cells that hold points, each one's point count and the index of its median-depth point."""
+    count = np.bincount(cell, minlength=n)
+    used = np.flatnonzero(count)
     order = np.lexsort((depth, cell))  # by cell, then by depth
-    first = np.concatenate([[0], np.cumsum(finite)[:-1]])
-    median = order[first[used] + finite[used] // 2]
-    return body[median], {name: (np.bincount(cell, mask, minlength=n) >= 0.5 * pixels)[used]
-                          for name, mask in masks.items()}
+    first = np.concatenate([[0], np.cumsum(count)[:-1]])
+    return used, count[used], order[first[used] + count[used] // 2]
+
+
+def _pooled(depth: np.ndarray, masks: dict[str, np.ndarray], cell: np.ndarray, pixels: np.ndarray,
+            cover: float) -> tuple[np.ndarray, dict[str, np.ndarray]]:
+    """Per-pixel ranges and landmark masks -> points on the cell centres' rays (a token says how far,
+    not where inside its patch): per cell with a finite pixel, its median range (the surface that
+    fills most of the cell; a mean would float between a landmark's edge and what is behind it), and
+    per named landmark covering at least `cover` of the cell's pixels (sky too) the median range of
+    the landmark's own pixels there, so a token can say "the red tower, this far" when the tower is a
+    sliver of its patch. Only a landmark's own points are in its mask."""
+    n = len(pixels)
+    rays = cell_rays(int(round(math.sqrt(n))))
+    used, _, median = _medians(cell, depth, n)
+    points, owner = [rays[used] * depth[median, None]], [np.full(len(used), -1)]
+    for k, mask in enumerate(masks.values()):
+        shown = np.flatnonzero(mask)
+        used, count, own = _medians(cell[shown], depth[shown], n)
+        ok = count >= cover * pixels[used]
+        points.append(rays[used[ok]] * depth[shown[own[ok]], None])
+        owner.append(np.full(int(ok.sum()), k))
+    owners = np.concatenate(owner)
+    return np.concatenate(points), {name: owners == k for k, name in enumerate(masks)}
 
 
 @dataclass
@@ -133,10 +158,11 @@ class PerceptionOraclePolicy(Policy):
     """One primitive per decision. `situation()` gives the renderer, scene, episode and true state:
     the state only places the camera and, at the first decision, reads the altimeter and compass."""
 
-    def __init__(self, situation: Situation, space: str = "aerialvln", grid: int = 0, reader: Reader | None = None) -> None:
+    def __init__(self, situation: Situation, space: str = "aerialvln", grid: int = 0, reader: Reader | None = None,
+                 cover: float = 0.5) -> None:
         self._situation = situation
         self._space = ACTION_SPACES[space]
-        self._grid = grid  # > 0: see the frame as grid x grid cells (`perceive`)
+        self._grid, self._cover = grid, cover  # grid > 0: see the frame as grid x grid cells (`perceive`)
         self._reader = reader  # None: the renderer's exact layers
         self.reset()
 
@@ -166,7 +192,8 @@ class PerceptionOraclePolicy(Policy):
             names.add(altitude["x"])
         reach = self._space.steps["forward"]
         sight = (self._reader(frames[-1], scene, state.position, sorted(names), reach) if self._reader else
-                 perceive(renderer, scene, state.position, state.yaw, sorted(names), reach, grid=self._grid))
+                 perceive(renderer, scene, state.position, state.yaw, sorted(names), reach, grid=self._grid,
+                          cover=self._cover))
         self._remember(sight)
         name = self._next(specs)
         if name == "forward" and sight.blocked:

@@ -57,8 +57,8 @@ def test_oracle_looks_for_an_unseen_landmark_on_the_named_side(episodes):
         f"turn {spec['turn']['side']} 15 degrees.")
 
 
-def test_a_coarse_grid_sees_one_point_per_cell_and_loses_what_covers_less_than_half_a_cell():
-    from sim_bridge.oracle import perceive
+def test_a_coarse_grid_sees_one_point_per_cell_and_loses_what_covers_less_than_its_cover():
+    from sim_bridge.oracle import cell_rays, perceive
     from sim_bridge.render import Camera, Renderer
     from sim_bridge.world import Box, Landmark, Scene
 
@@ -75,8 +75,15 @@ def test_a_coarse_grid_sees_one_point_per_cell_and_loses_what_covers_less_than_h
     assert set(pixels.points) == set(names) and set(cells.points) == {"the tall red tower"}
     tower = cells.points["the tall red tower"]
     assert 2 <= len(tower) <= 6 < len(pixels.points["the tall red tower"])
-    # Each cell's point is a pixel of the surface filling it (median depth), on the tower's face, not behind it.
-    assert np.all((tower[:, 0] >= 29.9) & (tower[:, 0] <= 30.1))
+    # Each cell's point is at the range of the surface filling it (median depth), the tower's face, not
+    # behind it, and on the cell centre's ray: a token says how far, not where inside its patch.
+    assert np.all((tower[:, 0] >= 29.5) & (tower[:, 0] <= 31.0))
+    directions = tower / np.linalg.norm(tower, axis=1, keepdims=True)
+    assert np.abs(directions @ cell_rays(4).T).max(axis=1) == pytest.approx(np.ones(len(tower)))
+    # With any pixel counting, the tank's sliver of a cell is seen, at its own range, not the ground's.
+    slivers = perceive(renderer, scene, pos, 0.0, names, reach=5.0, grid=4, cover=0.0)
+    tank = slivers.points["the orange water tank"]
+    assert len(tank) >= 1 and np.all(np.abs(np.linalg.norm(tank, axis=1) - np.hypot(97.0, 57.0)) < 8.0)
     from aeroact_ros.training.evaluate import EvalError
 
     with pytest.raises(EvalError, match="oracle_grid"):

@@ -3,6 +3,7 @@ from __future__ import annotations
 
 import json
 import math
+from dataclasses import replace
 
 import numpy as np
 import pytest
@@ -36,7 +37,7 @@ def test_patch_targets_follow_the_geometry():
     pos, yaw = (0.0, 0.0, 10.0), 0.0
     renderer = Renderer(scene, Camera(64, 64))
     layers = renderer.render_layers(pos, yaw)
-    surface, colour, depth, bearing = patch_targets(renderer, layers, pos, yaw, patch=16)
+    surface, colour, depth, bearing, class_depth = patch_targets(renderer, layers, pos, yaw, patch=16)
     assert surface.shape == (16, len(SURFACES)) and colour.shape == (16, len(COLOURS))
     np.testing.assert_allclose(surface.sum(1), 1.0, atol=1e-6)
     np.testing.assert_allclose(colour.sum(1), 1.0, atol=1e-6)
@@ -48,6 +49,10 @@ def test_patch_targets_follow_the_geometry():
     ahead = depth.reshape(4, 4)[1, 2] * math.log1p(MAX_DEPTH)
     assert math.log1p(30.0) <= ahead <= math.log1p(37.0)
     assert depth.reshape(4, 4)[0, 0] > 0.9  # mostly sky: the depth cap
+    # Each class's own depth: in the top-left patch, mostly sky, the tower's edge still reads ~30 m.
+    edge = class_depth.reshape(4, 4, -1)[0, 1, SURFACES.index("tower")] * math.log1p(MAX_DEPTH)
+    assert 0 < surface.reshape(4, 4, -1)[0, 1, SURFACES.index("tower")] and math.log1p(29.0) <= edge <= math.log1p(45.0)
+    assert np.all(class_depth[surface == 0] == 0)
     # Bearing / 45 degrees and the share of the patch that shows a landmark: the tower (a box outside
     # every landmark counts as its own) is dead ahead, the lake's centre 46 degrees to the left.
     value, shown = bearing[:, 0].reshape(4, 4), bearing[:, 1].reshape(4, 4)
@@ -83,13 +88,18 @@ def test_tower_learns_the_patch_labels(episodes):
     tower = SiglipVisionModel(SiglipVisionConfig(hidden_size=32, num_hidden_layers=1, num_attention_heads=2,
                                                  intermediate_size=64, image_size=32, patch_size=16))
     cfg = VisionConfig(frames=400, steps=120, batch_size=32, learning_rate=3e-3, workers=1, bearing_weight=1.0)
-    summary = pretrain_tower(tower, render_dense_set(episodes, cfg, 32, 16), cfg, 32)
+    data = render_dense_set(episodes, cfg, 32, 16)
+    summary = pretrain_tower(tower, data, cfg, 32)
     before, after = summary["before"], summary["after"]
     assert summary["final_loss"] < 0.6 * summary["first_loss"]
     assert after["surface_acc"] > before["surface_acc"] + 0.3
     assert after["colour_acc"] > before["colour_acc"] + 0.1
     assert after["log_depth_mae"] < 0.5 * before["log_depth_mae"]
     assert after["bearing_mae_deg"] < 0.7 * before["bearing_mae_deg"]
+    assert "sliver_log_depth_mae" not in after
+    # Each class's own depth, where it is a sliver of its patch, is learnt when asked for.
+    slivers = pretrain_tower(tower, data, replace(cfg, bearing_weight=0.0, class_depth_weight=10.0), 32)
+    assert slivers["after"]["sliver_log_depth_mae"] < 0.5 * slivers["before"]["sliver_log_depth_mae"]
     with pytest.raises(VisionPretrainError, match="too few"):
         pretrain_tower(tower, render_dense_set(episodes, VisionConfig(frames=8, workers=1), 32, 16), cfg, 32)
 
@@ -112,7 +122,8 @@ def test_probe_trains_only_the_head(episodes, tmp_path):
                                                                   config.vision_config.patch_size),
                              cfg, config.vision_config.image_size, probe=True)
     assert summary["probe"] and summary["after"]["surface_acc"] > summary["before"]["surface_acc"]
-    assert "bearing_mae_deg" not in summary["after"]  # an untrained bearing output says nothing
+    assert "bearing_mae_deg" not in summary["after"]  # untrained bearing and class-depth outputs say nothing
+    assert "sliver_log_depth_mae" not in summary["after"]
     for k, v in model.vision_tower.state_dict().items():
         assert torch.equal(v, before[k]), k
     for extra in (["--save-head", str(tmp_path / "head.pt")], ["--random-init"]):
@@ -137,10 +148,46 @@ def _flies_with_the_saved_head(head, episodes):
 
 
 def test_cell_rays_point_through_the_patch_centres():
-    from aeroact_ros.training.tower_sight import cell_rays
+    from sim_bridge.oracle import cell_rays
 
     rays = cell_rays(2)  # row-major: top-left, top-right, bottom-left, bottom-right
     np.testing.assert_allclose(np.linalg.norm(rays, axis=1), 1.0)
     np.testing.assert_allclose(np.sign(rays[:, 1:]), [[1, 1], [-1, 1], [1, -1], [-1, -1]])  # (left, up)
     # 90 degrees over 2 cells: each centre is atan(0.5) off the axis in both directions.
     assert math.degrees(math.atan2(rays[0, 1], rays[0, 0])) == pytest.approx(math.degrees(math.atan(0.5)))
+
+
+def test_a_tower_sight_shows_a_landmark_from_its_share_of_a_patch_at_its_own_depth(tmp_path):
+    from aeroact_ros.policy.configuration import make_config
+    from aeroact_ros.policy.modeling import AeroActForCausalLM
+    from aeroact_ros.training.tower_sight import TowerSight
+    from aeroact_ros.training.vision_pretrain import DenseHead
+    from sim_bridge.world import Box, Landmark, Scene
+
+    config = make_config("tiny", vocab_size=64)
+    AeroActForCausalLM(config).save_pretrained(tmp_path / "ckpt")
+    # A head that ignores the tokens: every patch is 30 % red tower at 50 m, the rest ground at 300 m.
+    head = DenseHead(config.vision_config.hidden_size)
+    ns, nc = len(SURFACES), len(COLOURS)
+    bias = torch.full((2 * ns + nc + 2,), -30.0)
+    bias[SURFACES.index("tower")], bias[SURFACES.index("ground")] = math.log(0.3), math.log(0.7)
+    bias[ns + COLOURS.index("red")], bias[ns + COLOURS.index("none")] = math.log(0.3), math.log(0.7)
+    bias[ns + nc] = math.log1p(300.0) / math.log1p(MAX_DEPTH)
+    bias[-ns + SURFACES.index("tower")] = math.log1p(50.0) / math.log1p(MAX_DEPTH)
+    head.proj.weight.data.zero_()
+    head.proj.bias.data.copy_(bias)
+    torch.save({"tower": str(tmp_path / "ckpt"), "head": head.state_dict()}, tmp_path / "head.pt")
+    boxes = [Box((35.0, 0.0), (10.0, 32.0), 0.0, 100.0, "red", "tower", "the tall red tower")]
+    scene = Scene(0, (-200.0, -200.0, 200.0, 200.0), boxes, [],
+                  [Landmark("the tall red tower", "tower", "red", (35.0, 0.0), 100.0, [0], [])])
+    frame, here = np.zeros((48, 48, 3), np.uint8), np.array([0.0, 0.0, 10.0])
+    patches = (config.vision_config.image_size // config.vision_config.patch_size) ** 2
+    sliver = TowerSight(tmp_path / "head.pt", cover=0.2)(frame, scene, here, ["the tall red tower"], 5.0)
+    tower = sliver.points["the tall red tower"]
+    assert len(tower) == patches and np.linalg.norm(tower, axis=1) == pytest.approx(np.full(patches, 50.0), rel=1e-4)
+    assert not sliver.blocked  # the free space ahead is each patch's own depth: 300 m
+    majority = TowerSight(tmp_path / "head.pt", cover=0.5)(frame, scene, here, ["the tall red tower"], 5.0)
+    assert "the tall red tower" not in majority.points
+    torch.save({"tower": str(tmp_path / "ckpt"), "head": {"proj.weight": torch.zeros(3, 3)}}, tmp_path / "old.pt")
+    with pytest.raises(ValueError, match="save it again"):
+        TowerSight(tmp_path / "old.pt")

@@ -69,6 +69,7 @@ class EvalConfig:
     blind: bool = False
     deaf: bool = False
     oracle_grid: int = 0  # perception-oracle: read each frame as G x G cells, as a vision tower's patches (0: pixels)
+    oracle_cover: float = 0.5  # a cell shows a landmark covering this share of it (0: any pixel; oracle_grid only)
     oracle_tower: str = ""  # perception-oracle: read each frame through this saved tower + dense head (tower_sight)
     label_counts: str = ""  # PROVENANCE.json / label-count JSON for "action-sampling"
     quantize: str | None = None  # "int8": CPU dynamic quantization of a model policy
@@ -90,6 +91,11 @@ class EvalConfig:
             raise EvalError("episodes and max_steps must be >= 1")
         if self.oracle_grid < 0:
             raise EvalError(f"oracle_grid must be >= 0 (0: per pixel), got {self.oracle_grid}")
+        if not 0.0 <= self.oracle_cover <= 1.0:
+            raise EvalError(f"oracle_cover is a share of a cell, in [0, 1]; got {self.oracle_cover}")
+        if self.oracle_tower and self.oracle_cover == 0:
+            raise EvalError("oracle_cover 0 (any pixel) is for oracle_grid's exact cells; a tower's head gives "
+                            "shares: give --oracle-cover above 0 with --oracle-tower")
         if self.oracle_grid and self.oracle_tower:
             raise EvalError("give oracle_grid (perfect cells) or oracle_tower (a tower's cells), not both")
         if self.env not in ENVS:
@@ -116,9 +122,9 @@ def policy_factory(spec: str, cfg: EvalConfig) -> PolicyFactory:
     """Build policies for one worker: a model is loaded once, baselines are seeded per episode."""
     from aeroact_ros.policy import BASELINES, load_policy
 
-    if (cfg.oracle_grid or cfg.oracle_tower) and spec != "perception-oracle":
-        raise EvalError(f"--oracle-grid and --oracle-tower set what the perception-oracle sees; {spec} does not read "
-                        "them: drop them, or fly --policy perception-oracle")
+    if (cfg.oracle_grid or cfg.oracle_tower or cfg.oracle_cover != 0.5) and spec != "perception-oracle":
+        raise EvalError(f"--oracle-grid, --oracle-cover and --oracle-tower set what the perception-oracle sees; "
+                        f"{spec} does not read them: drop them, or fly --policy perception-oracle")
     if spec in ("expert", "perception-oracle") and cfg.env != "sim":
         raise EvalError(f"{spec} reads our simulator's ground truth; it cannot fly --env {cfg.env}")
     if spec == "expert":
@@ -129,10 +135,10 @@ def policy_factory(spec: str, cfg: EvalConfig) -> PolicyFactory:
         if cfg.oracle_tower:  # loaded once per worker
             from aeroact_ros.training.tower_sight import TowerSight
 
-            reader = TowerSight(cfg.oracle_tower)
+            reader = TowerSight(cfg.oracle_tower, cover=cfg.oracle_cover)
         return lambda env, seed: load_policy(
             spec, situation=lambda: (env.renderer(env.episode.scene_seed), env.scene, env.episode, env.uav.state),
-            space=cfg.space, grid=cfg.oracle_grid, reader=reader)
+            space=cfg.space, grid=cfg.oracle_grid, reader=reader, cover=cfg.oracle_cover)
     if spec in BASELINES:  # seeded per episode: results do not depend on the worker count
         from aeroact_ros.policy.baselines import load_label_counts
 
@@ -475,8 +481,11 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--blind", action="store_true", help="black out the frames the policy sees (input ablation)")
     p.add_argument("--deaf", action="store_true", help=f"replace the instruction with {DEAF_INSTRUCTION!r}")
     p.add_argument("--oracle-grid", type=int, metavar="G",
-                   help="perception-oracle: see each frame as G x G cells, one point and one label each, as a "
+                   help="perception-oracle: see each frame as G x G cells, one point each and one per named landmark shown, as a "
                         "vision tower's patch tokens at best (6: the embedded model's 16 px patches of 96 px)")
+    p.add_argument("--oracle-cover", type=float, metavar="F",
+                   help="with --oracle-grid or --oracle-tower: a cell shows a named landmark that covers at least this "
+                        "share of it, at the landmark's own depth there (default 0.5; 0: any pixel, --oracle-grid only)")
     p.add_argument("--oracle-tower", metavar="HEAD",
                    help="perception-oracle: see each frame through a trained tower's patch tokens, read by the dense "
                         "head saved with `python -m aeroact_ros.training.vision_pretrain --save-head HEAD`")
@@ -508,7 +517,7 @@ def main(argv: Sequence[str] | None = None) -> int:
         cli = {"split": args.split, "episodes": args.episodes, "seed": args.seed,
                "fallback": args.fallback, "label_counts": args.label_counts, "max_steps": args.max_steps,
                "quantize": args.quantize, "blind": args.blind or None, "deaf": args.deaf or None,
-               "oracle_grid": args.oracle_grid, "oracle_tower": args.oracle_tower,
+               "oracle_grid": args.oracle_grid, "oracle_cover": args.oracle_cover, "oracle_tower": args.oracle_tower,
                "env": args.env, "episodes_file": args.episodes_file, "episode_frame": args.episode_frame,
                "scene_id": args.scene_id, "airsim": args.airsim, "airsim_vehicle": args.airsim_vehicle,
                "airsim_camera": args.airsim_camera,

@@ -62,6 +62,9 @@ class VisionConfig:
     # Loss weight of each patch's landmark bearing (0 = off, the shipped tower): where a "where is X"
     # answer comes from, finer than the patch grid (a 15-degree patch against 7.5-degree answer bands).
     bearing_weight: float = 0.0
+    # Loss weight of each surface class's own depth in a patch (0 = off, the shipped tower): how far the
+    # red tower is when it is a sliver of its patch, which the patch's mean depth does not say.
+    class_depth_weight: float = 0.0
 
 
 @dataclass(frozen=True)
@@ -73,6 +76,7 @@ class DenseSet:
     colour: np.ndarray  # (N, P, len(COLOURS)) float32 pixel fractions
     depth: np.ndarray  # (N, P) float32 normalised mean log depth
     bearing: np.ndarray  # (N, P, 2) float32: mean landmark bearing / BEARING_UNIT, fraction of pixels with one
+    class_depth: np.ndarray  # (N, P, len(SURFACES)) float32: each class's normalised mean log depth (0: absent)
 
 
 def pixel_bearings(scene: Any, position: Sequence[float], yaw: float, box: np.ndarray,
@@ -96,10 +100,10 @@ def pixel_bearings(scene: Any, position: Sequence[float], yaw: float, box: np.nd
 
 
 def patch_targets(renderer: Any, layers: Any, position: Sequence[float], yaw: float,
-                  patch: int) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
-    """Surface and colour pixel fractions, mean log depth and landmark bearing (`DenseSet.bearing`)
-    of each patch of a level frame that `renderer` (a `sim_bridge.render.Renderer`) drew at
-    `position`, `yaw` as `layers`."""
+                  patch: int) -> tuple[np.ndarray, ...]:
+    """Surface and colour pixel fractions, mean log depth, landmark bearing (`DenseSet.bearing`) and
+    each surface class's own mean log depth of each patch of a level frame that `renderer` (a
+    `sim_bridge.render.Renderer`) drew at `position`, `yaw` as `layers`."""
     scene = renderer.scene
     size = layers.box_index.shape[0]
     box = layers.box_index.ravel()
@@ -128,15 +132,17 @@ def patch_targets(renderer: Any, layers: Any, position: Sequence[float], yaw: fl
     np.add.at(s, (cell, surface), 1.0)
     c = np.zeros((n, len(COLOURS)), np.float32)
     np.add.at(c, (cell, colour), 1.0)
-    depth = np.minimum(layers.depth.ravel(), MAX_DEPTH)
-    d = np.bincount(cell, np.log1p(depth), minlength=n) / counts[:, 0] / math.log1p(MAX_DEPTH)
+    log_depth = np.log1p(np.minimum(layers.depth.ravel(), MAX_DEPTH)) / math.log1p(MAX_DEPTH)
+    d = np.bincount(cell, log_depth, minlength=n) / counts[:, 0]
+    by_class = np.zeros((n, len(SURFACES)), np.float32)
+    np.add.at(by_class, (cell, surface), log_depth)
     deg = pixel_bearings(scene, position, yaw, box, ground_patch)
     known = ~np.isnan(deg)
     with_bearing = np.bincount(cell, known, minlength=n)
     unit = np.clip(np.nan_to_num(deg) / BEARING_UNIT, -2.0, 2.0)
     b = np.bincount(cell, np.where(known, unit, 0.0), minlength=n) / np.maximum(with_bearing, 1)
     bearing = np.stack([b, with_bearing / counts[:, 0]], 1).astype(np.float32)
-    return s / counts, c / counts, d.astype(np.float32), bearing
+    return s / counts, c / counts, d.astype(np.float32), bearing, by_class / np.maximum(s, 1.0)
 
 
 def _poses(episodes: Sequence[dict[str, Any]], n: int, cfg: VisionConfig) -> list[tuple[int, list[float], float]]:
@@ -182,33 +188,37 @@ def render_dense_set(episodes: Sequence[dict[str, Any]], cfg: VisionConfig, imag
             rows += got
             bar.update(len(chunk))
     order = np.random.default_rng(cfg.seed + 1).permutation(len(rows))  # held-out part spans all scenes
-    return DenseSet(*(np.stack([rows[i][k] for i in order]) for k in range(5)))
+    return DenseSet(*(np.stack([rows[i][k] for i in order]) for k in range(6)))
 
 
 class DenseHead(torch.nn.Module):
-    """Linear read-out of each patch token: surface logits, colour logits, depth, bearing."""
+    """Linear read-out of each patch token: surface logits, colour logits, depth, bearing, class depths."""
 
     def __init__(self, hidden: int) -> None:
         super().__init__()
-        self.proj = torch.nn.Linear(hidden, len(SURFACES) + len(COLOURS) + 2)
+        self.proj = torch.nn.Linear(hidden, 2 * len(SURFACES) + len(COLOURS) + 2)
 
     def forward(self, tokens: torch.Tensor) -> tuple[torch.Tensor, ...]:
         out = self.proj(tokens)
-        ns = len(SURFACES)
-        return out[..., :ns], out[..., ns:ns + len(COLOURS)], out[..., -2], out[..., -1]
+        ns, nc = len(SURFACES), len(COLOURS)
+        return out[..., :ns], out[..., ns:ns + nc], out[..., ns + nc], out[..., ns + nc + 1], out[..., -ns:]
 
 
 def dense_loss(outputs: tuple[torch.Tensor, ...], surface: torch.Tensor, colour: torch.Tensor,
-               depth: torch.Tensor, bearing: torch.Tensor, bearing_weight: float = 0.0) -> torch.Tensor:
-    """Soft-target CE on surface and colour fractions, squared error on depth and (weighted by the
-    share of the patch that shows a landmark) on bearing."""
-    s_logits, c_logits, d_pred, b_pred = outputs
+               depth: torch.Tensor, bearing: torch.Tensor, class_depth: torch.Tensor,
+               bearing_weight: float = 0.0, class_depth_weight: float = 0.0) -> torch.Tensor:
+    """Soft-target CE on surface and colour fractions, squared error on depth, (weighted by the
+    share of the patch that shows a landmark) on bearing, and on the depth of each class present."""
+    s_logits, c_logits, d_pred, b_pred, cd_pred = outputs
     ce_s = -(surface * F.log_softmax(s_logits, -1)).sum(-1).mean()
     ce_c = -(colour * F.log_softmax(c_logits, -1)).sum(-1).mean()
     loss = ce_s + ce_c + 10.0 * F.mse_loss(d_pred, depth)
     if bearing_weight > 0:
         shown = bearing[..., 1]
         loss = loss + bearing_weight * (shown * (b_pred - bearing[..., 0]) ** 2).sum() / shown.sum().clamp(min=1.0)
+    if class_depth_weight > 0:
+        present = (surface > 0).float()
+        loss = loss + class_depth_weight * (present * (cd_pred - class_depth) ** 2).sum() / present.sum().clamp(min=1.0)
     return loss
 
 
@@ -216,27 +226,31 @@ def _batches(data: DenseSet, idx: np.ndarray, image_size: int) -> tuple[torch.Te
     from aeroact_ros.policy.processing import preprocess_frames
 
     return (preprocess_frames(list(data.frames[idx]), image_size), torch.from_numpy(data.surface[idx]),
-            torch.from_numpy(data.colour[idx]), torch.from_numpy(data.depth[idx]), torch.from_numpy(data.bearing[idx]))
+            torch.from_numpy(data.colour[idx]), torch.from_numpy(data.depth[idx]), torch.from_numpy(data.bearing[idx]),
+            torch.from_numpy(data.class_depth[idx]))
 
 
 @torch.no_grad()
 def dense_accuracy(tower: torch.nn.Module, head: DenseHead, data: DenseSet, idx: np.ndarray,
-                   image_size: int, with_bearing: bool = False) -> dict[str, Any]:
+                   image_size: int, with_bearing: bool = False, with_class_depth: bool = False) -> dict[str, Any]:
     """Held-out patch accuracy: majority surface, majority colour of patches at least half box, depth
-    error, and with `with_bearing` (only meaningful when the head learns it) the bearing error in degrees
-    of patches at least half landmark."""
+    error; with `with_bearing` / `with_class_depth` (only meaningful when the head learns them) the
+    bearing error in degrees of patches at least half landmark, and the depth error of classes covering
+    at most a quarter of their patch (the slivers the patch's mean depth misses)."""
     tower.eval()
     hits_s = hits_c = n_c = 0
-    err, b_err = [], []
+    err, b_err, cd_err = [], [], []
     for start in range(0, len(idx), 128):
-        px, surface, colour, depth, bearing = _batches(data, idx[start:start + 128], image_size)
-        s, c, d, b = head(tower(pixel_values=px).last_hidden_state)
+        px, surface, colour, depth, bearing, class_depth = _batches(data, idx[start:start + 128], image_size)
+        s, c, d, b, cd = head(tower(pixel_values=px).last_hidden_state)
         hits_s += int((s.argmax(-1) == surface.argmax(-1)).sum())
         boxed = colour[..., 0] <= 0.5
         hits_c += int((c[..., 1:].argmax(-1) == colour[..., 1:].argmax(-1))[boxed].sum())
         n_c += int(boxed.sum())
         err.append((d - depth).abs().flatten() * math.log1p(MAX_DEPTH))
         b_err.append((b - bearing[..., 0]).abs()[bearing[..., 1] >= 0.5] * BEARING_UNIT)
+        sliver = (surface > 0) & (surface <= 0.25)
+        cd_err.append((cd - class_depth).abs()[sliver] * math.log1p(MAX_DEPTH))
     tower.train()
     n = len(idx) * data.surface.shape[1]
     out = {"surface_acc": round(hits_s / max(n, 1), 4), "colour_acc": round(hits_c / max(n_c, 1), 4),
@@ -244,6 +258,9 @@ def dense_accuracy(tower: torch.nn.Module, head: DenseHead, data: DenseSet, idx:
     b_err_all = torch.cat(b_err)
     if with_bearing and len(b_err_all):
         out.update(bearing_mae_deg=round(float(b_err_all.mean()), 2), landmark_patches=len(b_err_all))
+    cd_err_all = torch.cat(cd_err)
+    if with_class_depth and len(cd_err_all):
+        out.update(sliver_log_depth_mae=round(float(cd_err_all.mean()), 4), slivers=len(cd_err_all))
     return out
 
 
@@ -265,16 +282,16 @@ def pretrain_tower(tower: torch.nn.Module, data: DenseSet, cfg: VisionConfig, im
     warm = max(1, int(cfg.warmup_ratio * cfg.steps))
     sched = torch.optim.lr_scheduler.LambdaLR(
         opt, lambda s: min(1.0, (s + 1) / warm) * 0.5 * (1 + math.cos(math.pi * min(s, cfg.steps) / cfg.steps)))
-    with_bearing = cfg.bearing_weight > 0
-    before = dense_accuracy(tower, head, data, val, image_size, with_bearing)
+    shown = {"with_bearing": cfg.bearing_weight > 0, "with_class_depth": cfg.class_depth_weight > 0}
+    before = dense_accuracy(tower, head, data, val, image_size, **shown)
     tower.train()
     losses = []
     for _ in tqdm(range(cfg.steps), desc="probe vision tower" if probe else "pretrain vision tower", unit="step"):
         idx = train[torch.randint(len(train), (cfg.batch_size,), generator=gen).numpy()]
-        px, surface, colour, depth, bearing = _batches(data, idx, image_size)
+        targets = _batches(data, idx, image_size)
         with torch.set_grad_enabled(not probe):
-            tokens = tower(pixel_values=px).last_hidden_state
-        loss = dense_loss(head(tokens), surface, colour, depth, bearing, cfg.bearing_weight)
+            tokens = tower(pixel_values=targets[0]).last_hidden_state
+        loss = dense_loss(head(tokens), *targets[1:], cfg.bearing_weight, cfg.class_depth_weight)
         opt.zero_grad()
         loss.backward()
         torch.nn.utils.clip_grad_norm_(params, 1.0)
@@ -282,7 +299,7 @@ def pretrain_tower(tower: torch.nn.Module, data: DenseSet, cfg: VisionConfig, im
         sched.step()
         losses.append(loss.item())
     return {"config": asdict(cfg), "probe": probe, "frames": len(data.frames), "held_out": n_val, "before": before,
-            "after": dense_accuracy(tower, head, data, val, image_size, with_bearing),
+            "after": dense_accuracy(tower, head, data, val, image_size, **shown),
             "first_loss": round(float(np.mean(losses[:20])), 4), "final_loss": round(float(np.mean(losses[-20:])), 4),
             "wall_time_s": round(time.time() - started, 1)}
 
@@ -338,7 +355,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     if args.random_init:
         torch.manual_seed(args.seed)
         model = AeroActForCausalLM(model.config)
-    cfg = VisionConfig(frames=args.frames, steps=args.steps, seed=args.seed, bearing_weight=1.0)
+    cfg = VisionConfig(frames=args.frames, steps=args.steps, seed=args.seed, bearing_weight=1.0, class_depth_weight=10.0)
     head = DenseHead(model.config.vision_config.hidden_size)
     try:
         summary = pretrain_vision(model, Path(args.data), args.split, cfg, model.config.vision_config.image_size,
