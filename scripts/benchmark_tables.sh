@@ -23,8 +23,11 @@ run() {  # run NAME ARGS...: one aeroact-eval into $OUT/NAME
   for policy in expert perception-oracle action-sampling random; do
     run "$policy" --policy "$policy" --split val_unseen --episodes 100
   done
-  for grid in 12 6; do  # the oracle seeing the frame as a vision tower's patch tokens
-    run "perception-oracle_grid$grid" --policy perception-oracle --split val_unseen --episodes 100 --oracle-grid $grid
+  for grid in 12 6; do  # the oracle seeing the frame as a vision tower's patch tokens, half-covered / slivers
+    for cover in 0.5 0.1; do
+      run "perception-oracle_grid${grid}_cover$cover" --policy perception-oracle --split val_unseen --episodes 100 \
+        --oracle-grid $grid --oracle-cover $cover
+    done
   done
   [ -d runs/embedded_v4 ] && run v4_3400_val_unseen --policy runs/embedded_v4 --split val_unseen --episodes 100
   run shipped_val_seen --policy embedded --split val_seen --episodes 40
