@@ -77,7 +77,8 @@ def perceive(renderer: Renderer, scene: Scene, position: np.ndarray, yaw: float,
         masks[name] = mask
     if grid > 0:
         cells = (np.arange(h)[:, None] * grid // h) * grid + np.arange(w)[None] * grid // w
-        body, masks = _pooled(depth, masks, cells[keep], np.bincount(cells[sampled], minlength=grid * grid), cover)
+        body, masks = _pooled(depth, masks, cells[keep], np.bincount(cells[sampled], minlength=grid * grid), cover,
+                              cell_rays(grid, renderer.camera.hfov_deg))
     return sight_of(body, masks, reach)
 
 
@@ -113,15 +114,14 @@ def _medians(cell: np.ndarray, depth: np.ndarray, n: int) -> tuple[np.ndarray, n
 
 
 def _pooled(depth: np.ndarray, masks: dict[str, np.ndarray], cell: np.ndarray, pixels: np.ndarray,
-            cover: float) -> tuple[np.ndarray, dict[str, np.ndarray]]:
+            cover: float, rays: np.ndarray) -> tuple[np.ndarray, dict[str, np.ndarray]]:
     """Per-pixel ranges and landmark masks -> points on the cell centres' rays (a token says how far,
     not where inside its patch): per cell with a finite pixel, its median range (the surface that
     fills most of the cell; a mean would float between a landmark's edge and what is behind it), and
     per named landmark covering at least `cover` of the cell's pixels (sky too) the median range of
     the landmark's own pixels there, so a token can say "the red tower, this far" when the tower is a
-    sliver of its patch. Only a landmark's own points are in its mask."""
+    sliver of its patch. Only a landmark's own points are in its mask. `rays`: `cell_rays` of the grid."""
     n = len(pixels)
-    rays = cell_rays(int(round(math.sqrt(n))))
     used, _, median = _medians(cell, depth, n)
     points, owner = [rays[used] * depth[median, None]], [np.full(len(used), -1)]
     for k, mask in enumerate(masks.values()):
