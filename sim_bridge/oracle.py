@@ -66,8 +66,6 @@ def perceive(renderer: Renderer, scene: Scene, position: np.ndarray, yaw: float,
     ids = layers.box_index[keep]
     rays = renderer.ray_directions(yaw)[keep.ravel()]
     offset = depth[:, None] * rays  # ENU, camera to pixel point
-    c, s = math.cos(yaw), math.sin(yaw)
-    body = np.column_stack([c * offset[:, 0] + s * offset[:, 1], -s * offset[:, 0] + c * offset[:, 1], offset[:, 2]])
     masks = {}
     for name, lm in named_landmarks(scene, position, names):
         mask = np.isin(ids, lm.box_ids)
@@ -77,9 +75,11 @@ def perceive(renderer: Renderer, scene: Scene, position: np.ndarray, yaw: float,
         masks[name] = mask
     if grid > 0:
         cells = (np.arange(h)[:, None] * grid // h) * grid + np.arange(w)[None] * grid // w
-        body, masks = _pooled(depth, masks, cells[keep], np.bincount(cells[sampled], minlength=grid * grid), cover,
-                              cell_rays(grid, renderer.camera.hfov_deg))
-    return sight_of(body, masks, reach)
+        return sight_of(*_pooled(depth, masks, cells[keep], np.bincount(cells[sampled], minlength=grid * grid), cover,
+                                 cell_rays(grid, renderer.camera.hfov_deg)), reach)
+    c, s = math.cos(yaw), math.sin(yaw)
+    body = np.column_stack([c * offset[:, 0] + s * offset[:, 1], -s * offset[:, 0] + c * offset[:, 1], offset[:, 2]])
+    return sight_of(body, {name: body[mask] for name, mask in masks.items()}, reach)
 
 
 def named_landmarks(scene: Scene, position: np.ndarray, names: Sequence[str]) -> list[tuple[str, Landmark]]:
@@ -88,11 +88,17 @@ def named_landmarks(scene: Scene, position: np.ndarray, names: Sequence[str]) ->
     return [(name, known[name]) for name in names if name in known]
 
 
-def sight_of(body: np.ndarray, masks: dict[str, np.ndarray], reach: float) -> Sight:
-    """Body-frame points and each named landmark's mask over them -> what the frame shows."""
+def sight_of(surfaces: np.ndarray, landmarks: dict[str, np.ndarray], reach: float) -> Sight:
+    """Body-frame points of what the frame shows and each named landmark's own points (among them or
+    beside them) -> the landmarks in view, and whether any point is within a forward step ahead."""
     margin = RADIUS + 1.0
-    ahead = (body[:, 0] > 0) & (body[:, 0] <= reach + margin) & (np.abs(body[:, 1]) <= margin) & (np.abs(body[:, 2]) <= margin)
-    return Sight({name: body[mask] for name, mask in masks.items() if mask.any()}, bool(ahead.any()))
+
+    def ahead(body: np.ndarray) -> bool:
+        return bool(((body[:, 0] > 0) & (body[:, 0] <= reach + margin) & (np.abs(body[:, 1]) <= margin)
+                     & (np.abs(body[:, 2]) <= margin)).any())
+
+    return Sight({name: pts for name, pts in landmarks.items() if len(pts)},
+                 any(ahead(body) for body in (surfaces, *landmarks.values())))
 
 
 def cell_rays(grid: int, hfov_deg: float = HFOV_DEG) -> np.ndarray:
@@ -120,18 +126,16 @@ def _pooled(depth: np.ndarray, masks: dict[str, np.ndarray], cell: np.ndarray, p
     fills most of the cell; a mean would float between a landmark's edge and what is behind it), and
     per named landmark covering at least `cover` of the cell's pixels (sky too) the median range of
     the landmark's own pixels there, so a token can say "the red tower, this far" when the tower is a
-    sliver of its patch. Only a landmark's own points are in its mask. `rays`: `cell_rays` of the grid."""
+    sliver of its patch. `rays`: `cell_rays` of the grid."""
     n = len(pixels)
     used, _, median = _medians(cell, depth, n)
-    points, owner = [rays[used] * depth[median, None]], [np.full(len(used), -1)]
-    for k, mask in enumerate(masks.values()):
+    landmarks = {}
+    for name, mask in masks.items():
         shown = np.flatnonzero(mask)
-        used, count, own = _medians(cell[shown], depth[shown], n)
-        ok = count >= cover * pixels[used]
-        points.append(rays[used[ok]] * depth[shown[own[ok]], None])
-        owner.append(np.full(int(ok.sum()), k))
-    owners = np.concatenate(owner)
-    return np.concatenate(points), {name: owners == k for k, name in enumerate(masks)}
+        cells, count, own = _medians(cell[shown], depth[shown], n)
+        ok = count >= cover * pixels[cells]
+        landmarks[name] = rays[cells[ok]] * depth[shown[own[ok]], None]
+    return rays[used] * depth[median, None], landmarks
 
 
 @dataclass

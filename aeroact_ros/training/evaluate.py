@@ -122,7 +122,7 @@ def policy_factory(spec: str, cfg: EvalConfig) -> PolicyFactory:
     """Build policies for one worker: a model is loaded once, baselines are seeded per episode."""
     from aeroact_ros.policy import BASELINES, load_policy
 
-    if (cfg.oracle_grid or cfg.oracle_tower or cfg.oracle_cover != 0.5) and spec != "perception-oracle":
+    if (cfg.oracle_grid or cfg.oracle_tower or cfg.oracle_cover != EvalConfig.oracle_cover) and spec != "perception-oracle":
         raise EvalError(f"--oracle-grid, --oracle-cover and --oracle-tower set what the perception-oracle sees; "
                         f"{spec} does not read them: drop them, or fly --policy perception-oracle")
     if spec in ("expert", "perception-oracle") and cfg.env != "sim":

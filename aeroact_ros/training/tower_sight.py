@@ -57,17 +57,16 @@ class TowerSight:
         surface, colour = s_logits.softmax(-1).numpy(), c_logits.softmax(-1).numpy()
         metres = np.expm1(torch.cat([depth[:, None], class_depth], 1).clamp(0.0, 1.0).numpy() * math.log1p(MAX_DEPTH))
         shown = surface.argmax(-1) != SURFACES.index("sky")  # free space: each patch's mean depth
-        points, owners = [self.rays[shown] * metres[shown, :1]], [np.full(int(shown.sum()), -1)]
-        landmarks = named_landmarks(scene, position, names)
-        for k, (_, lm) in enumerate(landmarks):
+        landmarks = {}
+        for name, lm in named_landmarks(scene, position, names):
             kinds = [SURFACES.index(scene.boxes[i].kind) for i in lm.box_ids]
             kinds += [SURFACES.index(scene.patches[i].kind) for i in lm.patch_ids]
             colours = [COLOURS.index(scene.boxes[i].color) for i in lm.box_ids]
+            points = []
             for kind in sorted(set(kinds)):
                 hit = surface[:, kind] >= self.cover
                 if SURFACES[kind] not in PATCH_KINDS:  # a box kind: its colour too
                     hit &= colour[:, colours].max(-1) >= self.cover
                 points.append(self.rays[hit] * metres[hit, 1 + kind, None])
-                owners.append(np.full(int(hit.sum()), k))
-        owner = np.concatenate(owners)
-        return sight_of(np.concatenate(points), {name: owner == k for k, (name, _) in enumerate(landmarks)}, reach)
+            landmarks[name] = np.concatenate(points)
+        return sight_of(self.rays[shown] * metres[shown, :1], landmarks, reach)
