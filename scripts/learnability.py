@@ -18,6 +18,10 @@ val_unseen, seed 0):
 With `--init DIR --save OUT` it warms a trained checkpoint up on the task and saves the result
 (config/train_embedded_turns_warm.yaml then fine-tunes navigation from such a model).
 
+`--image-positions` switches on `model.image_positions` (a learned embedding per visual-token slot,
+of the visual tokens' scale) under `--init`'s weights: whether the LM reads "where" once each token says
+which part of the frame it shows.
+
 `--tower DIR` swaps in another checkpoint's tower (e.g. one pre-trained with `vision.bearing_weight`)
 under `--init`'s projector and LM, to measure what a better tower gives the same readout.
 
@@ -103,11 +107,13 @@ def main() -> None:
     ap.add_argument("--init", help="train this checkpoint instead of a fresh model (its tokenizer is used)")
     ap.add_argument("--save", help="write the trained checkpoint here (with PROVENANCE.json)")
     ap.add_argument("--stc-grid", type=int, help="with --init: a fresh projector over this STC grid (see above)")
+    ap.add_argument("--image-positions", action="store_true",
+                    help="with --init: add a learned position embedding per visual-token slot (see above)")
     ap.add_argument("--tower", help="with --init: use this checkpoint's vision tower instead (same shape; its "
                                     "projector and LM stay --init's)")
     args = ap.parse_args()
-    if (args.stc_grid or args.tower) and not args.init:
-        ap.error("--stc-grid and --tower need --init (the model they change)")
+    if (args.stc_grid or args.tower or args.image_positions) and not args.init:
+        ap.error("--stc-grid, --tower and --image-positions need --init (the model they change)")
     if args.eval_episodes is None:
         args.eval_episodes = 60 if args.task == "turns" else 10
     torch.set_num_threads(args.threads)
@@ -122,8 +128,10 @@ def main() -> None:
     if args.init:
         model, proc = AeroActForCausalLM.from_pretrained(args.init), AeroActProcessor.from_pretrained(args.init)
         if args.stc_grid:
-            model = with_fresh_projector(model, args.stc_grid)
+            model = rebuilt(model, "projector.", stc_grid=args.stc_grid)
             proc = AeroActProcessor.for_config(proc.tokenizer, model.config)
+        if args.image_positions:
+            model = rebuilt(model, "image_positions", image_positions=True)
         if args.tower:
             model.vision_tower.load_state_dict(AeroActForCausalLM.from_pretrained(args.tower).vision_tower.state_dict())
     else:
@@ -162,19 +170,21 @@ def main() -> None:
         save(model, proc, args, {**result, "wall_time_s": time.time() - start})
 
 
-def with_fresh_projector(model, stc_grid: int):
-    """`model`'s tower and LM under a new, randomly initialised projector over `stc_grid`."""
+def rebuilt(model, fresh: str, **changes):
+    """`model` with its config changed by `changes`: the weights whose names start with `fresh`
+    are new (as the changed config initialises them), all others are `model`'s."""
     import copy
 
     from aeroact_ros.policy.modeling import AeroActForCausalLM
 
     config = copy.deepcopy(model.config)
-    config.stc_grid = stc_grid
-    fresh = AeroActForCausalLM(config)
-    kept = {k: v for k, v in model.state_dict().items() if not k.startswith("projector.")}
-    missing, unexpected = fresh.load_state_dict(kept, strict=False)
-    assert not unexpected and all(k.startswith("projector.") for k in missing), (missing, unexpected)
-    return fresh
+    for key, value in changes.items():
+        setattr(config, key, value)
+    out = AeroActForCausalLM(config)
+    kept = {k: v for k, v in model.state_dict().items() if not k.startswith(fresh)}
+    missing, unexpected = out.load_state_dict(kept, strict=False)
+    assert not unexpected and all(k.startswith(fresh) for k in missing), (missing, unexpected)
+    return out
 
 
 def save(model, proc, args: argparse.Namespace, result: dict) -> None:

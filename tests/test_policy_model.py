@@ -130,6 +130,23 @@ def test_save_load_round_trip_identical_logits(tiny, tmp_path):
     assert torch.equal(a, b)
 
 
+def test_image_positions_tell_the_slots_apart(tiny, tmp_path):
+    model, _ = tiny
+    config = make_config("tiny", vocab_size=model.config.text_config.vocab_size, image_positions=True)
+    with_pos = AeroActForCausalLM(config).eval()
+    missing, unexpected = with_pos.load_state_dict(model.state_dict(), strict=False)
+    assert missing == ["image_positions"] and not unexpected
+    pixels = torch.randn(2, 3, 48, 48)
+    with torch.no_grad():
+        base = model.encode_images(pixels)
+        # Each slot gets its own vector, the same in every frame.
+        assert torch.allclose(with_pos.encode_images(pixels) - base, with_pos.image_positions.expand(2, -1, -1), atol=1e-6)
+    with_pos.save_pretrained(tmp_path)
+    loaded = AeroActForCausalLM.from_pretrained(tmp_path)
+    assert loaded.config.image_positions and torch.equal(loaded.image_positions, with_pos.image_positions)
+    assert model.image_positions is None and not model.config.image_positions  # off by default
+
+
 def test_preset_sizes():
     embedded = make_config("embedded")
     assert embedded.tokens_per_image == 9  # 96 px / patch 16 = 6x6 -> STC g=2 -> 3x3

@@ -27,6 +27,7 @@ class AeroActConfig(PretrainedConfig):
         stc_grid: int = 2,
         projector_hidden_act: str = "gelu",
         image_token_id: int = 2,
+        image_positions: bool = False,
         **kwargs: Any,
     ) -> None:
         if isinstance(vision_config, dict):
@@ -40,6 +41,11 @@ class AeroActConfig(PretrainedConfig):
         self.stc_grid = stc_grid
         self.projector_hidden_act = projector_hidden_act
         self.image_token_id = image_token_id
+        # A learned embedding per visual-token slot of a frame, added after the projector: where in
+        # the frame a token lies. Dense pre-training makes the tower's features all but blind to the
+        # patch column (a red tower on the left has the targets of one on the right), so without it
+        # the LM can tell left from right only by counting RoPE offsets from the frame's start.
+        self.image_positions = image_positions
         kwargs.setdefault("pad_token_id", self.text_config.pad_token_id)
         kwargs.setdefault("eos_token_id", self.text_config.eos_token_id)
         super().__init__(**kwargs)

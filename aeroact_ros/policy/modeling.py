@@ -94,6 +94,10 @@ class AeroActForCausalLM(AeroActPreTrainedModel):
             config.text_config.hidden_size,
             config.projector_hidden_act,
         )
+        # Unit normal, i.e. of the visual tokens' own scale: the projector's outputs have norms ~25 times
+        # a word embedding's, so positions at an embedding's scale vanish under the LM's RMSNorm.
+        self.image_positions = (nn.Parameter(torch.randn(config.tokens_per_image, config.text_config.hidden_size))
+                                if config.image_positions else None)
         self.language_model = Qwen2ForCausalLM(config.text_config)
         self.post_init()
 
@@ -113,9 +117,10 @@ class AeroActForCausalLM(AeroActPreTrainedModel):
     def encode_images(self, pixel_values: torch.Tensor) -> torch.Tensor:
         """(M, 3, H, W) normalised frames -> (M, tokens_per_image, D) visual tokens (Eqs. 1-3)."""
         if self.tower_cache is not None:
-            return self.projector(self.tower_cache.features(pixel_values))
-        patches = self.vision_tower(pixel_values=pixel_values).last_hidden_state
-        return self.projector(self.stc(patches))
+            tokens = self.projector(self.tower_cache.features(pixel_values))
+        else:
+            tokens = self.projector(self.stc(self.vision_tower(pixel_values=pixel_values).last_hidden_state))
+        return tokens if self.image_positions is None else tokens + self.image_positions
 
     def embed_inputs(
         self,
