@@ -17,6 +17,7 @@ def test_expert_policy_succeeds_and_writes_metrics(tmp_path):
     assert metrics["episodes"] == 2 and metrics["sr"] >= 50.0 and metrics["parse_failures"] == 0
     for key in ("sr", "osr", "ne", "ndtw", "sdtw", "spl", "collision_rate"):
         assert key in metrics
+    assert metrics["endings"] == {"stop": 2, "collision": 0, "forced stop": 0, "step budget": 0}
     assert "| expert | val_unseen | 2 |" in (out / "metrics.md").read_text()
     episodes = sorted((out / "episodes").glob("*.json"))
     assert len(episodes) == 2
@@ -37,6 +38,8 @@ def test_baselines_in_spawned_workers(tmp_path):
     for path in (tmp_path / "as" / "episodes").glob("*.json"):
         ep = json.loads(path.read_text())
         assert ep["steps"] == 40 or ep["collision"]
+        assert ep["ended"] == ("collision" if ep["collision"] else "step budget")  # the simulator's, as long as the loop's
+    assert sum(sampled["endings"].values()) == 2 and sampled["endings"]["stop"] == 0
     rnd = evaluate("random", cfg, tmp_path / "rnd", workers=1)
     assert rnd["episodes"] == 2 and (tmp_path / "rnd" / "metrics.md").is_file()
 
@@ -162,6 +165,7 @@ def test_the_airvln_repetition_rule_ends_an_episode_offline_as_in_the_node():
     env = NavEnv(split="val_seen", max_steps=cfg.max_steps, image_size=cfg.image_size)
     result = run_episode(episode, Spinner(), env, cfg)
     assert result["forced_stop"] == "forced stop: 30 turns in a row" and result["steps"] == 31  # 30 turns, then the stop
+    assert result["ended"] == "forced stop"
     off = run_episode(episode, Spinner(), env, EvalConfig(split="val_seen", image_size=16, max_steps=60,
                                                            repeat_stop_turns=0, repeat_stop_identical=0))
     # without the rule the step limit ends it, as the node's max_episode_steps does (then the stop)

@@ -205,11 +205,15 @@ def run_episode(episode: Any, policy: Any, env: Any, cfg: EvalConfig,
         raise RuntimeError(f"episode {episode.episode_id}: the episode loop did not finish")
     status = controller.status
     forced = "" if obs.done or status.reason == POLICY_STOP else status.reason
+    out_of_steps = obs.done
     if not obs.done:
         obs = env.step("stop")
     result = dict(env.metrics())
+    ended = ("collision" if result.get("collision") else "step budget" if out_of_steps
+             else "forced stop" if forced else "stop")
     result.update(episode_id=episode.episode_id, instruction=episode.instruction, difficulty=episode.difficulty,
                   decisions=len(decisions), parse_failures=status.counters.parse_failures, forced_stop=forced,
+                  ended=ended,
                   actions=[{"text": d.text, "primitives": list(d.primitives), "frames": list(d.frames),
                             "previous": list(d.previous)} for d in decisions],
                   path=[list(p) for p in env.path])
@@ -400,6 +404,11 @@ def turn_word_answers(model: Any, processor: Any, instruction: str) -> tuple[boo
     return in_order, first
 
 
+#: How an episode ends (`ended` of each result): the policy said stop, it collided, the loop forced
+#: a stop (repetition rule, step limit, failed decisions), or the simulator's step budget ran out.
+ENDINGS = ("stop", "collision", "forced stop", "step budget")
+
+
 def summarize(spec: str, cfg: EvalConfig, results: Sequence[dict[str, Any]]) -> dict[str, Any]:
     metric_keys = ("ne", "success", "oracle_success", "ndtw", "sdtw", "spl", "path_length", "collision")
     rows = [{k: r[k] for k in metric_keys if k in r} for r in results]
@@ -416,6 +425,8 @@ def summarize(spec: str, cfg: EvalConfig, results: Sequence[dict[str, Any]]) -> 
         parse_failures=sum(r["parse_failures"] for r in results),
         parse_failure_rate=100.0 * sum(r["parse_failures"] for r in results) / max(1, decisions),
         mean_steps=float(np.mean([r.get("steps", 0) for r in results])),
+        # How episodes end says what a low SR is made of: a policy that never stops, or one that flies into things.
+        endings={e: sum(r["ended"] == e for r in results) for e in ENDINGS},
         config=asdict(cfg),
     )
     return summary
@@ -534,6 +545,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     except (EvalError, BaselineError, EnvError, FileNotFoundError) as exc:  # EnvError: also AirSimError
         raise SystemExit(f"aeroact-eval: {exc}") from exc
     print(metrics_markdown(with_levels(summary)), end="")
+    print("ended by: " + ", ".join(f"{e} {n}" for e, n in summary["endings"].items()))
     return 0
 
 
