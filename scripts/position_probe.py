@@ -20,10 +20,13 @@ from aeroact_ros.training.dataset import FrameStore
 from sim_bridge.export import load_dataset
 
 
+FIT_SHARE = 0.75  # of the frames fit the probe; the rest score it
+
+
 def held_out_accuracy(features: torch.Tensor, target: torch.Tensor, classes: int, steps: int = 300) -> float:
     """Percent right on the last quarter of frames of a linear softmax probe fitted on the rest:
     features (N, T, C), target (T,) the class of each of a frame's T tokens."""
-    n_fit = int(len(features) * 0.75)
+    n_fit = int(len(features) * FIT_SHARE)
     fit, test = features[:n_fit].flatten(0, 1), features[n_fit:].flatten(0, 1)
     mean, std = fit.mean(0), fit.std(0) + 1e-5
     fit, test = (fit - mean) / std, (test - mean) / std
@@ -58,11 +61,9 @@ def main() -> None:
     rows, cols = model.config.patch_grid
     index = torch.arange(rows * cols)
     with torch.no_grad():
-        tokens = model.projector(model.stc(patches))  # = encode_images, without running the tower again
-        if model.image_positions is not None:
-            tokens = tokens + model.image_positions
+        tokens = model.project(model.stc(patches))  # = encode_images, without running the tower again
     token_cols = -(-cols // model.config.stc_grid)
-    print(f"{args.model}: {len(frames)} training frames, linear probes on the last {len(frames) - int(len(frames) * 0.75)}")
+    print(f"{args.model}: {len(frames)} training frames, linear probes on the last {len(frames) - int(len(frames) * FIT_SHARE)}")
     print(f"  patch row    from tower tokens: {held_out_accuracy(patches, index // cols, rows):5.1f} % (chance {100 / rows:.0f})")
     print(f"  patch column from tower tokens: {held_out_accuracy(patches, index % cols, cols):5.1f} % (chance {100 / cols:.0f})")
     column = torch.arange(tokens.shape[1]) % token_cols

@@ -117,9 +117,13 @@ class AeroActForCausalLM(AeroActPreTrainedModel):
     def encode_images(self, pixel_values: torch.Tensor) -> torch.Tensor:
         """(M, 3, H, W) normalised frames -> (M, tokens_per_image, D) visual tokens (Eqs. 1-3)."""
         if self.tower_cache is not None:
-            tokens = self.projector(self.tower_cache.features(pixel_values))
-        else:
-            tokens = self.projector(self.stc(self.vision_tower(pixel_values=pixel_values).last_hidden_state))
+            return self.project(self.tower_cache.features(pixel_values))
+        return self.project(self.stc(self.vision_tower(pixel_values=pixel_values).last_hidden_state))
+
+    def project(self, features: torch.Tensor) -> torch.Tensor:
+        """(M, tokens_per_image, C*g^2) STC features -> visual tokens: the projector, plus the slot
+        positions when the config has them."""
+        tokens = self.projector(features)
         return tokens if self.image_positions is None else tokens + self.image_positions
 
     def embed_inputs(
