@@ -272,6 +272,15 @@ def merge_actions(
     return merged
 
 
+def changes_action(previous: Sequence[str], label: str, space: str | ActionSpace = "aerialvln") -> bool:
+    """Whether `label` is a different action from the last one executed (`previous`, merged action
+    texts, oldest first): the decisions that end a climb, a turn or a leg, and the stop. Closed-loop
+    success rests on them, while continuing what was just done is most of a flight's decisions."""
+    if not previous:
+        return False
+    return interpret_action(label, space).name != interpret_action(previous[-1], space).name
+
+
 def expand_merged(merged: Sequence[MergedAction]) -> list[str]:
     """Inverse of `merge_actions`: the primitive names the segments stand for."""
     return [m.name for m in merged for _ in range(m.count)]

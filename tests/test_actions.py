@@ -18,6 +18,7 @@ from aeroact_ros.actions import (
     Primitive,
     action_text,
     action_weights,
+    changes_action,
     expand_merged,
     get_space,
     interpret_action,
@@ -220,6 +221,16 @@ def test_merge_seven_forwards():
         "The next action is move forward 15 units.", "The next action is move forward 15 units.",
         "The next action is move forward 5 units."]
     assert merged[3].text == "The next action is turn left 30 degrees."
+
+
+def test_changes_action_marks_the_decisions_that_end_what_was_being_done():
+    merged = merge_actions(["ascend"] * 4 + ["turn_left"] * 2 + ["forward"] * 4 + ["stop"])
+    texts = [m.text for m in merged]
+    assert [changes_action(texts[:t], texts[t]) for t in range(len(texts))] == [
+        False, False, True, True, False, True]  # ascend 3, ascend 1, turn, forward 3, forward 1, stop
+    assert changes_action(["The next action is turn left 30 degrees."], "The next action is turn right 15 degrees.")
+    with pytest.raises(ActionParseError):
+        changes_action(["The next action is ascend 2 units."], "fly somewhere")
 
 
 def test_merge_validates():

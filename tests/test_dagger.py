@@ -62,6 +62,9 @@ def test_dagger_samples_use_the_demonstration_weights(tmp_path):
     assert [s.weight for s in samples] == [1.0, 2.5]
     assert samples[1].frames == (0, 1, 2) and samples[1].prompt.count("<image>") == 3
     assert [s.weight for s in dagger_samples([rec], weights, DataConfig(reweight=False))] == [1.0, 1.0]
+    # The stop changes the action just flown: with transition_weight it weighs 3 times more, same total.
+    heavy = [s.weight for s in dagger_samples([rec], weights, DataConfig(transition_weight=3.0))]
+    assert heavy[1] / heavy[0] == pytest.approx(3 * 2.5) and sum(heavy) == pytest.approx(3.5)
     # With the drone's progress in the prompt, each relabelled state shows the actions flown before it.
     shown = dagger_samples([rec], weights, DataConfig(action_history=4))
     assert "not moved yet" in shown[0].prompt and "Last actions: ascend 6 units." in shown[1].prompt

@@ -2,7 +2,7 @@
 from __future__ import annotations
 
 import json
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from pathlib import Path
 
 import numpy as np
@@ -201,6 +201,30 @@ def test_navigation_gets_its_weight_and_the_prompt_states_the_drones_progress(ex
     last = merged[1].text.removeprefix("The next action is ").rstrip(".")
     assert f"Last actions: {merged[0].text.removeprefix('The next action is ').rstrip('.')}; {last}." in third.prompt
     assert all("Last actions" not in s.prompt and "not moved" not in s.prompt for s in paper.samples if s.task == "nav")
+
+
+def test_transition_weight_moves_navigations_weight_onto_the_decisions_that_change_the_action(export_dir):
+    from sim_bridge.export import load_dataset
+
+    records = load_dataset(export_dir, "train")
+    cfg = DataConfig(normalize_weights=True, action_history=2, prompt_style="short")
+    plain, emphasised = build_samples(records, cfg), build_samples(records, replace(cfg, transition_weight=4.0))
+    nav = [s for s in plain.samples if s.task == "nav"]
+    heavy = [s for s in emphasised.samples if s.task == "nav"]
+    merged = merge_actions(records[0].actions)
+    changed = [t > 0 and merged[t].name != merged[t - 1].name for t in range(len(merged))]
+    assert [s.transition for s in nav[:len(merged)]] == changed and 0 < sum(changed) < len(merged)
+    # Navigation's total weight and the other tasks' weights do not move ...
+    assert sum(s.weight for s in heavy) == pytest.approx(sum(s.weight for s in nav))
+    assert [s.weight for s in emphasised.samples if s.task != "nav"] == [s.weight for s in plain.samples if s.task != "nav"]
+    # ... while a transition weighs 4 times a continuation of the same label.
+    ratio = {(a.transition, a.answer): b.weight / a.weight for a, b in zip(nav, heavy)}
+    both = {answer for moved, answer in ratio if (not moved, answer) in ratio}
+    assert both and all(ratio[(True, a)] == pytest.approx(4 * ratio[(False, a)]) for a in both)
+    assert emphasised.transition_share()[1] > plain.transition_share()[1] and \
+        emphasised.transition_share()[0] == plain.transition_share()[0]
+    with pytest.raises(DatasetError, match="transition_weight"):
+        DataConfig(transition_weight=0.0)
 
 
 def test_mirror_adds_the_same_flight_in_the_mirrored_city(export_dir):

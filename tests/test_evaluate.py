@@ -139,6 +139,10 @@ def test_stepwise_accuracy_scores_reference_states(tmp_path, capsys):
     report = json.loads((tmp_path / "stepwise.json").read_text())
     assert report["kind_accuracy"] == 100.0 and report["exact_accuracy"] < 100.0
     assert sum(v["n"] for v in report["by_action"].values()) == report["decisions"] > 5
+    # Transitions: the decisions whose label changes the action just flown, a few per episode.
+    moved = report["transitions"]
+    assert 0 < moved["n"] < report["decisions"] and moved["kind"] == 100.0
+    assert sum(v["n"] for v in moved["by_action"].values()) == moved["n"] and "ascend" not in moved["by_action"]
     # A random policy on the same states is far from the expert.
     assert main(["--policy", "random", "--stepwise", "--deaf", "--split", "val_seen", "--episodes", "1",
                  "--out", str(tmp_path / "random")]) == 0

@@ -21,7 +21,7 @@ import numpy as np
 from PIL import Image
 from tqdm import tqdm
 
-from aeroact_ros.actions import ACTION_SPACES, action_text
+from aeroact_ros.actions import ACTION_SPACES, action_text, changes_action
 from aeroact_ros.training.dataset import DataConfig, Sample, instruction_for, nav_prompt, reweight, sides
 from sim_bridge.export import FRAME_DIR, frame_name
 
@@ -119,9 +119,9 @@ def dagger_samples(records: Sequence[DaggerRecord], weights: dict[str, float], c
     weights; with `cfg.mirror` each also mirrored, as the demonstrations are."""
     samples = [Sample("nav", rec.episode_id, tuple(frames),
                       nav_prompt(text(instruction_for(rec, cfg)), len(frames), [text(p) for p in previous], cfg),
-                      text(answer), mirrored=mirrored)
+                      text(answer), mirrored=mirrored, transition=changes_action(previous, answer))
                for mirrored, text in sides(cfg) for rec in records for frames, answer, previous in rec.decisions]
-    return reweight(samples, weights) if cfg.reweight else samples
+    return reweight(samples, weights if cfg.reweight else {}, cfg.transition_weight)
 
 
 # Worker state, built once per process by the pool initializer.

@@ -28,7 +28,7 @@ from typing import Any, Protocol
 import numpy as np
 from PIL import Image
 
-from aeroact_ros.actions import action_weights, merge_actions
+from aeroact_ros.actions import action_weights, changes_action, merge_actions
 from aeroact_ros.keyframes import HISTORY_STRATEGIES, sample_keyframe_indices, select_history
 from aeroact_ros.prompts import PROMPT_STYLES, navigation_prompt, spatial_prompt, trajectory_prompt, turns_prompt
 
@@ -88,6 +88,10 @@ class DataConfig:
     mirror: bool = False  # add every navigation sample mirrored: frames flipped, "left" <-> "right"
     turns: bool = False  # turn-word task (text only), mirrored too when `mirror`
     lambda_turns: float = 1.0
+    # Navigation samples whose label changes the action just flown (`changes_action`: ending a
+    # climb, a turn or a leg, the stop) weigh this many times the rest; navigation's total weight
+    # stays the same. 1: the paper's weighting.
+    transition_weight: float = 1.0
 
     def __post_init__(self) -> None:
         if self.max_merge < 1:
@@ -104,6 +108,8 @@ class DataConfig:
             raise DatasetError(f"action_history must be None or >= 0, got {self.action_history}")
         if not (0.0 <= self.sp_fraction <= 1.0 and 0.0 <= self.tr_fraction <= 1.0):
             raise DatasetError("sp_fraction and tr_fraction must be within [0, 1]")
+        if not 0.0 < self.transition_weight < float("inf"):
+            raise DatasetError(f"transition_weight must be a positive number, got {self.transition_weight}")
 
 
 @dataclass(frozen=True)
@@ -117,6 +123,7 @@ class Sample:
     answer: str
     weight: float = 1.0
     mirrored: bool = False  # frames flipped left-right (the text is already mirrored)
+    transition: bool = False  # navigation: the label changes the action just flown (`changes_action`)
 
 
 def instruction_for(record: EpisodeRecord, cfg: DataConfig) -> str:
@@ -166,7 +173,7 @@ def navigation_samples(record: EpisodeRecord, cfg: DataConfig) -> list[Sample]:
             previous = [text(m.text) for m in merged[:t]]
             samples.append(Sample("nav", record.episode_id, tuple(frames),
                                   nav_prompt(text(instruction), len(frames), previous, cfg), text(step.text),
-                                  mirrored=mirrored))
+                                  mirrored=mirrored, transition=changes_action(previous, step.text)))
     return samples
 
 
@@ -203,12 +210,15 @@ def label_counts(samples: Iterable[Sample]) -> dict[str, int]:
     return dict(Counter(s.answer for s in samples if s.task == "nav"))
 
 
-def reweight(samples: Sequence[Sample], weights: dict[str, float]) -> list[Sample]:
-    """Navigation samples get w(a_t); labels unseen in `weights` keep weight 1."""
-    return [
-        replace(s, weight=weights.get(s.answer, 1.0)) if s.task == "nav" else s
-        for s in samples
-    ]
+def reweight(samples: Sequence[Sample], weights: dict[str, float], transition_weight: float = 1.0) -> list[Sample]:
+    """Navigation samples get w(a_t) (labels unseen in `weights`: 1), and transitions
+    `transition_weight` times that, rescaled so that navigation's total weight is still the sum of w(a_t)."""
+    paper = [weights.get(s.answer, 1.0) if s.task == "nav" else s.weight for s in samples]
+    emphasis = [transition_weight if s.transition else 1.0 for s in samples]
+    nav = [s.task == "nav" for s in samples]
+    scale = (sum(w for w, n in zip(paper, nav) if n)
+             / (sum(w * e for w, e, n in zip(paper, emphasis, nav) if n) or 1.0))
+    return [replace(s, weight=w * e * scale) if n else s for s, w, e, n in zip(samples, paper, emphasis, nav)]
 
 
 def spatial_samples(record: EpisodeRecord, lam: float) -> list[Sample]:
@@ -257,6 +267,12 @@ class BuiltDataset:
         total = sum(s.weight for s in self.samples) or 1.0
         return {t: sum(s.weight for s in self.samples if s.task == t) / total for t in TASKS}
 
+    def transition_share(self) -> tuple[float, float]:
+        """(share of navigation samples, share of navigation's weight) at a transition (`changes_action`)."""
+        nav = [s for s in self.samples if s.task == "nav"]
+        moved = [s for s in nav if s.transition]
+        return (len(moved) / (len(nav) or 1), sum(s.weight for s in moved) / (sum(s.weight for s in nav) or 1.0))
+
 
 def _subsample(samples: list[Sample], fraction: float, seed: int) -> list[Sample]:
     if fraction >= 1.0:
@@ -273,7 +289,7 @@ def build_samples(records: Sequence[EpisodeRecord], cfg: DataConfig) -> BuiltDat
     if weights and cfg.normalize_weights:  # the paper's relative weights, averaging 1 per sample
         mean = sum(weights[a] * n for a, n in counts.items()) / sum(counts.values())
         weights = {a: w / mean for a, w in weights.items()}
-    samples = reweight(nav, weights)
+    samples = reweight(nav, weights, cfg.transition_weight)
     if cfg.spatial:
         samples += _subsample([s for r in records for s in spatial_samples(r, cfg.lambda_sp)], cfg.sp_fraction, 1)
     if cfg.trajectory:

@@ -310,8 +310,10 @@ def evaluate(spec: str, cfg: EvalConfig, out_dir: str | Path, workers: int = 1,
 def stepwise_accuracy(spec: str, cfg: EvalConfig, max_merge: int = 3) -> dict[str, Any]:
     """Per-step action accuracy on the expert's own states (teacher forcing): at every merged
     reference step the policy sees the reference keyframes so far and is scored against the
-    merged reference action. Closed-loop success far below this number means covariate shift."""
-    from aeroact_ros.actions import merge_actions
+    merged reference action. Closed-loop success far below this number means covariate shift.
+    `transitions` scores only the decisions whose label changes the action just flown
+    (`changes_action`: ending a climb, a turn or a leg, the stop), which closed loop rests on."""
+    from aeroact_ros.actions import changes_action, merge_actions
     from sim_bridge.env import NavEnv
     from sim_bridge.episodes import generate_episodes
 
@@ -319,6 +321,7 @@ def stepwise_accuracy(spec: str, cfg: EvalConfig, max_merge: int = 3) -> dict[st
     make_policy = policy_factory(spec, cfg)
     hits: dict[str, list[tuple[bool, bool]]] = {}
     confusion: dict[str, Counter[str]] = {}
+    moved: dict[str, list[tuple[bool, bool]]] = {}
     for index, episode in enumerate(tqdm(generate_episodes(cfg.split, cfg.episodes, cfg.seed, space=cfg.space),
                                          desc=f"stepwise {spec} {cfg.split}", unit="ep")):
         env.reset(episode)
@@ -335,13 +338,16 @@ def stepwise_accuracy(spec: str, cfg: EvalConfig, max_merge: int = 3) -> dict[st
             pool = range(t + 1) if cfg.keyframe_selection else range(step.start + 1)
             frames = [np.zeros_like(keyframes[i]) if cfg.blind else keyframes[i]
                       for i in select_history(pool, cfg.history, cfg.num_frames)]
-            text = policy.decide(frames, instruction, [m.text for m in steps[:t]]).strip()
+            previous = [m.text for m in steps[:t]]
+            text = policy.decide(frames, instruction, previous).strip()
             try:
                 first = parse_action(text, cfg.space, cfg.max_primitives)[0].name
             except ActionParseError:
                 first = None
             # exact: the merged label; kind: the same primitive (forward 10 for forward 15 counts)
             hits.setdefault(step.name, []).append((text == step.text, first == step.name))
+            if changes_action(previous, step.text, cfg.space):
+                moved.setdefault(step.name, []).append(hits[step.name][-1])
             confusion.setdefault(step.name, Counter())[first or "unparsed"] += 1
     every = [h for v in hits.values() for h in v]
 
@@ -352,6 +358,8 @@ def stepwise_accuracy(spec: str, cfg: EvalConfig, max_merge: int = 3) -> dict[st
     return {"policy": spec, "split": cfg.split, "episodes": cfg.episodes, "decisions": len(every),
             **{f"{k}_accuracy": v for k, v in rates(every).items() if k != "n"},
             "by_action": {k: {**rates(v), "predicted": dict(confusion[k].most_common())} for k, v in sorted(hits.items())},
+            "transitions": {**rates([h for v in moved.values() for h in v]),
+                            "by_action": {k: rates(v) for k, v in sorted(moved.items())}},
             "blind": cfg.blind, "deaf": cfg.deaf}
 
 

@@ -386,6 +386,10 @@ def train(cfg: RunConfig, resume: bool | str = False, config_path: str | None = 
     shares = built.weight_shares()
     print("loss-weight share per task: " + ", ".join(f"{t} {100 * v:.1f} %" for t, v in shares.items())
           + f" ({built.task_counts})", flush=True)
+    moved, moved_weight = built.transition_share()
+    print(f"navigation samples that change the action just flown: {100 * moved:.1f} % of them, "
+          f"{100 * moved_weight:.1f} % of navigation's weight (data.transition_weight {cfg.data.transition_weight:g})",
+          flush=True)
     vision = _vision_stage(cfg, model, data_dir, processor.image_size, work_dir, source is None, resume)
     if cfg.vision.freeze:  # the frozen tower's features are computed once per frame, not once per sample
         model.tower_cache = FrozenTowerCache(model)
@@ -432,6 +436,7 @@ def train(cfg: RunConfig, resume: bool | str = False, config_path: str | None = 
         "git_commit": git_commit(),
         "samples": built.task_counts,
         "loss_weight_shares": shares,
+        "transition_share": {"samples": moved, "weight": moved_weight},
         "label_counts": built.label_counts,
         "label_weights": built.label_weights,
         "parameters": sum(p.numel() for p in model.parameters()),

@@ -1,0 +1,82 @@
+#!/usr/bin/env python
+"""How an evaluated policy ends the first climb and the first turn of its episodes.
+
+Reads the episode records `aeroact-eval --out DIR` wrote (simulator episodes) and, per episode,
+replays the primitives flown up to the end of the first turn:
+
+- the first climb: the height reached before the first non-climb action, against the height the
+  reference flew to (within one ascend primitive counts as right);
+- the first turn: the bearing of the first segment's landmark (the point one flies to) once the
+  policy stops turning, i.e. whether it stopped facing what the instruction named. The reference
+  ends every first turn within half a turn primitive of it.
+
+Step-wise accuracy scores these decisions on the reference's states; this scores them in closed
+loop, where the policy's own earlier choices decide what it sees.
+
+    .venv/bin/python scripts/first_turn.py runs/eval_embedded_towercd_ended
+"""
+from __future__ import annotations
+
+import argparse
+import json
+import math
+from pathlib import Path
+
+import numpy as np
+
+from aeroact_ros.actions import ACTION_SPACES
+from sim_bridge.episodes import anchor_point, generate_episode, local_landmarks, relative_bearing, scene_for
+
+
+def first_climb_and_turn(record: dict) -> tuple[float, float, float | None]:
+    """(height reached by the first climb, the reference's, |bearing| in degrees of the first
+    segment's landmark after the first turn; None when the policy never turned)."""
+    split, seed, index = record["episode_id"].rsplit("-", 2)
+    episode = generate_episode(split, int(seed), int(index), record.get("space", "aerialvln"))
+    space = ACTION_SPACES[episode.space]
+    climb, turn = space.steps["ascend"], math.radians(space.steps["turn_left"])
+    reference = next(z for (_, _, z), a in zip(episode.reference_path, episode.actions) if a not in ("ascend", "descend"))
+    z, yaw, turned, climbed = episode.start_position[2], episode.start_yaw, False, None
+    for action in record["actions"]:
+        for name in action["primitives"]:
+            if climbed is None and name not in ("ascend", "descend"):
+                climbed = z
+            if turned and not name.startswith("turn"):
+                break
+            z += climb if name == "ascend" else -climb if name == "descend" else 0.0
+            yaw += turn if name == "turn_left" else -turn if name == "turn_right" else 0.0
+            turned = turned or name.startswith("turn")
+        else:
+            continue
+        break
+    if not turned:
+        return climbed if climbed is not None else z, reference, None
+    scene = scene_for(episode.scene_seed)
+    position = np.array(episode.start_position)  # climbs and turns do not move the drone sideways
+    name = episode.sub_instructions[0].landmark
+    landmark = next(lm for lm in local_landmarks(scene, position[:2]) if lm.name == name)  # what the words mean here
+    bearing = relative_bearing(position, yaw, anchor_point(scene, landmark, position[:2]))
+    return climbed, reference, abs(math.degrees(bearing))
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap.add_argument("out", type=Path, help="an `aeroact-eval --out` directory of simulator episodes")
+    args = ap.parse_args()
+    records = [json.loads(p.read_text()) for p in sorted((args.out / "episodes").glob("*.json"))]
+    if not records:
+        raise SystemExit(f"{args.out}/episodes holds no episode records: run aeroact-eval --out {args.out} first")
+    rows = [first_climb_and_turn(r) for r in records]
+    step = ACTION_SPACES[records[0].get("space", "aerialvln")].steps["ascend"]
+    climbs = [abs(a - b) <= step + 1e-6 for a, b, _ in rows]
+    bearings = np.array([b for _, _, b in rows if b is not None])
+    print(f"{args.out}: {len(rows)} episodes")
+    print(f"first climb ends within {step:g} m of the reference's height: {100 * np.mean(climbs):.0f} %")
+    if len(bearings):
+        print(f"first turn ({len(bearings)} episodes turned): the landmark within 15 deg of the heading after it "
+              f"{100 * np.mean(bearings <= 15):.0f} %, within 30 deg {100 * np.mean(bearings <= 30):.0f} %, "
+              f"median |bearing| {np.median(bearings):.0f} deg")
+
+
+if __name__ == "__main__":
+    main()
