@@ -479,14 +479,44 @@ def _cap(text: str) -> str:
     return text[:1].upper() + text[1:]
 
 
+def _where(bearing_deg: float | None) -> str:
+    if bearing_deg is None:
+        return "not in view"
+    if abs(bearing_deg) <= 7.5:
+        return "straight ahead"
+    side = "left" if bearing_deg > 0 else "right"
+    return f"slightly to your {side}" if abs(bearing_deg) <= 22.5 else f"to your {side}"
+
+
 def where_answer(bearing_deg: float | None) -> str:
     """Where a landmark is in the view, at the granularity of the turn primitives (15 degrees)."""
-    if bearing_deg is None:
-        return "It is not in view."
-    if abs(bearing_deg) <= 7.5:
-        return "It is straight ahead."
-    side = "left" if bearing_deg > 0 else "right"
-    return f"It is slightly to your {side}." if abs(bearing_deg) <= 22.5 else f"It is to your {side}."
+    return f"It is {_where(bearing_deg)}."
+
+
+def sight_text(scene: Scene, position: np.ndarray, yaw: float, name: str) -> str:
+    """What the camera shows of the landmark `name` means near `position`, in the words the
+    instruction's clauses use: below the drone, or where it is in the view (as `where_answer`) and
+    how far its nearest edge is (the stand-offs are stated to it), or not in view. Geometry, as the
+    spatial QA; a policy trained to say it first (`data.sight`) then acts on its own words."""
+    landmark = next((lm for lm in local_landmarks(scene, position[:2]) if lm.name == name), None)
+    if landmark is None:
+        return f"{_cap(name)} is not in view."
+    lo, hi = landmark_rect(scene, landmark)
+    gap = float(np.linalg.norm(np.clip(position[:2], lo, hi) - position[:2]))
+    if gap == 0.0:
+        return f"{_cap(name)} is below you."
+    if not visible(scene, position, yaw, landmark):
+        return f"{_cap(name)} is not in view."
+    bearing = math.degrees(relative_bearing(position, yaw, target_point(scene, landmark, position[:2])[:2]))
+    return f"{_cap(name)} is {_where(bearing)}, about {ins.round_metres(gap)} metres away."
+
+
+def episode_sights(scene: Scene, episode: Episode) -> list[str]:
+    """`sight_text` at every reference frame, of the landmark of the segment being flown there."""
+    last = episode.sub_instructions[-1]
+    return [sight_text(scene, np.array(p), yaw,
+                       next((s for s in episode.sub_instructions if s.start <= f < s.end), last).landmark)
+            for f, (p, yaw) in enumerate(zip(episode.reference_path, episode.reference_yaw))]
 
 
 def qa_at(scene: Scene, position: np.ndarray, yaw: float, rng: np.random.Generator,

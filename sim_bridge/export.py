@@ -8,6 +8,8 @@ Layout of DIR (AerialVLN's episode JSON + AeroAct's frame and segment files):
                                (the last frame, before "stop", is the final view)
   DIR/labeled_segments.json   {episode_id: [{seg_id, keyimstep, sub_instruction}]}
   DIR/spatial_qa.json         [{episode_id, frame, kind, question, answer}]
+  DIR/sights.json             {episode_id: [per frame: what it shows of the segment's landmark]}
+                               (ours, `episodes.sight_text`: the answers' first sentence with `data.sight`)
 Positions are ENU metres of the simulated city.
 """
 from __future__ import annotations
@@ -26,13 +28,14 @@ from tqdm import tqdm
 from aeroact_ros.actions import AIRVLN_ACTION_IDS, merge_actions, names_from_airvln_ids
 from aeroact_ros.training.dataset import DatasetError
 from msg_adapters.frames import quaternion_to_yaw, yaw_to_quaternion
-from sim_bridge.episodes import Episode, SubInstruction, generate_episode, scene_for
+from sim_bridge.episodes import Episode, SubInstruction, episode_sights, generate_episode, scene_for
 from sim_bridge.render import Camera, Renderer
 from sim_bridge.world import SPLITS
 
 FRAME_DIR = "rgb"
 SEGMENTS_FILE = "labeled_segments.json"
 QA_FILE = "spatial_qa.json"
+SIGHTS_FILE = "sights.json"
 
 
 def frame_name(i: int) -> str:
@@ -115,11 +118,41 @@ class _Job:
     space: str
 
 
-def _export_one(job: _Job) -> tuple[dict, list[dict], list[dict], tuple[int, int]]:
+def _export_one(job: _Job) -> tuple[dict, list[dict], list[dict], tuple[int, int], list[str]]:
     ep = generate_episode(job.split, job.seed, job.index, job.space)
     ambiguity = ambiguous_steps(ep, write_frames(ep, job.out, job.image_size))
     qa = [{"episode_id": ep.episode_id, **q} for q in ep.qa]
-    return episode_record(ep), labeled_segments(ep), qa, ambiguity
+    return episode_record(ep), labeled_segments(ep), qa, ambiguity, episode_sights(scene_for(ep.scene_seed), ep)
+
+
+def _sights_one(job: _Job) -> tuple[str, list[str]]:
+    ep = generate_episode(job.split, job.seed, job.index, job.space)
+    return ep.episode_id, episode_sights(scene_for(ep.scene_seed), ep)
+
+
+def _run(fn: Any, jobs: list[_Job], workers: int, bar: dict[str, Any]) -> list[Any]:
+    if workers > 1:
+        with mp.get_context("spawn").Pool(workers) as pool:
+            return list(tqdm(pool.imap(fn, jobs), **bar))
+    return [fn(j) for j in tqdm(jobs, **bar)]
+
+
+def _write_sights(out: Path, sights: dict[str, list[str]]) -> None:
+    """Merge into DIR/sights.json (several splits may share DIR)."""
+    path = out / SIGHTS_FILE
+    path.write_text(json.dumps({**(_read_json(path) if path.exists() else {}), **sights}))
+
+
+def export_sights(split: str, n: int, out: str | Path, seed: int = 0, workers: int = 1, space: str = "aerialvln",
+                  progress: bool = True) -> Path:
+    """Write only DIR/sights.json for the `n` episodes an earlier `export` wrote (no frames rendered)."""
+    out = Path(out)
+    if not (out / f"{split}.json").exists():
+        raise DatasetError(f"{out} holds no {split}.json: export the episodes first (without --sights-only)")
+    jobs = [_Job(split, seed, i, out, 0, space) for i in range(n)]
+    _write_sights(out, dict(_run(_sights_one, jobs, workers, dict(total=n, desc=f"sights {split}", unit="ep",
+                                                                  disable=not progress))))
+    return out / SIGHTS_FILE
 
 
 def export(split: str, n: int, out: str | Path, seed: int = 0, workers: int = 1,
@@ -130,12 +163,7 @@ def export(split: str, n: int, out: str | Path, seed: int = 0, workers: int = 1,
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
     jobs = [_Job(split, seed, i, out, image_size, space) for i in range(n)]
-    bar = dict(total=n, desc=f"export {split}", unit="ep", disable=not progress)
-    if workers > 1:
-        with mp.get_context("spawn").Pool(workers) as pool:
-            results = list(tqdm(pool.imap(_export_one, jobs), **bar))
-    else:
-        results = [_export_one(j) for j in tqdm(jobs, **bar)]
+    results = _run(_export_one, jobs, workers, dict(total=n, desc=f"export {split}", unit="ep", disable=not progress))
     episodes = [r[0] for r in results]
     segments = {r[0]["episode_id"]: r[1] for r in results}
     qa = [q for r in results for q in r[2]]
@@ -151,6 +179,7 @@ def export(split: str, n: int, out: str | Path, seed: int = 0, workers: int = 1,
     seg_path.write_text(json.dumps({**old_segments, **segments}))
     old_qa = [q for q in (_read_json(qa_path) if qa_path.exists() else []) if q["episode_id"] not in segments]
     qa_path.write_text(json.dumps(old_qa + qa))
+    _write_sights(out, {r[0]["episode_id"]: r[4] for r in results})
     return path
 
 
@@ -173,6 +202,7 @@ class DatasetRecord:
     sub_instructions: list[SubInstruction] = field(default_factory=list)
     keyframes: list[list[int]] = field(default_factory=list)  # keyimstep per segment
     qa: list[dict[str, Any]] = field(default_factory=list)
+    sights: list[str] = field(default_factory=list)  # per frame (DIR/sights.json; empty without it)
 
 
 def _read_json(path: Path) -> Any:
@@ -214,6 +244,7 @@ def load_dataset(root: str | Path, split: str) -> list[DatasetRecord]:
         raise DatasetError(f"{root} is not a directory")
     seg_path, qa_path, split_path = root / SEGMENTS_FILE, root / QA_FILE, root / f"{split}.json"
     segments = _read_json(seg_path) if seg_path.exists() else {}
+    sights = _read_json(root / SIGHTS_FILE) if (root / SIGHTS_FILE).exists() else {}
     qa: dict[str, list] = {}
     for q in _read_json(qa_path) if qa_path.exists() else []:
         qa.setdefault(q["episode_id"], []).append(q)
@@ -229,13 +260,13 @@ def load_dataset(root: str | Path, split: str) -> list[DatasetRecord]:
     records = []
     for e in entries:
         try:
-            records.append(_record(root, e, segments, qa, single))
+            records.append(_record(root, e, segments, qa, sights, single))
         except (KeyError, TypeError, ValueError) as exc:
             raise DatasetError(f"{root}: bad episode {e.get('episode_id', '?')}: {exc!r}") from exc
     return records
 
 
-def _record(root: Path, e: dict, segments: dict, qa: dict, single: bool) -> DatasetRecord:
+def _record(root: Path, e: dict, segments: dict, qa: dict, sights: dict, single: bool) -> DatasetRecord:
     eid = str(e["episode_id"])
     actions = names_from_airvln_ids(e.get("actions", []))
     subs, keys = _segments(segments.get(eid, []), len(actions))
@@ -253,6 +284,7 @@ def _record(root: Path, e: dict, segments: dict, qa: dict, single: bool) -> Data
         reference_path=[point(p) for p in e.get("reference_path", [])], goal=point(goals[0].get("position")),
         start_position=point(e.get("start_position")), start_yaw=None if rot is None else quaternion_to_yaw(rot),
         scene_id=e.get("scene_id"), sub_instructions=subs, keyframes=keys, qa=qa.get(eid, []),
+        sights=[str(t) for t in sights.get(eid, [])],
     )
 
 
@@ -270,9 +302,16 @@ def main(argv: Sequence[str] | None = None) -> int:
     parser.add_argument("--image-size", type=int, default=224, help="square frame size in pixels (default 224)")
     parser.add_argument("--space", default="aerialvln", choices=("aerialvln", "openfly"),
                         help="action space of the reference actions (default aerialvln)")
+    parser.add_argument("--sights-only", action="store_true",
+                        help="only (re)write sights.json for the episodes an earlier export of the same "
+                             "--split/--episodes/--seed wrote to --out (no frames rendered)")
     args = parser.parse_args(argv)
     if args.episodes < 1 or args.workers < 1 or args.image_size < 8:
         parser.error("--episodes and --workers must be >= 1 and --image-size >= 8")
+    if args.sights_only:
+        path = export_sights(args.split, args.episodes, args.out, args.seed, args.workers, args.space)
+        print(f"wrote the sights of {args.episodes} episodes to {path}")
+        return 0
     path = export(args.split, args.episodes, args.out, args.seed, args.workers, args.image_size, args.space)
     print(f"wrote {args.episodes} episodes to {path}")
     return 0

@@ -227,6 +227,23 @@ def test_transition_weight_moves_navigations_weight_onto_the_decisions_that_chan
         DataConfig(transition_weight=0.0)
 
 
+def test_sight_answers_say_what_the_frame_shows_before_the_action(export_dir):
+    from sim_bridge.export import load_dataset
+
+    records = load_dataset(export_dir, "train")
+    cfg = DataConfig(action_history=2, prompt_style="short", sight=True, mirror=True)
+    nav = navigation_samples(records[0], cfg)
+    plain, mirrored = nav[:len(nav) // 2], nav[len(nav) // 2:]
+    merged = merge_actions(records[0].actions)
+    assert [s.answer for s in plain] == [m.text for m in merged]  # labels (and so their weights) unchanged
+    assert [s.target for s in plain] == [f"{records[0].sights[m.start]} {m.text}" for m in merged]
+    assert [s.sight for s in mirrored] == [mirror_text(s.sight) for s in plain]
+    assert all(s.target == s.answer for s in navigation_samples(records[0], replace(cfg, sight=False)))
+    bare = replace(records[0], sights=[])
+    with pytest.raises(DatasetError, match="sights-only"):
+        navigation_samples(bare, cfg)
+
+
 def test_mirror_adds_the_same_flight_in_the_mirrored_city(export_dir):
     from sim_bridge.export import load_dataset
 

@@ -150,6 +150,27 @@ def test_stepwise_accuracy_scores_reference_states(tmp_path, capsys):
     assert random["kind_accuracy"] < 60.0 and random["deaf"] is True
 
 
+class SaysItSeesAPagoda:
+    """Says a sight (of a landmark no scene has) before always climbing."""
+
+    def decide(self, frames, instruction, previous=()):
+        return "The golden pagoda is not in view. The next action is ascend 2 units."
+
+    def reset(self):
+        pass
+
+
+def test_stepwise_scores_a_sight_policy_on_the_action_after_its_sight(tmp_path):
+    from aeroact_ros.policy import register_policy
+
+    register_policy("pagoda-sayer", lambda **_: SaysItSeesAPagoda())
+    assert main(["--policy", "pagoda-sayer", "--stepwise", "--split", "val_seen", "--episodes", "1",
+                 "--out", str(tmp_path)]) == 0
+    report = json.loads((tmp_path / "stepwise.json").read_text())
+    assert report["by_action"]["ascend"]["kind"] == 100.0 and report["by_action"]["ascend"]["exact"] > 0
+    assert report["sight"] == {"n": report["decisions"], "exact": 0.0, "where": 0.0}
+
+
 class Spinner:
     """Turns in place for ever."""
 

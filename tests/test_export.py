@@ -63,6 +63,21 @@ def test_load_dataset_round_trip(exported):
         assert len(rec.frames) == len(ep.actions) and len(rec.qa) == len(ep.qa)
 
 
+def test_sights_per_frame_and_sights_only_rewrites_them(exported):
+    from sim_bridge.episodes import episode_sights, scene_for
+
+    records = load_dataset(exported, "val_unseen")
+    for rec, ep in zip(records, generate_episodes("val_unseen", 2, 4)):
+        assert rec.sights == episode_sights(scene_for(ep.scene_seed), ep) and len(rec.sights) == len(ep.actions)
+    written = (exported / "sights.json").read_text()
+    (exported / "sights.json").unlink()
+    assert main(["--split", "val_unseen", "--episodes", "2", "--out", str(exported), "--seed", "4", "--workers", "1",
+                 "--sights-only"]) == 0
+    assert json.loads((exported / "sights.json").read_text()) == json.loads(written)
+    with pytest.raises(DatasetError, match="export the episodes first"):
+        main(["--split", "train", "--episodes", "1", "--out", str(exported), "--sights-only"])
+
+
 @pytest.mark.skipif(not DEMO.is_dir(), reason="AeroAct demo data not present")
 def test_load_real_aerialvln_demo_folder():
     (rec,) = load_dataset(DEMO, "train")

@@ -147,6 +147,24 @@ def test_image_positions_tell_the_slots_apart(tiny, tmp_path):
     assert model.image_positions is None and not model.config.image_positions  # off by default
 
 
+def test_a_sight_checkpoint_decodes_free_with_room_for_the_sight(tiny, tmp_path, monkeypatch):
+    from aeroact_ros.policy import SIGHT_TOKENS, AeroActPolicy
+    from aeroact_ros.policy import decoding
+
+    model, proc = tiny
+    model.save_pretrained(tmp_path)
+    proc.sight = True
+    try:
+        proc.save_pretrained(tmp_path)
+    finally:
+        proc.sight = False
+    assert AeroActProcessor.from_pretrained(tmp_path).sight
+    calls = []
+    monkeypatch.setattr(decoding, "generate", lambda *a, **k: calls.append((a[4], k["constrained"])) or "x")
+    AeroActPolicy(tmp_path, max_new_tokens=16).decide(frames(2), INSTRUCTION)
+    assert calls == [(16 + SIGHT_TOKENS, False)]  # the grammar holds actions, not sights
+
+
 def test_preset_sizes():
     embedded = make_config("embedded")
     assert embedded.tokens_per_image == 9  # 96 px / patch 16 = 6x6 -> STC g=2 -> 3x3

@@ -51,6 +51,8 @@ def test_config_validation_and_overrides(tmp_path):
         RunConfig.from_dict({"train": {"learning_rat": 1.0}})
     with pytest.raises(TrainConfigError):
         load_config(tmp_path / "absent.yaml")
+    with pytest.raises(TrainConfigError, match="relabelled states carry no sights"):
+        RunConfig.from_dict({"data": {"sight": True}, "dagger": {"rounds": 1}})
 
 
 TINY_MODEL = {
@@ -88,6 +90,7 @@ def test_tiny_training_run_learns_saves_and_loads(tmp_path):
     model = AeroActForCausalLM.from_pretrained(tmp_path / "model")
     processor = AeroActProcessor.from_pretrained(tmp_path / "model")
     assert processor.image_size == 32 and model.config.vision_config.image_size == 32
+    assert not processor.sight
     # Resuming from the last checkpoint with a larger budget continues at step 40.
     longer = RunConfig.from_dict({**yaml.safe_load(yaml.safe_dump(cfg.to_dict())),
                                   "train": {**cfg.to_dict()["train"], "max_steps": 42}})
@@ -101,6 +104,11 @@ def test_export_is_reused_only_with_matching_settings(tmp_path):
     out = ensure_export(cfg)
     stamp = (out / "train.json").stat().st_mtime_ns
     assert ensure_export(cfg) == out and (out / "train.json").stat().st_mtime_ns == stamp
+    # An export from before sights.json existed gets it, without its frames being rendered again.
+    sights = (out / "sights.json").read_text()
+    (out / "sights.json").unlink()
+    assert ensure_export(cfg) == out and (out / "sights.json").read_text() == sights
+    assert (out / "train.json").stat().st_mtime_ns == stamp
     with pytest.raises(TrainConfigError, match="exported with"):
         ensure_export(ExportConfig(dir=str(tmp_path), episodes=1, seed=5, image_size=16))
 
@@ -135,3 +143,13 @@ def test_a_malformed_export_ends_training_with_a_one_line_error(tmp_path, capsys
         main(["--config", str(config)])
     message = str(exc.value)
     assert message.startswith("aeroact-train:") and "\n" not in message and "e0" in message
+
+
+def test_a_sight_run_saves_a_processor_that_decodes_sights(tmp_path):
+    from aeroact_ros.policy.processing import AeroActProcessor
+
+    recipe = tiny_recipe(tmp_path, 2, max_steps=20, logging_steps=5, save_steps=100)
+    recipe["data"].update(sight=True, action_history=2, prompt_style="short")
+    provenance = train(RunConfig.from_dict(recipe))
+    assert provenance["final_logged_loss"] < provenance["first_logged_loss"]
+    assert AeroActProcessor.from_pretrained(tmp_path / "model").sight

@@ -47,6 +47,11 @@ class Policy(ABC):
         raise NotImplementedError(f"{type(self).__name__} cannot report progress")
 
 
+#: Room for a sight sentence before the action ("The bridge over the river is slightly to your
+#: right, about 40 metres away." is ~20 tokens of the embedded tokenizer).
+SIGHT_TOKENS = 32
+
+
 class AeroActPolicy(Policy):
     """Our AeroAct checkpoint: processor + model + (optionally constrained) greedy decoding."""
 
@@ -78,10 +83,15 @@ class AeroActPolicy(Policy):
         self.caches = make_caches(self.model, self.processor, cache, prefix_cache, cache_frames)
 
     def decide(self, frames: Sequence[np.ndarray], instruction: str, previous: Sequence[str] = ()) -> str:
+        """The action text. A checkpoint trained to say what it sees first (`processor.sight`)
+        decodes free, sight sentence and then the action, and `parse_action` reads the action;
+        the grammar of constrained decoding holds actions only."""
         from aeroact_ros.policy.decoding import generate
 
-        return generate(self.model, self.processor, frames, instruction, self.max_new_tokens,
-                        constrained=self.constrained, space=self.space, caches=self.caches,
+        sight = self.processor.sight
+        return generate(self.model, self.processor, frames, instruction,
+                        self.max_new_tokens + (SIGHT_TOKENS if sight else 0),
+                        constrained=self.constrained and not sight, space=self.space, caches=self.caches,
                         selection=self.selection, previous=previous)
 
     def reset(self) -> None:

@@ -92,6 +92,11 @@ class DataConfig:
     # climb, a turn or a leg, the stop) weigh this many times the rest; navigation's total weight
     # stays the same. 1: the paper's weighting.
     transition_weight: float = 1.0
+    # Navigation answers first say what the frame shows of the landmark being flown to
+    # (`sim_bridge.episodes.sight_text`, the export's sights.json): "The red tower is slightly to
+    # your right, about 40 metres away. The next action is turn right 15 degrees." Every decision
+    # then supervises the perception it needs, and the action follows the model's own words.
+    sight: bool = False
 
     def __post_init__(self) -> None:
         if self.max_merge < 1:
@@ -124,6 +129,12 @@ class Sample:
     weight: float = 1.0
     mirrored: bool = False  # frames flipped left-right (the text is already mirrored)
     transition: bool = False  # navigation: the label changes the action just flown (`changes_action`)
+    sight: str = ""  # navigation with `DataConfig.sight`: said before the answer, and supervised too
+
+    @property
+    def target(self) -> str:
+        """The text the model learns to write: the sight, if any, then the answer."""
+        return f"{self.sight} {self.answer}" if self.sight else self.answer
 
 
 def instruction_for(record: EpisodeRecord, cfg: DataConfig) -> str:
@@ -165,6 +176,9 @@ def navigation_samples(record: EpisodeRecord, cfg: DataConfig) -> list[Sample]:
     merged = merge_actions(list(record.actions), max_merge=cfg.max_merge)
     boundaries = [m.start for m in merged]
     instruction = instruction_for(record, cfg)
+    if cfg.sight and len(getattr(record, "sights", ())) < len(record.actions):
+        raise DatasetError(f"data.sight needs the export's sights.json, which has no sights for {record.episode_id}: "
+                           "run aeroact-sim-export --sights-only with the export's --split/--episodes/--seed/--out")
     samples = []
     for mirrored, text in sides(cfg):
         for t, step in enumerate(merged):
@@ -173,7 +187,8 @@ def navigation_samples(record: EpisodeRecord, cfg: DataConfig) -> list[Sample]:
             previous = [text(m.text) for m in merged[:t]]
             samples.append(Sample("nav", record.episode_id, tuple(frames),
                                   nav_prompt(text(instruction), len(frames), previous, cfg), text(step.text),
-                                  mirrored=mirrored, transition=changes_action(previous, step.text)))
+                                  mirrored=mirrored, transition=changes_action(previous, step.text),
+                                  sight=text(record.sights[step.start]) if cfg.sight else ""))
     return samples
 
 
@@ -359,7 +374,7 @@ class AeroActDataset:
         import torch
 
         s = self.samples[i]
-        item = self.processor(s.prompt, [self.frames.get(s.episode_id, j, s.mirrored) for j in s.frames], s.answer)
+        item = self.processor(s.prompt, [self.frames.get(s.episode_id, j, s.mirrored) for j in s.frames], s.target)
         item["weight"] = torch.tensor(s.weight, dtype=torch.float32)
         return item
 

@@ -312,8 +312,11 @@ def stepwise_accuracy(spec: str, cfg: EvalConfig, max_merge: int = 3) -> dict[st
     reference step the policy sees the reference keyframes so far and is scored against the
     merged reference action. Closed-loop success far below this number means covariate shift.
     `transitions` scores only the decisions whose label changes the action just flown
-    (`changes_action`: ending a climb, a turn or a leg, the stop), which closed loop rests on."""
-    from aeroact_ros.actions import changes_action, merge_actions
+    (`changes_action`: ending a climb, a turn or a leg, the stop), which closed loop rests on.
+    A policy that says what it sees first (`data.sight`) is scored on the action after it, and its
+    sight sentences against the reference's (`sight`: exact, and where the landmark is)."""
+    from aeroact_ros.actions import LABEL_PREFIX, changes_action, merge_actions
+    from sim_bridge.episodes import sight_text
     from sim_bridge.env import NavEnv
     from sim_bridge.episodes import generate_episodes
 
@@ -322,6 +325,7 @@ def stepwise_accuracy(spec: str, cfg: EvalConfig, max_merge: int = 3) -> dict[st
     hits: dict[str, list[tuple[bool, bool]]] = {}
     confusion: dict[str, Counter[str]] = {}
     moved: dict[str, list[tuple[bool, bool]]] = {}
+    sights: list[tuple[bool, bool]] = []
     for index, episode in enumerate(tqdm(generate_episodes(cfg.split, cfg.episodes, cfg.seed, space=cfg.space),
                                          desc=f"stepwise {spec} {cfg.split}", unit="ep")):
         env.reset(episode)
@@ -339,7 +343,14 @@ def stepwise_accuracy(spec: str, cfg: EvalConfig, max_merge: int = 3) -> dict[st
             frames = [np.zeros_like(keyframes[i]) if cfg.blind else keyframes[i]
                       for i in select_history(pool, cfg.history, cfg.num_frames)]
             previous = [m.text for m in steps[:t]]
-            text = policy.decide(frames, instruction, previous).strip()
+            said, _, action = policy.decide(frames, instruction, previous).strip().rpartition(LABEL_PREFIX)
+            text = LABEL_PREFIX + action if _ else action
+            if said.strip():
+                segment = next((s for s in episode.sub_instructions if s.start <= step.start < s.end),
+                               episode.sub_instructions[-1])
+                truth = sight_text(env.scene, np.array(episode.reference_path[step.start]),
+                                   episode.reference_yaw[step.start], segment.landmark)
+                sights.append((said.strip() == truth, said.split(",")[0].strip(" .") == truth.split(",")[0].strip(" .")))
             try:
                 first = parse_action(text, cfg.space, cfg.max_primitives)[0].name
             except ActionParseError:
@@ -360,6 +371,8 @@ def stepwise_accuracy(spec: str, cfg: EvalConfig, max_merge: int = 3) -> dict[st
             "by_action": {k: {**rates(v), "predicted": dict(confusion[k].most_common())} for k, v in sorted(hits.items())},
             "transitions": {**rates([h for v in moved.values() for h in v]),
                             "by_action": {k: rates(v) for k, v in sorted(moved.items())}},
+            **({"sight": {"n": len(sights), "exact": 100.0 * float(np.mean([e for e, _ in sights])),
+                          "where": 100.0 * float(np.mean([w for _, w in sights]))}} if sights else {}),
             "blind": cfg.blind, "deaf": cfg.deaf}
 
 

@@ -115,6 +115,9 @@ class RunConfig:
         )
         if run.optim.max_steps == 0 and not (run.optim.init_from and run.dagger.rounds):
             raise TrainConfigError("train.max_steps: 0 (no behaviour cloning) needs train.init_from and dagger.rounds >= 1")
+        if run.data.sight and run.dagger.rounds:
+            raise TrainConfigError("data.sight with dagger.rounds >= 1: the relabelled states carry no sights; "
+                                   "train with one or the other")
         return run
 
     def to_dict(self) -> dict[str, Any]:
@@ -195,6 +198,11 @@ def ensure_export(cfg: ExportConfig) -> Path:
         if marker.is_file() and json.loads(marker.read_text()).get(cfg.split) != settings:
             raise TrainConfigError(f"{out} was exported with {marker.read_text().strip()}, not {settings}; "
                                    "delete it or point export.dir elsewhere")
+        if marker.is_file():  # ours: one exported before sights.json existed gets it (no frames rendered)
+            from sim_bridge.export import SIGHTS_FILE, export_sights
+
+            if not (out / SIGHTS_FILE).is_file():
+                export_sights(cfg.split, cfg.episodes, out, seed=cfg.seed, workers=cfg.workers)
         return out
     from sim_bridge.export import export
 
@@ -223,7 +231,7 @@ def build_training_set(cfg: RunConfig) -> tuple[Path, list[Any], BuiltDataset]:
 
 def corpus(built: BuiltDataset) -> list[str]:
     """Distinct prompt and answer texts: what the tokenizer must encode well."""
-    return sorted({s.prompt for s in built.samples} | {s.answer for s in built.samples})
+    return sorted({s.prompt for s in built.samples} | {s.target for s in built.samples})
 
 
 def _tokenizer(cfg: RunConfig, built: BuiltDataset, work_dir: Path, resume: bool) -> Any:
@@ -383,6 +391,7 @@ def train(cfg: RunConfig, resume: bool | str = False, config_path: str | None = 
     # The checkpoint carries its navigation prompt format, so every loop that flies it builds the same prompt.
     processor.prompt_style, processor.action_history = cfg.data.prompt_style, cfg.data.action_history
     processor.trajectory_instruction = cfg.data.tr_instruction
+    processor.sight = cfg.data.sight
     shares = built.weight_shares()
     print("loss-weight share per task: " + ", ".join(f"{t} {100 * v:.1f} %" for t, v in shares.items())
           + f" ({built.task_counts})", flush=True)
