@@ -87,6 +87,27 @@ def test_generate_greedy_is_deterministic_and_constrained_is_valid(tiny):
         generate(model, proc, [], INSTRUCTION)
 
 
+def test_greedy_generate_continues_a_forced_answer_start(tiny):
+    from aeroact_ros.policy.decoding import greedy_generate
+
+    model, proc = tiny
+    frames = random_frames(3)
+    forced = "The next action is"
+    text = greedy_generate(model, proc, frames, INSTRUCTION, 6, answer_prefix=forced)
+    # The same as feeding the forced tokens after the prompt and decoding greedily from there.
+    sample = proc(navigation_prompt(INSTRUCTION, 3), frames)
+    ids = torch.cat([sample["input_ids"], torch.tensor(proc.encode_answer(forced)[:-1])])
+    out = []
+    with torch.no_grad():
+        for _ in range(6):
+            token = int(model(input_ids=torch.cat([ids, torch.tensor(out, dtype=torch.long)])[None],
+                              pixel_values=sample["pixel_values"][None]).logits[0, -1].argmax())
+            if token == proc.tokenizer.eos_token_id:
+                break
+            out.append(token)
+    assert text == forced + proc.tokenizer.decode(out, skip_special_tokens=True)
+
+
 def test_load_policy_local_dir_and_registry(tiny, tmp_path, monkeypatch):
     model, proc = tiny
     model.save_pretrained(tmp_path)

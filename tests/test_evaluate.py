@@ -169,6 +169,12 @@ def test_stepwise_scores_a_sight_policy_on_the_action_after_its_sight(tmp_path):
     report = json.loads((tmp_path / "stepwise.json").read_text())
     assert report["by_action"]["ascend"]["kind"] == 100.0 and report["by_action"]["ascend"]["exact"] > 0
     assert report["sight"] == {"n": report["decisions"], "exact": 0.0, "where": 0.0}
+    # Being told the reference's sight is for checkpoints trained to write one.
+    with pytest.raises(SystemExit, match="trained with data.sight"):
+        main(["--policy", "pagoda-sayer", "--stepwise", "--given-sight", "--split", "val_seen", "--episodes", "1",
+              "--out", str(tmp_path)])
+    with pytest.raises(SystemExit, match="use it with --stepwise"):
+        main(["--policy", "pagoda-sayer", "--given-sight", "--split", "val_seen", "--episodes", "1", "--out", str(tmp_path)])
 
 
 class Spinner:

@@ -113,11 +113,13 @@ def _prefill(model: AeroActForCausalLM, processor: AeroActProcessor, frames: Seq
 @torch.inference_mode()
 def greedy_generate(model: AeroActForCausalLM, processor: AeroActProcessor, frames: Sequence[np.ndarray],
                     instruction: str, max_new_tokens: int = 16, caches: DecodeCaches | None = None,
-                    previous: Sequence[str] = ()) -> str:
-    """Free-form greedy (temperature 0) decoding up to eos or `max_new_tokens`."""
+                    previous: Sequence[str] = (), answer_prefix: str = "") -> str:
+    """Free-form greedy (temperature 0) decoding up to eos or `max_new_tokens`. `answer_prefix` is
+    forced as the answer's start (a sight model told what the frame shows) and returned with the rest."""
     model.eval()
-    logits, cache = _prefill(model, processor, frames, instruction, caches=caches, previous=previous)
-    return _greedy_continue(model, processor, logits[-1], cache, max_new_tokens)
+    forced = processor.encode_answer(answer_prefix)[:-1] if answer_prefix else []
+    logits, cache = _prefill(model, processor, frames, instruction, forced, caches=caches, previous=previous)
+    return answer_prefix + _greedy_continue(model, processor, logits[-1], cache, max_new_tokens)
 
 
 def _greedy_continue(model: AeroActForCausalLM, processor: AeroActProcessor, next_logits: torch.Tensor,

@@ -68,6 +68,7 @@ class EvalConfig:
     repeat_stop_turns: int = 30
     blind: bool = False
     deaf: bool = False
+    given_sight: bool = False  # --stepwise, a sight checkpoint: force the reference's sight, score the action after it
     oracle_grid: int = 0  # perception-oracle: read each frame as G x G cells, as a vision tower's patches (0: pixels)
     oracle_cover: float = 0.5  # a cell shows a landmark covering this share of it (0: any pixel; oracle_grid only)
     oracle_tower: str = ""  # perception-oracle: read each frame through this saved tower + dense head (tower_sight)
@@ -314,7 +315,9 @@ def stepwise_accuracy(spec: str, cfg: EvalConfig, max_merge: int = 3) -> dict[st
     `transitions` scores only the decisions whose label changes the action just flown
     (`changes_action`: ending a climb, a turn or a leg, the stop), which closed loop rests on.
     A policy that says what it sees first (`data.sight`) is scored on the action after it, and its
-    sight sentences against the reference's (`sight`: exact, and where the landmark is)."""
+    sight sentences against the reference's (`sight`: exact, and where the landmark is); with
+    `cfg.given_sight` it is told the reference's sight instead (its answer starts with it), which
+    scores its actions given perfect perception."""
     from aeroact_ros.actions import LABEL_PREFIX, changes_action, merge_actions
     from sim_bridge.episodes import sight_text
     from sim_bridge.env import NavEnv
@@ -343,13 +346,14 @@ def stepwise_accuracy(spec: str, cfg: EvalConfig, max_merge: int = 3) -> dict[st
             frames = [np.zeros_like(keyframes[i]) if cfg.blind else keyframes[i]
                       for i in select_history(pool, cfg.history, cfg.num_frames)]
             previous = [m.text for m in steps[:t]]
-            said, _, action = policy.decide(frames, instruction, previous).strip().rpartition(LABEL_PREFIX)
+            segment = next((s for s in episode.sub_instructions if s.start <= step.start < s.end),
+                           episode.sub_instructions[-1])
+            truth = sight_text(env.scene, np.array(episode.reference_path[step.start]),
+                               episode.reference_yaw[step.start], segment.landmark)
+            said, _, action = (told(policy, frames, instruction, previous, truth) if cfg.given_sight
+                               else policy.decide(frames, instruction, previous)).strip().rpartition(LABEL_PREFIX)
             text = LABEL_PREFIX + action if _ else action
-            if said.strip():
-                segment = next((s for s in episode.sub_instructions if s.start <= step.start < s.end),
-                               episode.sub_instructions[-1])
-                truth = sight_text(env.scene, np.array(episode.reference_path[step.start]),
-                                   episode.reference_yaw[step.start], segment.landmark)
+            if said.strip() and not cfg.given_sight:
                 sights.append((said.strip() == truth, said.split(",")[0].strip(" .") == truth.split(",")[0].strip(" .")))
             try:
                 first = parse_action(text, cfg.space, cfg.max_primitives)[0].name
@@ -373,7 +377,17 @@ def stepwise_accuracy(spec: str, cfg: EvalConfig, max_merge: int = 3) -> dict[st
                             "by_action": {k: rates(v) for k, v in sorted(moved.items())}},
             **({"sight": {"n": len(sights), "exact": 100.0 * float(np.mean([e for e, _ in sights])),
                           "where": 100.0 * float(np.mean([w for _, w in sights]))}} if sights else {}),
-            "blind": cfg.blind, "deaf": cfg.deaf}
+            "blind": cfg.blind, "deaf": cfg.deaf, "given_sight": cfg.given_sight}
+
+
+def told(policy: Any, frames: Sequence[np.ndarray], instruction: str, previous: Sequence[str], sight: str) -> str:
+    """A sight checkpoint's decision when its answer is made to start with `sight`."""
+    from aeroact_ros.policy.decoding import greedy_generate
+
+    if not getattr(getattr(policy, "processor", None), "sight", False):
+        raise EvalError("--given-sight scores an AeroAct checkpoint trained with data.sight: this policy writes no sights")
+    return greedy_generate(policy.model, policy.processor, frames, instruction, policy.max_new_tokens, policy.caches,
+                           previous, answer_prefix=sight)
 
 
 def spatial_accuracy(spec: str, cfg: EvalConfig) -> dict[str, Any]:
@@ -512,6 +526,9 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--quantize", choices=["int8"], help="quantize a model policy (int8: CPU dynamic, Linear layers)")
     p.add_argument("--blind", action="store_true", help="black out the frames the policy sees (input ablation)")
     p.add_argument("--deaf", action="store_true", help=f"replace the instruction with {DEAF_INSTRUCTION!r}")
+    p.add_argument("--given-sight", action="store_true",
+                   help="with --stepwise, a checkpoint trained with data.sight: tell it what the frame shows (the "
+                        "reference's sight starts its answer) and score the action it writes after it")
     p.add_argument("--oracle-grid", type=int, metavar="G",
                    help="perception-oracle: see each frame as G x G cells, one point each and one per named landmark shown, as a "
                         "vision tower's patch tokens at best (6: the embedded model's 16 px patches of 96 px)")
@@ -549,12 +566,16 @@ def main(argv: Sequence[str] | None = None) -> int:
         cli = {"split": args.split, "episodes": args.episodes, "seed": args.seed,
                "fallback": args.fallback, "label_counts": args.label_counts, "max_steps": args.max_steps,
                "quantize": args.quantize, "blind": args.blind or None, "deaf": args.deaf or None,
+               "given_sight": args.given_sight or None,
                "oracle_grid": args.oracle_grid, "oracle_cover": args.oracle_cover, "oracle_tower": args.oracle_tower,
                "env": args.env, "episodes_file": args.episodes_file, "episode_frame": args.episode_frame,
                "scene_id": args.scene_id, "airsim": args.airsim, "airsim_vehicle": args.airsim_vehicle,
                "airsim_camera": args.airsim_camera,
                "airsim_channel_order": args.airsim_channel_order}
         cfg = replace(cfg, **{k: v for k, v in cli.items() if v is not None})
+        if args.given_sight and not args.stepwise:
+            raise EvalError("--given-sight tells a sight checkpoint the reference's sight on the reference's states: "
+                            "use it with --stepwise")
         if args.stepwise or args.spatial_qa:
             report, name = ((stepwise_accuracy(args.policy, cfg), "stepwise.json") if args.stepwise
                             else (spatial_accuracy(args.policy, cfg), "spatial_qa.json"))
