@@ -309,7 +309,10 @@ def main(argv: Sequence[str] | None = None) -> int:
     if args.episodes < 1 or args.workers < 1 or args.image_size < 8:
         parser.error("--episodes and --workers must be >= 1 and --image-size >= 8")
     if args.sights_only:
-        path = export_sights(args.split, args.episodes, args.out, args.seed, args.workers, args.space)
+        try:
+            path = export_sights(args.split, args.episodes, args.out, args.seed, args.workers, args.space)
+        except DatasetError as exc:
+            raise SystemExit(f"aeroact-sim-export: {exc}") from exc
         print(f"wrote the sights of {args.episodes} episodes to {path}")
         return 0
     path = export(args.split, args.episodes, args.out, args.seed, args.workers, args.image_size, args.space)

@@ -74,7 +74,7 @@ def test_sights_per_frame_and_sights_only_rewrites_them(exported):
     assert main(["--split", "val_unseen", "--episodes", "2", "--out", str(exported), "--seed", "4", "--workers", "1",
                  "--sights-only"]) == 0
     assert json.loads((exported / "sights.json").read_text()) == json.loads(written)
-    with pytest.raises(DatasetError, match="export the episodes first"):
+    with pytest.raises(SystemExit, match="export the episodes first"):
         main(["--split", "train", "--episodes", "1", "--out", str(exported), "--sights-only"])
 
 

@@ -4,7 +4,9 @@ Three sample kinds share one next-token format:
 
 - navigation ``(tau_t, I, a_t)``: reference actions merged (max 3), keyframes at merged
   boundaries, K=8 uniformly sampled history frames, answer = merged action text, weight
-  ``w(a_t)`` (label reweighting Eq.);
+  ``w(a_t)`` (label reweighting Eq.); with ``transition_weight`` the decisions that change the
+  action just flown weigh more, and with ``sight`` the answer starts with what the frame shows of
+  the landmark being flown to (ours, both off by default);
 - spatial perception: one frame + a question from ``spatial_qa.json``, weight ``lambda_sp``;
 - trajectory reasoning: a sub-trajectory's keyframes from ``labeled_segments.json`` -> its
   sub-instruction, plus compositions of 2-3 consecutive segments (paper appendix), weight
