@@ -511,11 +511,14 @@ def sight_text(scene: Scene, position: np.ndarray, yaw: float, name: str) -> str
     return f"{_cap(name)} is {_where(bearing)}, about {ins.round_metres(gap)} metres away."
 
 
+def segment_at(episode: Episode, frame: int) -> SubInstruction:
+    """The segment being flown at reference frame `frame` (the last one at the final frame)."""
+    return next((s for s in episode.sub_instructions if s.start <= frame < s.end), episode.sub_instructions[-1])
+
+
 def episode_sights(scene: Scene, episode: Episode) -> list[str]:
     """`sight_text` at every reference frame, of the landmark of the segment being flown there."""
-    last = episode.sub_instructions[-1]
-    return [sight_text(scene, np.array(p), yaw,
-                       next((s for s in episode.sub_instructions if s.start <= f < s.end), last).landmark)
+    return [sight_text(scene, np.array(p), yaw, segment_at(episode, f).landmark)
             for f, (p, yaw) in enumerate(zip(episode.reference_path, episode.reference_yaw))]
 
 
@@ -574,7 +577,7 @@ def spatial_qa(scene: Scene, episode: Episode, rng: np.random.Generator) -> list
     frames = sorted({s.start for s in episode.sub_instructions} | {last} | {int(f) for f in extra})
     out = []
     for f in frames:
-        segment = next((s for s in episode.sub_instructions if s.start <= f < s.end), episode.sub_instructions[-1])
+        segment = segment_at(episode, f)
         named = [segment.landmark] if segment.landmark else []
         for qa in qa_at(scene, np.array(episode.reference_path[f]), episode.reference_yaw[f], rng, named):
             out.append({"frame": f, **qa})

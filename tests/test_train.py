@@ -104,10 +104,11 @@ def test_export_is_reused_only_with_matching_settings(tmp_path):
     out = ensure_export(cfg)
     stamp = (out / "train.json").stat().st_mtime_ns
     assert ensure_export(cfg) == out and (out / "train.json").stat().st_mtime_ns == stamp
-    # An export from before sights.json existed gets it, without its frames being rendered again.
+    # An export from before sights.json existed gets it for a data.sight run, without re-rendering.
     sights = (out / "sights.json").read_text()
     (out / "sights.json").unlink()
-    assert ensure_export(cfg) == out and (out / "sights.json").read_text() == sights
+    assert ensure_export(cfg) == out and not (out / "sights.json").exists()  # a run without data.sight: untouched
+    assert ensure_export(cfg, sights=True) == out and (out / "sights.json").read_text() == sights
     assert (out / "train.json").stat().st_mtime_ns == stamp
     with pytest.raises(TrainConfigError, match="exported with"):
         ensure_export(ExportConfig(dir=str(tmp_path), episodes=1, seed=5, image_size=16))

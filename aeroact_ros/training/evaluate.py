@@ -319,7 +319,7 @@ def stepwise_accuracy(spec: str, cfg: EvalConfig, max_merge: int = 3) -> dict[st
     `cfg.given_sight` it is told the reference's sight instead (its answer starts with it), which
     scores its actions given perfect perception."""
     from aeroact_ros.actions import LABEL_PREFIX, changes_action, merge_actions
-    from sim_bridge.episodes import sight_text
+    from sim_bridge.episodes import segment_at, sight_text
     from sim_bridge.env import NavEnv
     from sim_bridge.episodes import generate_episodes
 
@@ -346,15 +346,16 @@ def stepwise_accuracy(spec: str, cfg: EvalConfig, max_merge: int = 3) -> dict[st
             frames = [np.zeros_like(keyframes[i]) if cfg.blind else keyframes[i]
                       for i in select_history(pool, cfg.history, cfg.num_frames)]
             previous = [m.text for m in steps[:t]]
-            segment = next((s for s in episode.sub_instructions if s.start <= step.start < s.end),
-                           episode.sub_instructions[-1])
-            truth = sight_text(env.scene, np.array(episode.reference_path[step.start]),
-                               episode.reference_yaw[step.start], segment.landmark)
-            said, _, action = (told(policy, frames, instruction, previous, truth) if cfg.given_sight
+
+            def truth() -> str:  # the reference's sight: only a sight policy's decisions need it
+                return sight_text(env.scene, np.array(episode.reference_path[step.start]),
+                                  episode.reference_yaw[step.start], segment_at(episode, step.start).landmark)
+
+            said, _, action = (told(policy, frames, instruction, previous, truth()) if cfg.given_sight
                                else policy.decide(frames, instruction, previous)).strip().rpartition(LABEL_PREFIX)
             text = LABEL_PREFIX + action if _ else action
             if said.strip() and not cfg.given_sight:
-                sights.append((said.strip() == truth, said.split(",")[0].strip(" .") == truth.split(",")[0].strip(" .")))
+                sights.append(sight_match(said.strip(), truth()))
             try:
                 first = parse_action(text, cfg.space, cfg.max_primitives)[0].name
             except ActionParseError:
@@ -378,6 +379,14 @@ def stepwise_accuracy(spec: str, cfg: EvalConfig, max_merge: int = 3) -> dict[st
             **({"sight": {"n": len(sights), "exact": 100.0 * float(np.mean([e for e, _ in sights])),
                           "where": 100.0 * float(np.mean([w for _, w in sights]))}} if sights else {}),
             "blind": cfg.blind, "deaf": cfg.deaf, "given_sight": cfg.given_sight}
+
+
+def sight_match(said: str, truth: str) -> tuple[bool, bool]:
+    """(the whole sight sentence is the reference's, its "where" part, up to the comma, is)."""
+    def where(text: str) -> str:
+        return text.split(",")[0].strip(" .")
+
+    return said == truth, where(said) == where(truth)
 
 
 def told(policy: Any, frames: Sequence[np.ndarray], instruction: str, previous: Sequence[str], sight: str) -> str:

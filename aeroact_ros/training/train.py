@@ -184,12 +184,13 @@ def _trainer_class() -> type:
 EXPORT_MARKER = "EXPORT.json"
 
 
-def ensure_export(cfg: ExportConfig) -> Path:
+def ensure_export(cfg: ExportConfig, sights: bool = False) -> Path:
     """Export simulator episodes with a fixed seed unless `cfg.dir` already holds that split.
 
     Our exports leave EXPORT.json with their settings: reusing one made with other settings is
     refused rather than silently training on the wrong data. A directory without the marker
-    (real AerialVLN data, a hand-made set) is used as it is.
+    (real AerialVLN data, a hand-made set) is used as it is. With `sights` (a `data.sight` run),
+    one of ours made before sights.json existed gets it, without its frames being rendered again.
     """
     out = resolve(cfg.dir)
     marker = out / EXPORT_MARKER
@@ -198,7 +199,7 @@ def ensure_export(cfg: ExportConfig) -> Path:
         if marker.is_file() and json.loads(marker.read_text()).get(cfg.split) != settings:
             raise TrainConfigError(f"{out} was exported with {marker.read_text().strip()}, not {settings}; "
                                    "delete it or point export.dir elsewhere")
-        if marker.is_file():  # ours: one exported before sights.json existed gets it (no frames rendered)
+        if sights and marker.is_file():
             from sim_bridge.export import SIGHTS_FILE, export_sights
 
             if not (out / SIGHTS_FILE).is_file():
@@ -222,7 +223,7 @@ def build_training_set(cfg: RunConfig) -> tuple[Path, list[Any], BuiltDataset]:
     """The export directory, its episode records and the sample mixture built from them."""
     from sim_bridge.export import load_dataset
 
-    data_dir = ensure_export(cfg.export)
+    data_dir = ensure_export(cfg.export, sights=cfg.data.sight)
     records = load_dataset(data_dir, cfg.export.split)
     if not records:
         raise TrainConfigError(f"{data_dir} holds no {cfg.export.split} episodes")
