@@ -12,8 +12,8 @@ Trained on the export's "where" questions, scored on `--episodes` val_unseen epi
 
     .venv/bin/python scripts/where_probe.py runs/embedded_turns_warm2 [--random-init]
 
-`--pixels` scores no tower: it answers from the exact pixels of the named landmark (the perception
-oracle's `perceive`): not in view when they cover under 0.5 % of the frame, else by the bearing of
+`--pixels` scores no tower: it answers from the exact pixels of the named landmark, as the perception
+oracle reads them (`sights.pixel_bearing`): not in view when they cover under 0.5 % of the frame, else by the bearing of
 their mean point. How far that agrees with the answers (which come from geometry: the landmark's
 centre, one line of sight) bounds any reader of the image.
 
@@ -35,7 +35,7 @@ from aeroact_ros.training.dataset import FrameStore
 from sim_bridge.env import NavEnv
 from sim_bridge.episodes import generate_episodes, where_answer
 from sim_bridge.export import load_dataset
-from sim_bridge.oracle import perceive
+from sim_bridge.sights import pixel_bearing
 from sim_bridge.world import PALETTE
 
 PATTERN = re.compile(r"(?:Where is|In which direction is|Is) the (.+?)(?: to your left, to your right or straight ahead)?\?$")
@@ -73,18 +73,12 @@ class WhereProbe(torch.nn.Module):
         return self.head(torch.cat([columns, torch.logsumexp(columns, 1, keepdim=True), self.readout(pooled)], 1))
 
 
-def pixel_answer(env: NavEnv, episode, question: dict, min_share: float = 0.005) -> str:
+def pixel_answer(env: NavEnv, episode, question: dict) -> str:
     """The answer the named landmark's exact pixels give (see --pixels)."""
-    renderer = env.renderer(episode.scene_seed)
-    size = renderer.camera.width * renderer.camera.height // 4  # perceive samples every 2nd row and column
     name = "the " + PATTERN.match(question["question"]).group(1)
-    sight = perceive(renderer, env.scene, np.array(episode.reference_path[question["frame"]]),
-                     episode.reference_yaw[question["frame"]], [name], reach=0.0)
-    points = sight.points.get(name)
-    if points is None or len(points) < min_share * size:
-        return where_answer(None)
-    forward, left = points[:, 0].mean(), points[:, 1].mean()
-    return where_answer(float(np.degrees(np.arctan2(left, forward))))
+    return where_answer(pixel_bearing(env.renderer(episode.scene_seed), env.scene,
+                                      np.array(episode.reference_path[question["frame"]]),
+                                      episode.reference_yaw[question["frame"]], name))
 
 
 def report(title: str, predicted: torch.Tensor, truth: torch.Tensor, answers: list[str]) -> None:

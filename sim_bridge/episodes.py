@@ -475,11 +475,11 @@ def generate_episode(split: str, seed: int, index: int, space: str = "aerialvln"
 
 # ---------------------------------------------------------------- spatial-perception QA
 
-def _cap(text: str) -> str:
+def capitalised(text: str) -> str:
     return text[:1].upper() + text[1:]
 
 
-def _where(bearing_deg: float | None) -> str:
+def where_words(bearing_deg: float | None) -> str:
     if bearing_deg is None:
         return "not in view"
     if abs(bearing_deg) <= 7.5:
@@ -490,36 +490,12 @@ def _where(bearing_deg: float | None) -> str:
 
 def where_answer(bearing_deg: float | None) -> str:
     """Where a landmark is in the view, at the granularity of the turn primitives (15 degrees)."""
-    return f"It is {_where(bearing_deg)}."
-
-
-def sight_text(scene: Scene, position: np.ndarray, yaw: float, name: str) -> str:
-    """What the camera shows of the landmark `name` means near `position`, in the words the
-    instruction's clauses use: below the drone, or where it is in the view (as `where_answer`) and
-    how far its nearest edge is (the stand-offs are stated to it), or not in view. Geometry, as the
-    spatial QA; a policy trained to say it first (`data.sight`) then acts on its own words."""
-    landmark = next((lm for lm in local_landmarks(scene, position[:2]) if lm.name == name), None)
-    if landmark is None:
-        return f"{_cap(name)} is not in view."
-    lo, hi = landmark_rect(scene, landmark)
-    gap = float(np.linalg.norm(np.clip(position[:2], lo, hi) - position[:2]))
-    if gap == 0.0:
-        return f"{_cap(name)} is below you."
-    if not visible(scene, position, yaw, landmark):
-        return f"{_cap(name)} is not in view."
-    bearing = math.degrees(relative_bearing(position, yaw, target_point(scene, landmark, position[:2])[:2]))
-    return f"{_cap(name)} is {_where(bearing)}, about {ins.round_metres(gap)} metres away."
+    return f"It is {where_words(bearing_deg)}."
 
 
 def segment_at(episode: Episode, frame: int) -> SubInstruction:
     """The segment being flown at reference frame `frame` (the last one at the final frame)."""
     return next((s for s in episode.sub_instructions if s.start <= frame < s.end), episode.sub_instructions[-1])
-
-
-def episode_sights(scene: Scene, episode: Episode) -> list[str]:
-    """`sight_text` at every reference frame, of the landmark of the segment being flown there."""
-    return [sight_text(scene, np.array(p), yaw, segment_at(episode, f).landmark)
-            for f, (p, yaw) in enumerate(zip(episode.reference_path, episode.reference_yaw))]
 
 
 def qa_at(scene: Scene, position: np.ndarray, yaw: float, rng: np.random.Generator,
@@ -546,14 +522,14 @@ def qa_at(scene: Scene, position: np.ndarray, yaw: float, rng: np.random.Generat
     for kind, lo, hi in (("left", 15.0, 45.0), ("ahead", -15.0, 15.0), ("right", -45.0, -15.0)):
         inside = sorted((s for s in seen if lo <= s[1] <= hi), key=lambda s: s[2])
         if inside:
-            out.append({"kind": kind, "question": ins.qa_question(rng, kind), "answer": _cap(inside[0][0].name) + "."})
+            out.append({"kind": kind, "question": ins.qa_question(rng, kind), "answer": capitalised(inside[0][0].name) + "."})
     tall = [s for s in seen if s[0].box_ids and s[0].height > 0]
     if len(tall) >= 2:
         a, b = (tall[int(i)][0] for i in rng.choice(len(tall), 2, replace=False))
         if abs(a.height - b.height) > 5.0:
             higher = a if a.height > b.height else b
             out.append({"kind": "higher", "question": ins.qa_question(rng, "higher", a=a.name, b=b.name),
-                        "answer": f"{_cap(higher.name)} is higher."})
+                        "answer": f"{capitalised(higher.name)} is higher."})
     box = first_box_ahead(scene, position, yaw)
     if box is not None and scene.boxes[box].kind in ("building", "tower", "stadium"):
         b = scene.boxes[box]

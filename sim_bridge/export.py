@@ -8,8 +8,9 @@ Layout of DIR (AerialVLN's episode JSON + AeroAct's frame and segment files):
                                (the last frame, before "stop", is the final view)
   DIR/labeled_segments.json   {episode_id: [{seg_id, keyimstep, sub_instruction}]}
   DIR/spatial_qa.json         [{episode_id, frame, kind, question, answer}]
-  DIR/sights.json             {episode_id: [per frame: what it shows of the segment's landmark]}
-                               (ours, `episodes.sight_text`: the answers' first sentence with `data.sight`)
+  DIR/sights.json             {"source": "pixels", "episodes": {episode_id: [per frame: what it shows of
+                               the segment's landmark]}} (ours, `sights.sight_text`: the answers' first
+                               sentence with `data.sight`)
 Positions are ENU metres of the simulated city.
 """
 from __future__ import annotations
@@ -28,14 +29,17 @@ from tqdm import tqdm
 from aeroact_ros.actions import AIRVLN_ACTION_IDS, merge_actions, names_from_airvln_ids
 from aeroact_ros.training.dataset import DatasetError
 from msg_adapters.frames import quaternion_to_yaw, yaw_to_quaternion
-from sim_bridge.episodes import Episode, SubInstruction, episode_sights, generate_episode, scene_for
+from sim_bridge.episodes import Episode, SubInstruction, generate_episode, scene_for
 from sim_bridge.render import Camera, Renderer
+from sim_bridge.sights import episode_sights
 from sim_bridge.world import SPLITS
 
 FRAME_DIR = "rgb"
 SEGMENTS_FILE = "labeled_segments.json"
 QA_FILE = "spatial_qa.json"
 SIGHTS_FILE = "sights.json"
+#: What sights.json's sentences are read from; an older file (geometric visibility) is rewritten.
+SIGHTS_SOURCE = "pixels"
 
 
 def frame_name(i: int) -> str:
@@ -122,12 +126,13 @@ def _export_one(job: _Job) -> tuple[dict, list[dict], list[dict], tuple[int, int
     ep = generate_episode(job.split, job.seed, job.index, job.space)
     ambiguity = ambiguous_steps(ep, write_frames(ep, job.out, job.image_size))
     qa = [{"episode_id": ep.episode_id, **q} for q in ep.qa]
-    return episode_record(ep), labeled_segments(ep), qa, ambiguity, episode_sights(scene_for(ep.scene_seed), ep)
+    sights = episode_sights(renderer_for(ep.scene_seed, job.image_size), scene_for(ep.scene_seed), ep)
+    return episode_record(ep), labeled_segments(ep), qa, ambiguity, sights
 
 
 def _sights_one(job: _Job) -> tuple[str, list[str]]:
     ep = generate_episode(job.split, job.seed, job.index, job.space)
-    return ep.episode_id, episode_sights(scene_for(ep.scene_seed), ep)
+    return ep.episode_id, episode_sights(renderer_for(ep.scene_seed, job.image_size), scene_for(ep.scene_seed), ep)
 
 
 def _run(fn: Any, jobs: list[_Job], workers: int, bar: dict[str, Any]) -> list[Any]:
@@ -137,19 +142,31 @@ def _run(fn: Any, jobs: list[_Job], workers: int, bar: dict[str, Any]) -> list[A
     return [fn(j) for j in tqdm(jobs, **bar)]
 
 
+def read_sights(root: Path) -> dict[str, list[str]]:
+    """DIR/sights.json's sentences per episode; none from a missing file or one of an older source."""
+    data = _read_json(root / SIGHTS_FILE) if (root / SIGHTS_FILE).exists() else {}
+    return data.get("episodes", {}) if data.get("source") == SIGHTS_SOURCE else {}
+
+
 def _write_sights(out: Path, sights: dict[str, list[str]]) -> None:
     """Merge into DIR/sights.json (several splits may share DIR)."""
-    path = out / SIGHTS_FILE
-    path.write_text(json.dumps({**(_read_json(path) if path.exists() else {}), **sights}))
+    (out / SIGHTS_FILE).write_text(json.dumps({"source": SIGHTS_SOURCE, "episodes": {**read_sights(out), **sights}}))
 
 
 def export_sights(split: str, n: int, out: str | Path, seed: int = 0, workers: int = 1, space: str = "aerialvln",
                   progress: bool = True) -> Path:
-    """Write only DIR/sights.json for the `n` episodes an earlier `export` wrote (no frames rendered)."""
+    """Write only DIR/sights.json for the `n` episodes an earlier `export` wrote, read at the size of
+    its frames (only the segmentation is rendered, no frame is written)."""
     out = Path(out)
     if not (out / f"{split}.json").exists():
         raise DatasetError(f"{out} holds no {split}.json: export the episodes first (without --sights-only)")
-    jobs = [_Job(split, seed, i, out, 0, space) for i in range(n)]
+    first = generate_episode(split, seed, 0, space).episode_id
+    try:
+        with Image.open(out / first / FRAME_DIR / frame_name(0)) as image:
+            size = image.width
+    except OSError as exc:
+        raise DatasetError(f"{out} has no frames of {first}: export the episodes first (without --sights-only)") from exc
+    jobs = [_Job(split, seed, i, out, size, space) for i in range(n)]
     _write_sights(out, dict(_run(_sights_one, jobs, workers, dict(total=n, desc=f"sights {split}", unit="ep",
                                                                   disable=not progress))))
     return out / SIGHTS_FILE
@@ -244,7 +261,7 @@ def load_dataset(root: str | Path, split: str) -> list[DatasetRecord]:
         raise DatasetError(f"{root} is not a directory")
     seg_path, qa_path, split_path = root / SEGMENTS_FILE, root / QA_FILE, root / f"{split}.json"
     segments = _read_json(seg_path) if seg_path.exists() else {}
-    sights = _read_json(root / SIGHTS_FILE) if (root / SIGHTS_FILE).exists() else {}
+    sights = read_sights(root)
     qa: dict[str, list] = {}
     for q in _read_json(qa_path) if qa_path.exists() else []:
         qa.setdefault(q["episode_id"], []).append(q)
@@ -304,7 +321,7 @@ def main(argv: Sequence[str] | None = None) -> int:
                         help="action space of the reference actions (default aerialvln)")
     parser.add_argument("--sights-only", action="store_true",
                         help="only (re)write sights.json for the episodes an earlier export of the same "
-                             "--split/--episodes/--seed wrote to --out (no frames rendered)")
+                             "--split/--episodes/--seed wrote to --out (no frames written)")
     args = parser.parse_args(argv)
     if args.episodes < 1 or args.workers < 1 or args.image_size < 8:
         parser.error("--episodes and --workers must be >= 1 and --image-size >= 8")

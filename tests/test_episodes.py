@@ -175,22 +175,3 @@ def test_where_answer_bins_match_the_turn_primitive():
     assert where_answer(40.0) == "It is to your left." and where_answer(-44.0) == "It is to your right."
 
 
-def test_sight_text_says_where_the_landmark_is_and_how_far_its_edge_is():
-    from sim_bridge.episodes import episode_sights, landmark_rect, local_landmarks, scene_for, sight_text
-
-    ep = generate_episodes("train", 1, 2028)[0]
-    scene = scene_for(ep.scene_seed)
-    sights = episode_sights(scene, ep)
-    assert len(sights) == len(ep.actions)
-    final = ep.sub_instructions[-1].landmark
-    assert all(s.startswith(final[:1].upper() + final[1:] + " is ") for s in sights[ep.sub_instructions[-1].start:])
-    lm = next(lm for lm in local_landmarks(scene, np.array(ep.start_position)[:2]) if lm.name == final)
-    lo, hi = landmark_rect(scene, lm)
-    centre = np.array([*(lo + hi) / 2, 120.0])
-    assert sight_text(scene, centre, 0.0, final).endswith(" is below you.")
-    # Looking at it from 30 m beyond its edge, level with it: straight ahead, about 30 m.
-    seen = np.array([hi[0] + 30.0, (lo[1] + hi[1]) / 2, 0.0])
-    seen[2] = target_point(scene, lm, seen[:2])[2] + 1.0
-    assert sight_text(scene, seen, math.pi, final).endswith(" is straight ahead, about 30 metres away.")
-    assert sight_text(scene, seen, 0.0, final).endswith(" is not in view.")  # it is behind
-    assert sight_text(scene, seen, 0.0, "the golden pagoda") == "The golden pagoda is not in view."

@@ -64,11 +64,16 @@ def test_load_dataset_round_trip(exported):
 
 
 def test_sights_per_frame_and_sights_only_rewrites_them(exported):
-    from sim_bridge.episodes import episode_sights, scene_for
+    from sim_bridge.episodes import scene_for
+    from sim_bridge.export import renderer_for
+    from sim_bridge.sights import episode_sights
 
     records = load_dataset(exported, "val_unseen")
+    size = Image.open(records[0].frames[0]).width
     for rec, ep in zip(records, generate_episodes("val_unseen", 2, 4)):
-        assert rec.sights == episode_sights(scene_for(ep.scene_seed), ep) and len(rec.sights) == len(ep.actions)
+        scene = scene_for(ep.scene_seed)
+        assert rec.sights == episode_sights(renderer_for(ep.scene_seed, size), scene, ep)
+        assert len(rec.sights) == len(ep.actions)
     written = (exported / "sights.json").read_text()
     (exported / "sights.json").unlink()
     assert main(["--split", "val_unseen", "--episodes", "2", "--out", str(exported), "--seed", "4", "--workers", "1",

@@ -109,6 +109,9 @@ def test_export_is_reused_only_with_matching_settings(tmp_path):
     (out / "sights.json").unlink()
     assert ensure_export(cfg) == out and not (out / "sights.json").exists()  # a run without data.sight: untouched
     assert ensure_export(cfg, sights=True) == out and (out / "sights.json").read_text() == sights
+    # So does one whose sights.json is of the older, geometric kind (a bare episode -> sentences map).
+    (out / "sights.json").write_text(json.dumps(json.loads(sights)["episodes"]))
+    assert ensure_export(cfg, sights=True) == out and (out / "sights.json").read_text() == sights
     assert (out / "train.json").stat().st_mtime_ns == stamp
     with pytest.raises(TrainConfigError, match="exported with"):
         ensure_export(ExportConfig(dir=str(tmp_path), episodes=1, seed=5, image_size=16))

@@ -95,7 +95,7 @@ class DataConfig:
     # stays the same. 1: the paper's weighting.
     transition_weight: float = 1.0
     # Navigation answers first say what the frame shows of the landmark being flown to
-    # (`sim_bridge.episodes.sight_text`, the export's sights.json): "The red tower is slightly to
+    # (`sim_bridge.sights.sight_text`, the export's sights.json): "The red tower is slightly to
     # your right, about 40 metres away. The next action is turn right 15 degrees." Every decision
     # then supervises the perception it needs, and the action follows the model's own words.
     sight: bool = False

@@ -190,7 +190,8 @@ def ensure_export(cfg: ExportConfig, sights: bool = False) -> Path:
     Our exports leave EXPORT.json with their settings: reusing one made with other settings is
     refused rather than silently training on the wrong data. A directory without the marker
     (real AerialVLN data, a hand-made set) is used as it is. With `sights` (a `data.sight` run),
-    one of ours made before sights.json existed gets it, without its frames being rendered again.
+    one of ours without pixel sights.json (made before it existed, or with the older geometric
+    sights) gets it, without its frames being written again.
     """
     out = resolve(cfg.dir)
     marker = out / EXPORT_MARKER
@@ -200,9 +201,9 @@ def ensure_export(cfg: ExportConfig, sights: bool = False) -> Path:
             raise TrainConfigError(f"{out} was exported with {marker.read_text().strip()}, not {settings}; "
                                    "delete it or point export.dir elsewhere")
         if sights and marker.is_file():
-            from sim_bridge.export import SIGHTS_FILE, export_sights
+            from sim_bridge.export import export_sights, read_sights
 
-            if not (out / SIGHTS_FILE).is_file():
+            if not read_sights(out):
                 export_sights(cfg.split, cfg.episodes, out, seed=cfg.seed, workers=cfg.workers)
         return out
     from sim_bridge.export import export

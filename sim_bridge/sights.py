@@ -1,0 +1,60 @@
+"""What the camera shows of the landmark being flown to, in words: the sight sentences of `data.sight`.
+
+"The river is slightly to your left, about 60 metres away." Where the landmark is comes from its
+own pixels in the frame (the renderer's segmentation, as the perception oracle reads it), so a
+sentence never says "not in view" of a river that fills the view, nor places a landmark whose
+pixels are elsewhere. The spatial QA's geometric test (the landmark's centre in the view, one line
+of sight to it) disagreed with the pixels on about a quarter of its "where" answers. How far it is
+is the horizontal distance to its nearest edge, the distance the instruction's stand-offs are
+stated to, and "below you" means the drone is over it.
+"""
+from __future__ import annotations
+
+import math
+
+import numpy as np
+
+from sim_bridge import instructions as ins
+from sim_bridge.episodes import Episode, capitalised, landmark_rect, local_landmarks, segment_at, where_words
+from sim_bridge.oracle import perceive
+from sim_bridge.render import Renderer
+from sim_bridge.world import Scene
+
+#: A landmark is in view when its pixels cover this share of the frame (a few pixels of a distant
+#: tower are, at 96 px; a stray pixel is not).
+MIN_SHARE = 0.005
+_STRIDE = 2  # `perceive` reads every 2nd row and column
+
+
+def pixel_bearing(renderer: Renderer, scene: Scene, position: np.ndarray, yaw: float, name: str,
+                  min_share: float = MIN_SHARE) -> float | None:
+    """Bearing in degrees (left positive) of the mean point of `name`'s pixels in the frame at the
+    pose, or None when they cover less than `min_share` of it."""
+    points = perceive(renderer, scene, position, yaw, [name], reach=0.0, stride=_STRIDE).points.get(name)
+    sampled = math.ceil(renderer.camera.width / _STRIDE) * math.ceil(renderer.camera.height / _STRIDE)
+    if points is None or len(points) < min_share * sampled:
+        return None
+    return math.degrees(math.atan2(float(points[:, 1].mean()), float(points[:, 0].mean())))
+
+
+def sight_text(renderer: Renderer, scene: Scene, position: np.ndarray, yaw: float, name: str) -> str:
+    """What the frame at the pose shows of the landmark `name` means near `position`: below the
+    drone, or where its pixels are in the view (as the spatial QA's `where_answer`) and how far its
+    nearest edge is, or not in view."""
+    landmark = next((lm for lm in local_landmarks(scene, position[:2]) if lm.name == name), None)
+    if landmark is None:
+        return f"{capitalised(name)} is not in view."
+    lo, hi = landmark_rect(scene, landmark)
+    gap = float(np.linalg.norm(np.clip(position[:2], lo, hi) - position[:2]))
+    if gap == 0.0:
+        return f"{capitalised(name)} is below you."
+    bearing = pixel_bearing(renderer, scene, position, yaw, name)
+    if bearing is None:
+        return f"{capitalised(name)} is not in view."
+    return f"{capitalised(name)} is {where_words(bearing)}, about {ins.round_metres(gap)} metres away."
+
+
+def episode_sights(renderer: Renderer, scene: Scene, episode: Episode) -> list[str]:
+    """`sight_text` at every reference frame, of the landmark of the segment being flown there."""
+    return [sight_text(renderer, scene, np.array(p), yaw, segment_at(episode, f).landmark)
+            for f, (p, yaw) in enumerate(zip(episode.reference_path, episode.reference_yaw))]
