@@ -119,6 +119,12 @@ def turns_prompt(instruction: str, done: int | None = None) -> str:
     return f'Task: "{clean_text(instruction)}". {ask}'
 
 
+def landmark_prompt(instruction: str, previous: Sequence[str], history: int = 6) -> str:
+    """Landmark-word prompt (text only): which landmark the drone flies to now, after the merged
+    actions `previous` (stated as the navigation prompt states them)."""
+    return f'Task: "{clean_text(instruction)}". {progress_text(previous, history)} Landmark now?'
+
+
 def count_image_tokens(prompt: str) -> int:
     """How many frames a prompt expects."""
     return prompt.count(IMAGE_TOKEN)

@@ -8,6 +8,10 @@ val_unseen, seed 0):
 - `--task turns`: the text-only turn-word task (`data.turns`: "Turns in order?", "Turns done: k.
   Next turn?") of the training export's instructions; scored on the first turn and all turns.
   A navigation model cannot copy the direction of the clause it flies without it.
+- `--task landmarks`: the text-only landmark-word task (`data.landmarks`: the instruction and
+  the actions flown so far -> "Landmark now?" -> "The purple stadium.") of the export's episodes;
+  scored at every step of the unseen episodes (the reference's actions flown before), and at the
+  first step alone. A sight model cannot say where the landmark is without naming the right one.
 - `--task spatial`: the spatial-perception questions (`data.spatial`: "Where is the river?",
   "Which landmark is in front of you?", ...) on the export's frames; scored on the unseen
   episodes' questions by kind. A navigation model cannot know when the river "is in front of
@@ -41,13 +45,15 @@ from pathlib import Path
 
 import torch
 
-from aeroact_ros.training.dataset import DataConfig, FrameStore, sides, spatial_samples, turn_samples, turn_words
+from aeroact_ros.training.dataset import (DataConfig, FrameStore, landmark_samples, sides, spatial_samples, turn_samples,
+                                          turn_words)
 from aeroact_ros.training.evaluate import EvalConfig, spatial_scores, turn_word_answers
 from aeroact_ros.training.train import weighted_causal_lm_loss
 from sim_bridge.episodes import generate_episodes
 from sim_bridge.export import load_dataset
 
-TASKS = ("turns", "spatial")
+TASKS = ("turns", "landmarks", "spatial")
+LANDMARK_DATA = DataConfig(action_history=6)  # the landmark words' prompt states the last 6 actions, as our recipes
 
 
 def turn_scores(model, proc, instructions: list[str]) -> tuple[float, float]:
@@ -63,9 +69,32 @@ def task_samples(task: str, records, mirror: bool):
     cfg = DataConfig(mirror=mirror)
     if task == "turns":
         return [s for r in records for s in turn_samples(r, cfg)]
+    if task == "landmarks":
+        return [s for r in records for s in landmark_samples(r, replace(LANDMARK_DATA, mirror=mirror))]
     # Mirrored like the navigation samples: the frame flipped, "left" <-> "right" in question and answer.
     return [replace(s, prompt=text(s.prompt), answer=text(s.answer), mirrored=mirrored)
             for r in records for s in spatial_samples(r, 1.0) for mirrored, text in sides(cfg)]
+
+
+def with_sights(episodes, image_size: int):
+    """The episodes as records the landmark words read (their actions and pixel sights)."""
+    from types import SimpleNamespace
+
+    from sim_bridge.episodes import scene_for
+    from sim_bridge.export import renderer_for
+    from sim_bridge.sights import episode_sights
+
+    return [SimpleNamespace(episode_id=e.episode_id, instruction=e.instruction, actions=e.actions,
+                            sights=episode_sights(renderer_for(e.scene_seed, image_size), scene_for(e.scene_seed), e))
+            for e in episodes]
+
+
+def landmark_scores(model, proc, cases) -> tuple[float, float]:
+    """(right at the first step, right at every step) in percent; `cases` holds each episode's samples."""
+    from aeroact_ros.policy.decoding import answer
+
+    hits = [[answer(model, proc, [], s.prompt).strip() == s.answer for s in samples] for samples in cases]
+    return 100.0 * sum(h[0] for h in hits) / len(hits), 100.0 * sum(map(sum, hits)) / sum(map(len, hits))
 
 
 def scorer(task: str, args: argparse.Namespace, records, image_size: int):
@@ -80,6 +109,14 @@ def scorer(task: str, args: argparse.Namespace, records, image_size: int):
             line = (f"training instructions: first turn {seen_first:.0f} %, all turns {seen_all:.0f} % | "
                     f"{args.eval_split}: first turn {first:.0f} %, all turns {every:.0f} %")
             return line, {"first_turn": first, "all_turns": every}
+        return score
+    if task == "landmarks":
+        cases = [landmark_samples(r, LANDMARK_DATA) for r in with_sights(unseen, image_size)]
+
+        def score(model, proc):
+            first, every = landmark_scores(model, proc, cases)
+            return f"{args.eval_split}: landmark now {every:.1f} % of the steps, {first:.0f} % at the first step", \
+                {"landmark_now": every, "first_step": first}
         return score
     cfg = EvalConfig(split=args.eval_split, image_size=image_size)
 
@@ -101,7 +138,7 @@ def main() -> None:
     ap.add_argument("--every", type=int, default=500)
     ap.add_argument("--eval-split", default="val_unseen")
     ap.add_argument("--eval-episodes", type=int, default=None,
-                    help="unseen episodes scored (default: 60 instructions for turns, 10 episodes' questions for spatial)")
+                    help="unseen episodes scored (default: 60 instructions for turns, 10 episodes for the others)")
     ap.add_argument("--mirror", action="store_true", help="also the mirrored samples (as data.mirror)")
     ap.add_argument("--threads", type=int, default=2)
     ap.add_argument("--init", help="train this checkpoint instead of a fresh model (its tokenizer is used)")

@@ -9,7 +9,7 @@ import numpy as np
 import pytest
 
 from aeroact_ros.actions import action_weights, expand_merged, merge_actions, parse_action
-from aeroact_ros.prompts import IMAGE_TOKEN
+from aeroact_ros.prompts import IMAGE_TOKEN, landmark_prompt
 from aeroact_ros.training.dataset import (
     DEAF_INSTRUCTION,
     AeroActDataset,
@@ -18,6 +18,8 @@ from aeroact_ros.training.dataset import (
     FrameStore,
     build_samples,
     config_from_dict,
+    landmark_name,
+    landmark_samples,
     mirror_text,
     navigation_samples,
 )
@@ -242,6 +244,31 @@ def test_sight_answers_say_what_the_frame_shows_before_the_action(export_dir):
     bare = replace(records[0], sights=[])
     with pytest.raises(DatasetError, match="sights-only"):
         navigation_samples(bare, cfg)
+
+
+def test_landmark_words_name_the_landmark_flown_to_at_every_step_from_text_alone(export_dir):
+    from sim_bridge.export import load_dataset
+
+    assert landmark_name("The bridge over the river is slightly to your left, about 50 metres away.") == \
+        "The bridge over the river."
+    records = load_dataset(export_dir, "train")
+    cfg = DataConfig(action_history=2, prompt_style="short", mirror=True, landmarks=True, lambda_landmarks=0.5)
+    words = landmark_samples(records[0], cfg)
+    nav = navigation_samples(records[0], cfg)
+    merged = merge_actions(records[0].actions)
+    assert len(words) == len(nav) == 2 * len(merged)
+    assert [s.answer for s in words[:len(merged)]] == [landmark_name(records[0].sights[m.start]) for m in merged]
+    assert all(s.frames == () and IMAGE_TOKEN not in s.prompt and s.prompt.endswith("Landmark now?") and s.weight == 0.5
+               for s in words)
+    assert words[0].prompt == landmark_prompt(records[0].instruction, [], 2)
+    assert words[2].prompt == landmark_prompt(records[0].instruction, [m.text for m in merged[:2]], 2)
+    assert [s.prompt for s in words[len(merged):]] == [mirror_text(s.prompt) for s in words[:len(merged)]]
+    built = build_samples(records, cfg)
+    assert built.task_counts["landmarks"] == sum(len(landmark_samples(r, cfg)) for r in records)
+    assert built.weight_shares()["landmarks"] > 0
+    assert "landmarks" not in build_samples(records, replace(cfg, deaf=True)).task_counts  # the words are the instruction's
+    with pytest.raises(DatasetError, match="data.landmarks needs the export's sights.json"):
+        landmark_samples(replace(records[0], sights=[]), cfg)
 
 
 def test_mirror_adds_the_same_flight_in_the_mirrored_city(export_dir):

@@ -53,6 +53,8 @@ def test_config_validation_and_overrides(tmp_path):
         load_config(tmp_path / "absent.yaml")
     with pytest.raises(TrainConfigError, match="relabelled states carry no sights"):
         RunConfig.from_dict({"data": {"sight": True}, "dagger": {"rounds": 1}})
+    with pytest.raises(TrainConfigError, match="relabelled states carry no sights"):
+        RunConfig.from_dict({"data": {"landmarks": True}, "dagger": {"rounds": 1}})
 
 
 TINY_MODEL = {

@@ -1,6 +1,6 @@
 """Multi-task training samples from episodes in the AerialVLN layout (paper, Data Preprocessing).
 
-Three sample kinds share one next-token format:
+The sample kinds share one next-token format:
 
 - navigation ``(tau_t, I, a_t)``: reference actions merged (max 3), keyframes at merged
   boundaries, K=8 uniformly sampled history frames, answer = merged action text, weight
@@ -13,7 +13,9 @@ Three sample kinds share one next-token format:
   ``lambda_tr``;
 - turn words (ours, off by default; text only): the instruction -> its turn directions in order,
   and the next one after N turns, weight ``lambda_turns``: a dense signal for reading "left" and
-  "right" out of the instruction, which the navigation loss alone did not teach (README, "Learner").
+  "right" out of the instruction, which the navigation loss alone did not teach (README, "Learner");
+- landmark words (ours, off by default; text only): the instruction and the actions flown so far
+  -> the landmark flown to now, weight ``lambda_landmarks``: the first words of a sight.
 
 Samples hold frame *indices*; pixels are decoded lazily by `FrameStore` so a large export
 never has to fit in memory before training starts.
@@ -22,7 +24,7 @@ from __future__ import annotations
 
 import re
 from collections import Counter
-from collections.abc import Callable, Iterable, Sequence
+from collections.abc import Callable, Iterable, Iterator, Sequence
 from dataclasses import dataclass, field, fields, replace
 from pathlib import Path
 from typing import Any, Protocol
@@ -32,9 +34,10 @@ from PIL import Image
 
 from aeroact_ros.actions import action_weights, changes_action, merge_actions
 from aeroact_ros.keyframes import HISTORY_STRATEGIES, sample_keyframe_indices, select_history
-from aeroact_ros.prompts import PROMPT_STYLES, navigation_prompt, spatial_prompt, trajectory_prompt, turns_prompt
+from aeroact_ros.prompts import (PROMPT_STYLES, landmark_prompt, navigation_prompt, spatial_prompt, trajectory_prompt,
+                                 turns_prompt)
 
-TASKS = ("nav", "sp", "tr", "turns")
+TASKS = ("nav", "sp", "tr", "turns", "landmarks")
 #: Instruction the "deaf" control sees instead of the real one.
 DEAF_INSTRUCTION = "Follow the route."
 
@@ -99,6 +102,11 @@ class DataConfig:
     # your right, about 40 metres away. The next action is turn right 15 degrees." Every decision
     # then supervises the perception it needs, and the action follows the model's own words.
     sight: bool = False
+    # Landmark-word task (text only, from sights.json): at every navigation step, the instruction
+    # and the actions flown so far -> which landmark the drone flies to now ("The purple stadium."),
+    # the first words of its sight. Copying the right name is a text skill, taught like the turns.
+    landmarks: bool = False
+    lambda_landmarks: float = 1.0
 
     def __post_init__(self) -> None:
         if self.max_merge < 1:
@@ -167,6 +175,24 @@ def sides(cfg: DataConfig) -> list[tuple[bool, Callable[[str], str]]]:
     return [(False, str), (True, mirror_text)] if cfg.mirror else [(False, str)]
 
 
+def _flown_steps(record: EpisodeRecord, cfg: DataConfig) -> Iterator[tuple[bool, Callable[[str], str], list[int],
+                                                                         list[str], Any]]:
+    """(mirrored, how text reads there, keyframes, merged actions flown before, merged step) of
+    each navigation step, as flown and, with `cfg.mirror`, in the mirror-image city."""
+    merged = merge_actions(list(record.actions), max_merge=cfg.max_merge)
+    boundaries = [m.start for m in merged]
+    for mirrored, text in sides(cfg):
+        for t, step in enumerate(merged):
+            pool = boundaries[: t + 1] if cfg.keyframe_selection else list(range(step.start + 1))
+            yield mirrored, text, select_history(pool, cfg.history, cfg.num_frames), [text(m.text) for m in merged[:t]], step
+
+
+def _need_sights(record: EpisodeRecord, what: str) -> None:
+    if len(getattr(record, "sights", ())) < len(record.actions):
+        raise DatasetError(f"{what} needs the export's sights.json, which has no sights for {record.episode_id}: "
+                           "run aeroact-sim-export --sights-only with the export's --split/--episodes/--seed/--out")
+
+
 def navigation_samples(record: EpisodeRecord, cfg: DataConfig) -> list[Sample]:
     """Step-wise tuples (tau_t, I, a_t) of one episode; weights are set later by `reweight`.
 
@@ -175,23 +201,27 @@ def navigation_samples(record: EpisodeRecord, cfg: DataConfig) -> list[Sample]:
     learnt from the words and the frames, not from a prior (the model otherwise turned right
     whatever the instruction said: README, "Learner").
     """
-    merged = merge_actions(list(record.actions), max_merge=cfg.max_merge)
-    boundaries = [m.start for m in merged]
     instruction = instruction_for(record, cfg)
-    if cfg.sight and len(getattr(record, "sights", ())) < len(record.actions):
-        raise DatasetError(f"data.sight needs the export's sights.json, which has no sights for {record.episode_id}: "
-                           "run aeroact-sim-export --sights-only with the export's --split/--episodes/--seed/--out")
-    samples = []
-    for mirrored, text in sides(cfg):
-        for t, step in enumerate(merged):
-            pool = boundaries[: t + 1] if cfg.keyframe_selection else list(range(step.start + 1))
-            frames = select_history(pool, cfg.history, cfg.num_frames)
-            previous = [text(m.text) for m in merged[:t]]
-            samples.append(Sample("nav", record.episode_id, tuple(frames),
-                                  nav_prompt(text(instruction), len(frames), previous, cfg), text(step.text),
-                                  mirrored=mirrored, transition=changes_action(previous, step.text),
-                                  sight=text(record.sights[step.start]) if cfg.sight else ""))
-    return samples
+    if cfg.sight:
+        _need_sights(record, "data.sight")
+    return [Sample("nav", record.episode_id, tuple(frames), nav_prompt(text(instruction), len(frames), previous, cfg),
+                   text(step.text), mirrored=mirrored, transition=changes_action(previous, step.text),
+                   sight=text(record.sights[step.start]) if cfg.sight else "")
+            for mirrored, text, frames, previous, step in _flown_steps(record, cfg)]
+
+
+def landmark_name(sight: str) -> str:
+    """The landmark a sight is about, as the landmark-word answer ("The river is below you." -> "The river.")."""
+    return sight.split(" is ", 1)[0] + "."
+
+
+def landmark_samples(record: EpisodeRecord, cfg: DataConfig) -> list[Sample]:
+    """Text-only landmark-word samples of one episode: one per navigation step (`DataConfig.landmarks`)."""
+    _need_sights(record, "data.landmarks")
+    instruction = instruction_for(record, cfg)
+    return [Sample("landmarks", record.episode_id, (), landmark_prompt(text(instruction), previous, cfg.action_history or 0),
+                   landmark_name(record.sights[step.start]), cfg.lambda_landmarks, mirrored=mirrored)
+            for mirrored, text, _, previous, step in _flown_steps(record, cfg)]
 
 
 #: A turn: a side word after a turning verb ("turn right", "rotate slowly left", "swing to the right").
@@ -313,6 +343,8 @@ def build_samples(records: Sequence[EpisodeRecord], cfg: DataConfig) -> BuiltDat
         samples += _subsample([s for r in records for s in trajectory_samples(r, cfg)], cfg.tr_fraction, 2)
     if cfg.turns and not cfg.deaf:
         samples += [s for r in records for s in turn_samples(r, cfg)]
+    if cfg.landmarks and not cfg.deaf:
+        samples += [s for r in records for s in landmark_samples(r, cfg)]
     n_frames = {r.episode_id: len(r.frames) for r in records}
     for s in samples:
         if s.frames and (max(s.frames) >= n_frames[s.episode_id] or min(s.frames) < 0):

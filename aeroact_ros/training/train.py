@@ -115,9 +115,9 @@ class RunConfig:
         )
         if run.optim.max_steps == 0 and not (run.optim.init_from and run.dagger.rounds):
             raise TrainConfigError("train.max_steps: 0 (no behaviour cloning) needs train.init_from and dagger.rounds >= 1")
-        if run.data.sight and run.dagger.rounds:
-            raise TrainConfigError("data.sight with dagger.rounds >= 1: the relabelled states carry no sights; "
-                                   "train with one or the other")
+        if (run.data.sight or run.data.landmarks) and run.dagger.rounds:
+            raise TrainConfigError("data.sight or data.landmarks with dagger.rounds >= 1: the relabelled states "
+                                   "carry no sights; train with one or the other")
         return run
 
     def to_dict(self) -> dict[str, Any]:
@@ -189,7 +189,7 @@ def ensure_export(cfg: ExportConfig, sights: bool = False) -> Path:
 
     Our exports leave EXPORT.json with their settings: reusing one made with other settings is
     refused rather than silently training on the wrong data. A directory without the marker
-    (real AerialVLN data, a hand-made set) is used as it is. With `sights` (a `data.sight` run),
+    (real AerialVLN data, a hand-made set) is used as it is. With `sights` (a `data.sight` or `data.landmarks` run),
     one of ours without pixel sights.json (made before it existed, or with the older geometric
     sights) gets it, without its frames being written again.
     """
@@ -224,7 +224,7 @@ def build_training_set(cfg: RunConfig) -> tuple[Path, list[Any], BuiltDataset]:
     """The export directory, its episode records and the sample mixture built from them."""
     from sim_bridge.export import load_dataset
 
-    data_dir = ensure_export(cfg.export, sights=cfg.data.sight)
+    data_dir = ensure_export(cfg.export, sights=cfg.data.sight or cfg.data.landmarks)
     records = load_dataset(data_dir, cfg.export.split)
     if not records:
         raise TrainConfigError(f"{data_dir} holds no {cfg.export.split} episodes")
