@@ -321,6 +321,7 @@ def stepwise_accuracy(spec: str, cfg: EvalConfig, max_merge: int = 3) -> dict[st
     from aeroact_ros.actions import LABEL_PREFIX, changes_action, merge_actions
     from sim_bridge.env import NavEnv
     from sim_bridge.episodes import generate_episodes, segment_at
+    from sim_bridge.export import renderer_for
     from sim_bridge.sights import sight_text
 
     env = NavEnv(split=cfg.split, image_size=cfg.image_size, space=cfg.space)
@@ -333,10 +334,10 @@ def stepwise_accuracy(spec: str, cfg: EvalConfig, max_merge: int = 3) -> dict[st
                                          desc=f"stepwise {spec} {cfg.split}", unit="ep")):
         env.reset(episode)
         policy = make_policy(env, cfg.seed * 100_003 + index)
-        renderer = env.renderer(episode.scene_seed)
+        render = env.renderer(episode.scene_seed).render
         instruction = DEAF_INSTRUCTION if cfg.deaf else episode.instruction
         steps = merge_actions(list(episode.actions), max_merge=max_merge)
-        keyframes = [renderer.render(np.array(episode.reference_path[i]), episode.reference_yaw[i])
+        keyframes = [render(np.array(episode.reference_path[i]), episode.reference_yaw[i])
                      for i in ([m.start for m in steps] if cfg.keyframe_selection else range(len(episode.actions)))]
         for t, step in enumerate(steps):
             # The privileged expert reads the UAV state, so put the UAV where the reference is.
@@ -348,7 +349,9 @@ def stepwise_accuracy(spec: str, cfg: EvalConfig, max_merge: int = 3) -> dict[st
             previous = [m.text for m in steps[:t]]
 
             def truth() -> str:  # the reference's sight: only a sight policy's decisions need it
-                return sight_text(renderer, env.scene, np.array(episode.reference_path[step.start]),
+                # read at the model's frame size, as the export's sights.json it learnt from
+                size = getattr(getattr(policy, "processor", None), "image_size", cfg.image_size)
+                return sight_text(renderer_for(episode.scene_seed, size), env.scene, np.array(episode.reference_path[step.start]),
                                   episode.reference_yaw[step.start], segment_at(episode, step.start).landmark)
 
             said, _, action = (told(policy, frames, instruction, previous, truth()) if cfg.given_sight
