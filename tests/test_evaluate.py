@@ -168,7 +168,8 @@ def test_stepwise_scores_a_sight_policy_on_the_action_after_its_sight(tmp_path):
                  "--out", str(tmp_path)]) == 0
     report = json.loads((tmp_path / "stepwise.json").read_text())
     assert report["by_action"]["ascend"]["kind"] == 100.0 and report["by_action"]["ascend"]["exact"] > 0
-    assert report["sight"] == {"n": report["decisions"], "exact": 0.0, "where": 0.0}
+    assert report["sight"] == {"n": report["decisions"], "exact": 0.0, "name": 0.0, "where": 0.0,
+                               "wrong_name": {"not in the instruction": 100.0}}
     # Being told the reference's sight is for checkpoints trained to write one.
     with pytest.raises(SystemExit, match="trained with data.sight"):
         main(["--policy", "pagoda-sayer", "--stepwise", "--given-sight", "--split", "val_seen", "--episodes", "1",
@@ -201,3 +202,20 @@ def test_the_airvln_repetition_rule_ends_an_episode_offline_as_in_the_node():
                                                            repeat_stop_turns=0, repeat_stop_identical=0))
     # without the rule the step limit ends it, as the node's max_episode_steps does (then the stop)
     assert off["forced_stop"] == "forced stop: reached max_episode_steps 60" and off["steps"] == 61
+
+
+def test_a_sight_is_scored_whole_by_its_name_and_by_where():
+    from types import SimpleNamespace
+
+    from aeroact_ros.training.evaluate import sight_match, wrong_name
+
+    truth = "The river is slightly to your left, about 60 metres away."
+    assert sight_match(truth, truth) == (True, True, True)
+    assert sight_match("The river is slightly to your left, about 30 metres away.", truth) == (False, True, True)
+    assert sight_match("The park is not in view.", truth) == (False, False, False)
+    episode = SimpleNamespace(instruction="Climb above the red tower, then fly to the river and on to the park.",
+                              sub_instructions=[SimpleNamespace(landmark="the river"), SimpleNamespace(landmark="the park")])
+    assert wrong_name("The park is not in view.", episode) == "another segment's landmark"
+    assert wrong_name("The red tower is straight ahead, about 20 metres away.", episode) == \
+        "named in the instruction, no segment's"
+    assert wrong_name("The blue stadium is below you.", episode) == "not in the instruction"

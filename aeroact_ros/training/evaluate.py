@@ -329,7 +329,8 @@ def stepwise_accuracy(spec: str, cfg: EvalConfig, max_merge: int = 3) -> dict[st
     hits: dict[str, list[tuple[bool, bool]]] = {}
     confusion: dict[str, Counter[str]] = {}
     moved: dict[str, list[tuple[bool, bool]]] = {}
-    sights: list[tuple[bool, bool]] = []
+    sights: list[tuple[bool, bool, bool]] = []
+    misnamed: Counter[str] = Counter()
     for index, episode in enumerate(tqdm(generate_episodes(cfg.split, cfg.episodes, cfg.seed, space=cfg.space),
                                          desc=f"stepwise {spec} {cfg.split}", unit="ep")):
         env.reset(episode)
@@ -351,14 +352,17 @@ def stepwise_accuracy(spec: str, cfg: EvalConfig, max_merge: int = 3) -> dict[st
             def truth() -> str:  # the reference's sight: only a sight policy's decisions need it
                 # read at the model's frame size, as the export's sights.json it learnt from
                 size = getattr(getattr(policy, "processor", None), "image_size", cfg.image_size)
-                return sight_text(renderer_for(episode.scene_seed, size), env.scene, np.array(episode.reference_path[step.start]),
-                                  episode.reference_yaw[step.start], segment_at(episode, step.start).landmark)
+                return sight_text(renderer_for(episode.scene_seed, size), env.scene,
+                                  np.array(episode.reference_path[step.start]), episode.reference_yaw[step.start],
+                                  segment_at(episode, step.start).landmark)
 
             said, _, action = (told(policy, frames, instruction, previous, truth()) if cfg.given_sight
                                else policy.decide(frames, instruction, previous)).strip().rpartition(LABEL_PREFIX)
             text = LABEL_PREFIX + action if _ else action
             if said.strip() and not cfg.given_sight:
                 sights.append(sight_match(said.strip(), truth()))
+                if not sights[-1][1]:
+                    misnamed[wrong_name(said.strip(), episode)] += 1
             try:
                 first = parse_action(text, cfg.space, cfg.max_primitives)[0].name
             except ActionParseError:
@@ -379,17 +383,28 @@ def stepwise_accuracy(spec: str, cfg: EvalConfig, max_merge: int = 3) -> dict[st
             "by_action": {k: {**rates(v), "predicted": dict(confusion[k].most_common())} for k, v in sorted(hits.items())},
             "transitions": {**rates([h for v in moved.values() for h in v]),
                             "by_action": {k: rates(v) for k, v in sorted(moved.items())}},
-            **({"sight": {"n": len(sights), "exact": 100.0 * float(np.mean([e for e, _ in sights])),
-                          "where": 100.0 * float(np.mean([w for _, w in sights]))}} if sights else {}),
+            **({"sight": {"n": len(sights), **{k: 100.0 * float(np.mean([s[i] for s in sights]))
+                                               for i, k in enumerate(("exact", "name", "where"))},
+                          "wrong_name": {k: 100.0 * v / len(sights) for k, v in misnamed.most_common()}}}
+               if sights else {}),
             "blind": cfg.blind, "deaf": cfg.deaf, "given_sight": cfg.given_sight}
 
 
-def sight_match(said: str, truth: str) -> tuple[bool, bool]:
-    """(the whole sight sentence is the reference's, its "where" part, up to the comma, is)."""
+def sight_match(said: str, truth: str) -> tuple[bool, bool, bool]:
+    """(the whole sight sentence is the reference's, the landmark it names is, its "where" part,
+    up to the comma, is)."""
     def where(text: str) -> str:
         return text.split(",")[0].strip(" .")
 
-    return said == truth, where(said) == where(truth)
+    return said == truth, said.split(" is ")[0] == truth.split(" is ")[0], where(said) == where(truth)
+
+
+def wrong_name(said: str, episode: Any) -> str:
+    """What a sight that names the wrong landmark names instead."""
+    name = said.split(" is ")[0].lower()
+    if name in (s.landmark.lower() for s in episode.sub_instructions):
+        return "another segment's landmark"
+    return "named in the instruction, no segment's" if name in episode.instruction.lower() else "not in the instruction"
 
 
 def told(policy: Any, frames: Sequence[np.ndarray], instruction: str, previous: Sequence[str], sight: str) -> str:

@@ -1,0 +1,76 @@
+#!/usr/bin/env python
+"""Were a sight policy's words true where it flew?
+
+Reads the episode records `aeroact-eval --out DIR` wrote for a `data.sight` checkpoint (simulator
+episodes), replays each episode's primitives from its start, and at every decision reads what the
+frame at the drone's own pose shows of the landmark the policy named (`sights.sight_text`, from
+its pixels at the model's 96 px frame size). Step-wise scoring (`aeroact-eval --stepwise`) checks
+the sentences on the reference's states; this checks them on the learner's, where "not in view"
+may well be true.
+
+    .venv/bin/python scripts/sight_check.py runs/eval_pos2_psight_val_unseen
+"""
+from __future__ import annotations
+
+import argparse
+import json
+import re
+from collections import Counter
+from pathlib import Path
+
+import numpy as np
+
+from aeroact_ros.actions import ACTION_SPACES, LABEL_PREFIX
+from sim_bridge.episodes import RADIUS, generate_episode, scene_for
+from sim_bridge.export import renderer_for
+from sim_bridge.sights import sight_text
+from sim_bridge.uav import UAV, NoObstacles, UAVState
+
+_WHERE = re.compile(r" is (not in view|below you|[^,.]*)")
+
+
+def where(sight: str) -> str | None:
+    m = _WHERE.search(sight)
+    return m.group(1) if m else None
+
+
+def said_and_true(record: dict, frame_size: int) -> list[tuple[str, str]]:
+    """(where the policy said its landmark is, where the frame at its pose shows it) per decision."""
+    split, seed, index = record["episode_id"].rsplit("-", 2)
+    episode = generate_episode(split, int(seed), int(index), record.get("space", "aerialvln"))
+    scene, space = scene_for(episode.scene_seed), ACTION_SPACES[episode.space]
+    renderer = renderer_for(episode.scene_seed, frame_size)
+    uav = UAV(NoObstacles(), UAVState(np.array(episode.start_position, float), episode.start_yaw), RADIUS)
+    out = []
+    for action in record["actions"]:
+        sight = action["text"].split(LABEL_PREFIX)[0].strip()
+        said = where(sight)
+        if said is not None:
+            name = sight.split(" is ")[0]
+            name = name[:1].lower() + name[1:]
+            out.append((said, where(sight_text(renderer, scene, uav.state.position.copy(), uav.state.yaw, name))))
+        for name in action["primitives"]:
+            if name != "stop":
+                uav.apply(space.primitive(name))
+    return out
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap.add_argument("out", help="an aeroact-eval --out directory of a sight checkpoint")
+    ap.add_argument("--frame-size", type=int, default=96, help="the model's frame size (default 96)")
+    args = ap.parse_args()
+    pairs = [p for f in sorted(Path(args.out, "episodes").glob("*.json"))
+             for p in said_and_true(json.loads(f.read_text()), args.frame_size)]
+    if not pairs:
+        raise SystemExit(f"{args.out}: no sight sentences in its episode records (a data.sight checkpoint writes them)")
+    right = sum(s == t for s, t in pairs)
+    print(f"{args.out}: {len(pairs)} sights, {100.0 * right / len(pairs):.1f} % true of the frame at the drone's pose")
+    counts = Counter(pairs)
+    for said, n in Counter(s for s, _ in pairs).most_common():
+        truth = ", ".join(f"{t} {v}" for (s, t), v in counts.most_common() if s == said)
+        print(f"  said {said!r:26s} {n:5d} ({100.0 * n / len(pairs):4.1f} %): the frame shows {truth}")
+
+
+if __name__ == "__main__":
+    main()
