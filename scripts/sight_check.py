@@ -4,7 +4,7 @@
 Reads the episode records `aeroact-eval --out DIR` wrote for a `data.sight` checkpoint (simulator
 episodes), replays each episode's primitives from its start, and at every decision reads what the
 frame at the drone's own pose shows of the landmark the policy named (`sights.sight_text`, from
-its pixels at the model's 96 px frame size). Step-wise scoring (`aeroact-eval --stepwise`) checks
+its pixels at the model's 96 px frame size), and what it then did. Step-wise scoring (`aeroact-eval --stepwise`) checks
 the sentences on the reference's states; this checks them on the learner's, where "not in view"
 may well be true.
 
@@ -34,8 +34,9 @@ def where(sight: str) -> str | None:
     return m.group(1) if m else None
 
 
-def said_and_true(record: dict, frame_size: int) -> list[tuple[str, str]]:
-    """(where the policy said its landmark is, where the frame at its pose shows it) per decision."""
+def said_and_true(record: dict, frame_size: int) -> list[tuple[str, str, str]]:
+    """(where the policy said its landmark is, where the frame at its pose shows it, the primitive
+    it then flew) per decision."""
     split, seed, index = record["episode_id"].rsplit("-", 2)
     episode = generate_episode(split, int(seed), int(index), record.get("space", "aerialvln"))
     scene, space = scene_for(episode.scene_seed), ACTION_SPACES[episode.space]
@@ -48,7 +49,8 @@ def said_and_true(record: dict, frame_size: int) -> list[tuple[str, str]]:
         if said is not None:
             name = sight.split(" is ")[0]
             name = name[:1].lower() + name[1:]
-            out.append((said, where(sight_text(renderer, scene, uav.state.position.copy(), uav.state.yaw, name))))
+            shown = where(sight_text(renderer, scene, uav.state.position.copy(), uav.state.yaw, name))
+            out.append((said, shown, (action["primitives"] or ["none"])[0]))
         for name in action["primitives"]:
             if name != "stop":
                 uav.apply(space.primitive(name))
@@ -64,12 +66,13 @@ def main() -> None:
              for p in said_and_true(json.loads(f.read_text()), args.frame_size)]
     if not pairs:
         raise SystemExit(f"{args.out}: no sight sentences in its episode records (a data.sight checkpoint writes them)")
-    right = sum(s == t for s, t in pairs)
+    right = sum(s == t for s, t, _ in pairs)
     print(f"{args.out}: {len(pairs)} sights, {100.0 * right / len(pairs):.1f} % true of the frame at the drone's pose")
-    counts = Counter(pairs)
-    for said, n in Counter(s for s, _ in pairs).most_common():
-        truth = ", ".join(f"{t} {v}" for (s, t), v in counts.most_common() if s == said)
-        print(f"  said {said!r:26s} {n:5d} ({100.0 * n / len(pairs):4.1f} %): the frame shows {truth}")
+    shown, did = Counter((s, t) for s, t, _ in pairs), Counter((s, a) for s, _, a in pairs)
+    for said, n in Counter(s for s, _, _ in pairs).most_common():
+        truth = ", ".join(f"{t} {v}" for (s, t), v in shown.most_common() if s == said)
+        then = ", ".join(f"{a} {100.0 * v / n:.0f} %" for (s, a), v in did.most_common() if s == said)
+        print(f"  said {said!r:26s} {n:5d} ({100.0 * n / len(pairs):4.1f} %): the frame shows {truth}; then {then}")
 
 
 if __name__ == "__main__":

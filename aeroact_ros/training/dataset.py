@@ -32,7 +32,7 @@ from typing import Any, Protocol
 import numpy as np
 from PIL import Image
 
-from aeroact_ros.actions import action_weights, changes_action, merge_actions
+from aeroact_ros.actions import MergedAction, action_weights, changes_action, merge_actions
 from aeroact_ros.keyframes import HISTORY_STRATEGIES, sample_keyframe_indices, select_history
 from aeroact_ros.prompts import (PROMPT_STYLES, landmark_prompt, navigation_prompt, spatial_prompt, trajectory_prompt,
                                  turns_prompt)
@@ -176,7 +176,7 @@ def sides(cfg: DataConfig) -> list[tuple[bool, Callable[[str], str]]]:
 
 
 def _flown_steps(record: EpisodeRecord, cfg: DataConfig) -> Iterator[tuple[bool, Callable[[str], str], list[int],
-                                                                         list[str], Any]]:
+                                                                         list[str], MergedAction]]:
     """(mirrored, how text reads there, keyframes, merged actions flown before, merged step) of
     each navigation step, as flown and, with `cfg.mirror`, in the mirror-image city."""
     merged = merge_actions(list(record.actions), max_merge=cfg.max_merge)

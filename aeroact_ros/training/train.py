@@ -189,9 +189,9 @@ def ensure_export(cfg: ExportConfig, sights: bool = False) -> Path:
 
     Our exports leave EXPORT.json with their settings: reusing one made with other settings is
     refused rather than silently training on the wrong data. A directory without the marker
-    (real AerialVLN data, a hand-made set) is used as it is. With `sights` (a `data.sight` or `data.landmarks` run),
-    one of ours without pixel sights.json (made before it existed, or with the older geometric
-    sights) gets it, without its frames being written again.
+    (real AerialVLN data, a hand-made set) is used as it is. With `sights` (a `data.sight` or
+    `data.landmarks` run), one of ours without a pixel sights.json (made before it existed, or with
+    the older geometric sights) gets one, without its frames being written again.
     """
     out = resolve(cfg.dir)
     marker = out / EXPORT_MARKER
