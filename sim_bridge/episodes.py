@@ -476,10 +476,12 @@ def generate_episode(split: str, seed: int, index: int, space: str = "aerialvln"
 # ---------------------------------------------------------------- spatial-perception QA
 
 def capitalised(text: str) -> str:
+    """`text` with its first letter upper-case ("the river" -> "The river")."""
     return text[:1].upper() + text[1:]
 
 
 def where_words(bearing_deg: float | None) -> str:
+    """Where a bearing (degrees, left positive; None: not in view) lies in the view, in words."""
     if bearing_deg is None:
         return "not in view"
     if abs(bearing_deg) <= 7.5:
