@@ -14,25 +14,17 @@ from __future__ import annotations
 
 import argparse
 import json
-import re
 from collections import Counter
 from pathlib import Path
 
 import numpy as np
 
 from aeroact_ros.actions import ACTION_SPACES, LABEL_PREFIX
+from aeroact_ros.training.dataset import sight_parts
 from sim_bridge.episodes import RADIUS, generate_episode, scene_for
 from sim_bridge.export import renderer_for
 from sim_bridge.sights import sight_text
 from sim_bridge.uav import UAV, NoObstacles, UAVState
-
-_WHERE = re.compile(r" is (not in view|below you|[^,.]*)")
-
-
-def where(sight: str) -> str | None:
-    m = _WHERE.search(sight)
-    return m.group(1) if m else None
-
 
 def said_and_true(record: dict, frame_size: int) -> list[tuple[str, str, str]]:
     """(where the policy said its landmark is, where the frame at its pose shows it, the primitive
@@ -44,13 +36,11 @@ def said_and_true(record: dict, frame_size: int) -> list[tuple[str, str, str]]:
     uav = UAV(NoObstacles(), UAVState(np.array(episode.start_position, float), episode.start_yaw), RADIUS)
     out = []
     for action in record["actions"]:
-        sight = action["text"].split(LABEL_PREFIX)[0].strip()
-        said = where(sight)
+        said = sight_parts(action["text"].split(LABEL_PREFIX)[0].strip())
         if said is not None:
-            name = sight.split(" is ")[0]
-            name = name[:1].lower() + name[1:]
-            shown = where(sight_text(renderer, scene, uav.state.position.copy(), uav.state.yaw, name))
-            out.append((said, shown, (action["primitives"] or ["none"])[0]))
+            name = said[0][:1].lower() + said[0][1:]
+            shown = sight_parts(sight_text(renderer, scene, uav.state.position.copy(), uav.state.yaw, name))
+            out.append((said[1], shown[1], (action["primitives"] or ["none"])[0]))
         for name in action["primitives"]:
             if name != "stop":
                 uav.apply(space.primitive(name))

@@ -160,12 +160,13 @@ def export_sights(split: str, n: int, out: str | Path, seed: int = 0, workers: i
     out = Path(out)
     if not (out / f"{split}.json").exists():
         raise DatasetError(f"{out} holds no {split}.json: export the episodes first (without --sights-only)")
-    first = generate_episode(split, seed, 0, space).episode_id
     try:
+        first = _read_json(out / f"{split}.json")["episodes"][0]["episode_id"]
         with Image.open(out / first / FRAME_DIR / frame_name(0)) as image:
             size = image.width
-    except OSError as exc:
-        raise DatasetError(f"{out} has no frames of {first}: export the episodes first (without --sights-only)") from exc
+    except (KeyError, IndexError, TypeError, OSError) as exc:
+        raise DatasetError(f"{out} has no frames of its first {split} episode: export the episodes first "
+                           "(without --sights-only)") from exc
     jobs = [_Job(split, seed, i, out, size, space) for i in range(n)]
     _write_sights(out, dict(_run(_sights_one, jobs, workers, dict(total=n, desc=f"sights {split}", unit="ep",
                                                                   disable=not progress))))

@@ -15,8 +15,8 @@ import math
 import numpy as np
 
 from sim_bridge import instructions as ins
-from sim_bridge.episodes import Episode, capitalised, landmark_rect, local_landmarks, segment_at, where_words
-from sim_bridge.oracle import perceive
+from sim_bridge.episodes import Episode, capitalised, landmark_rect, segment_at, where_words
+from sim_bridge.oracle import named_landmarks, perceive
 from sim_bridge.render import Renderer
 from sim_bridge.world import Scene
 
@@ -41,10 +41,10 @@ def sight_text(renderer: Renderer, scene: Scene, position: np.ndarray, yaw: floa
     """What the frame at the pose shows of the landmark `name` means near `position`: below the
     drone, or where its pixels are in the view (as the spatial QA's `where_answer`) and how far its
     nearest edge is, or not in view."""
-    landmark = next((lm for lm in local_landmarks(scene, position[:2]) if lm.name == name), None)
-    if landmark is None:
+    found = named_landmarks(scene, position, [name])
+    if not found:
         return f"{capitalised(name)} is not in view."
-    lo, hi = landmark_rect(scene, landmark)
+    lo, hi = landmark_rect(scene, found[0][1])
     gap = float(np.linalg.norm(np.clip(position[:2], lo, hi) - position[:2]))
     if gap == 0.0:
         return f"{capitalised(name)} is below you."

@@ -22,6 +22,7 @@ from aeroact_ros.training.dataset import (
     landmark_samples,
     mirror_text,
     navigation_samples,
+    sight_parts,
 )
 from aeroact_ros.keyframes import select_history
 
@@ -251,6 +252,11 @@ def test_landmark_words_name_the_landmark_flown_to_at_every_step_from_text_alone
 
     assert landmark_name("The bridge over the river is slightly to your left, about 50 metres away.") == \
         "The bridge over the river."
+    assert sight_parts("The river is below you.") == ("The river", "below you")
+    assert sight_parts("The park is straight ahead, about 30 metres away.") == ("The park", "straight ahead")
+    assert sight_parts("The next action is stop.") == ("The next action", "stop") and sight_parts("ascend") is None
+    with pytest.raises(DatasetError, match="not a sight sentence"):
+        landmark_name("move forward")
     records = load_dataset(export_dir, "train")
     cfg = DataConfig(action_history=2, prompt_style="short", mirror=True, landmarks=True, lambda_landmarks=0.5)
     words = landmark_samples(records[0], cfg)

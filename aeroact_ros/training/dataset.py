@@ -210,9 +210,19 @@ def navigation_samples(record: EpisodeRecord, cfg: DataConfig) -> list[Sample]:
             for mirrored, text, frames, previous, step in _flown_steps(record, cfg)]
 
 
+def sight_parts(sight: str) -> tuple[str, str] | None:
+    """(the landmark, where it is) of a sight sentence: "The river is slightly to your left, about 60
+    metres away." -> ("The river", "slightly to your left"); None when it is not one."""
+    name, found, rest = sight.partition(" is ")
+    return (name, re.split(r"[,.]", rest, maxsplit=1)[0].strip()) if found else None
+
+
 def landmark_name(sight: str) -> str:
     """The landmark a sight is about, as the landmark-word answer ("The river is below you." -> "The river.")."""
-    return sight.split(" is ", 1)[0] + "."
+    parts = sight_parts(sight)
+    if parts is None:
+        raise DatasetError(f"not a sight sentence (\"<landmark> is <where> ...\"): {sight!r}")
+    return parts[0] + "."
 
 
 def landmark_samples(record: EpisodeRecord, cfg: DataConfig) -> list[Sample]:

@@ -33,7 +33,7 @@ from aeroact_ros.policy import checkpoint_dir, read_provenance
 from aeroact_ros.policy.baselines import BaselineError
 from aeroact_ros.safety import Pose
 from aeroact_ros.state import Phase
-from aeroact_ros.training.dataset import DEAF_INSTRUCTION, config_from_dict
+from aeroact_ros.training.dataset import DEAF_INSTRUCTION, config_from_dict, sight_parts
 from aeroact_ros.worker import InlineDecider
 from msg_adapters.airsim import CHANNEL_ORDERS, EPISODE_FRAMES
 from sim_bridge.env import EnvError
@@ -391,17 +391,15 @@ def stepwise_accuracy(spec: str, cfg: EvalConfig, max_merge: int = 3) -> dict[st
 
 
 def sight_match(said: str, truth: str) -> tuple[bool, bool, bool]:
-    """(the whole sight sentence is the reference's, the landmark it names is, its "where" part,
-    up to the comma, is)."""
-    def where(text: str) -> str:
-        return text.split(",")[0].strip(" .")
-
-    return said == truth, said.split(" is ")[0] == truth.split(" is ")[0], where(said) == where(truth)
+    """(the whole sight sentence is the reference's, the landmark it names is, the landmark and
+    where it is, up to the comma, are)."""
+    got, ref = sight_parts(said), sight_parts(truth)
+    return said == truth, got is not None and ref is not None and got[0] == ref[0], got is not None and got == ref
 
 
 def wrong_name(said: str, episode: Any) -> str:
     """What a sight that names the wrong landmark names instead."""
-    name = said.split(" is ")[0].lower()
+    name = (sight_parts(said) or (said,))[0].lower()
     if name in (s.landmark.lower() for s in episode.sub_instructions):
         return "another segment's landmark"
     return "named in the instruction, no segment's" if name in episode.instruction.lower() else "not in the instruction"
