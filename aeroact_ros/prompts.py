@@ -125,6 +125,12 @@ def landmark_prompt(instruction: str, previous: Sequence[str], history: int = 6)
     return f'Task: "{clean_text(instruction)}". {progress_text(previous, history)} Landmark now?'
 
 
+def climb_prompt(instruction: str, previous: Sequence[str], history: int = 6) -> str:
+    """Climb-word prompt (text only): after the merged actions `previous` (stated as the navigation
+    prompt states them), does the drone climb on, and how far, or level off?"""
+    return f'Task: "{clean_text(instruction)}". {progress_text(previous, history)} Climb on?'
+
+
 def count_image_tokens(prompt: str) -> int:
     """How many frames a prompt expects."""
     return prompt.count(IMAGE_TOKEN)

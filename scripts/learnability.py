@@ -12,6 +12,11 @@ val_unseen, seed 0):
   the actions flown so far -> "Landmark now?" -> "The purple stadium.") of the export's episodes;
   scored at every step of the unseen episodes (the reference's actions flown before), and at the
   first step alone. A sight model cannot say where the landmark is without naming the right one.
+- `--task climbs`: the text-only climb-word task (`data.climbs`: the instruction and the actions
+  flown so far -> "Climb on?" -> "Ascend 6 units." / "Level off.", also past the expert's height
+  -> "Descend 4 units.") of the export's episodes; scored on the unseen episodes' climbing steps,
+  levelling steps and states past the height, apart. A navigation model cannot stop climbing at
+  "about 20 metres" without comparing the height it has climbed with it.
 - `--task spatial`: the spatial-perception questions (`data.spatial`: "Where is the river?",
   "Which landmark is in front of you?", ...) on the export's frames; scored on the unseen
   episodes' questions by kind. A navigation model cannot know when the river "is in front of
@@ -45,15 +50,15 @@ from pathlib import Path
 
 import torch
 
-from aeroact_ros.training.dataset import (DataConfig, FrameStore, landmark_samples, sides, spatial_samples, turn_samples,
-                                          turn_words)
+from aeroact_ros.training.dataset import (LEVEL_OFF, DataConfig, FrameStore, climb_samples, landmark_samples, sides,
+                                          spatial_samples, turn_samples, turn_words)
 from aeroact_ros.training.evaluate import EvalConfig, spatial_scores, turn_word_answers
 from aeroact_ros.training.train import weighted_causal_lm_loss
 from sim_bridge.episodes import generate_episodes
 from sim_bridge.export import load_dataset
 
-TASKS = ("turns", "landmarks", "spatial")
-LANDMARK_DATA = DataConfig(action_history=6)  # the landmark words' prompt states the last 6 actions, as our recipes
+TASKS = ("turns", "landmarks", "climbs", "spatial")
+HISTORY_DATA = DataConfig(action_history=6)  # the landmark and climb words state the last 6 actions, as our recipes
 
 
 def turn_scores(model, proc, instructions: list[str]) -> tuple[float, float]:
@@ -65,12 +70,14 @@ def turn_scores(model, proc, instructions: list[str]) -> tuple[float, float]:
     return 100.0 * firsts / max(1, n), 100.0 * lists / max(1, n)
 
 
-def task_samples(task: str, records, mirror: bool):
+def task_samples(task: str, records, mirror: bool, note: bool = False):
     cfg = DataConfig(mirror=mirror)
     if task == "turns":
         return [s for r in records for s in turn_samples(r, cfg)]
     if task == "landmarks":
-        return [s for r in records for s in landmark_samples(r, replace(LANDMARK_DATA, mirror=mirror))]
+        return [s for r in records for s in landmark_samples(r, replace(HISTORY_DATA, mirror=mirror))]
+    if task == "climbs":
+        return [s for r in records for s in climb_samples(r, replace(HISTORY_DATA, mirror=mirror, climb_note=note))]
     # Mirrored like the navigation samples: the frame flipped, "left" <-> "right" in question and answer.
     return [replace(s, prompt=text(s.prompt), answer=text(s.answer), mirrored=mirrored)
             for r in records for s in spatial_samples(r, 1.0) for mirrored, text in sides(cfg)]
@@ -89,12 +96,17 @@ def with_sights(episodes, image_size: int):
             for e in episodes]
 
 
-def landmark_scores(model, proc, cases) -> tuple[float, float]:
-    """(right at the first step, right at every step) in percent; `cases` holds each episode's samples."""
+def hits(model, proc, samples) -> list[bool]:
+    """Whether the model answers each text-only sample exactly."""
     from aeroact_ros.policy.decoding import answer
 
-    hits = [[answer(model, proc, [], s.prompt).strip() == s.answer for s in samples] for samples in cases]
-    return 100.0 * sum(h[0] for h in hits) / len(hits), 100.0 * sum(map(sum, hits)) / sum(map(len, hits))
+    return [answer(model, proc, [], s.prompt).strip() == s.answer for s in samples]
+
+
+def landmark_scores(model, proc, cases) -> tuple[float, float]:
+    """(right at the first step, right at every step) in percent; `cases` holds each episode's samples."""
+    scored = [hits(model, proc, samples) for samples in cases]
+    return 100.0 * sum(h[0] for h in scored) / len(scored), 100.0 * sum(map(sum, scored)) / sum(map(len, scored))
 
 
 def scorer(task: str, args: argparse.Namespace, records, image_size: int):
@@ -111,12 +123,24 @@ def scorer(task: str, args: argparse.Namespace, records, image_size: int):
             return line, {"first_turn": first, "all_turns": every}
         return score
     if task == "landmarks":
-        cases = [landmark_samples(r, LANDMARK_DATA) for r in with_sights(unseen, image_size)]
+        cases = [landmark_samples(r, HISTORY_DATA) for r in with_sights(unseen, image_size)]
 
         def score(model, proc):
             first, every = landmark_scores(model, proc, cases)
             return f"{args.eval_split}: landmark now {every:.1f} % of the steps, {first:.0f} % at the first step", \
                 {"landmark_now": every, "first_step": first}
+        return score
+    if task == "climbs":
+        cfg = replace(HISTORY_DATA, climb_note=args.climb_note)
+        flown = [s for e in unseen for s in climb_samples(e, replace(cfg, overshoot=0))]
+        groups = {"climbing": [s for s in flown if not s.answer.endswith(LEVEL_OFF)],
+                  "level": [s for s in flown if s.answer.endswith(LEVEL_OFF)],
+                  "past": [s for e in unseen for s in climb_samples(e, cfg) if s not in set(flown)]}
+
+        def score(model, proc):
+            result = {k: 100.0 * sum(hits(model, proc, v)) / max(1, len(v)) for k, v in groups.items()}
+            line = ", ".join(f"{k} {v:.1f} % of {len(groups[k])}" for k, v in result.items())
+            return f"{args.eval_split} climb words: {line}", result
         return score
     cfg = EvalConfig(split=args.eval_split, image_size=image_size)
 
@@ -140,6 +164,8 @@ def main() -> None:
     ap.add_argument("--eval-episodes", type=int, default=None,
                     help="unseen episodes scored (default: 60 instructions for turns, 10 episodes for the others)")
     ap.add_argument("--mirror", action="store_true", help="also the mirrored samples (as data.mirror)")
+    ap.add_argument("--climb-note", action="store_true", help="climbs: answers first copy the climb's height "
+                    "(data.climb_note: \"Up 10 m. Level off.\")")
     ap.add_argument("--threads", type=int, default=2)
     ap.add_argument("--init", help="train this checkpoint instead of a fresh model (its tokenizer is used)")
     ap.add_argument("--save", help="write the trained checkpoint here (with PROVENANCE.json)")
@@ -179,7 +205,7 @@ def main() -> None:
     model.tower_cache = FrozenTowerCache(model)
     records = load_dataset(args.data, "train")
     frames = FrameStore(records, proc.image_size)
-    samples = task_samples(args.task, records, args.mirror)
+    samples = task_samples(args.task, records, args.mirror, args.climb_note)
     score = scorer(args.task, args, records, proc.image_size)
     print(f"{len(samples)} {args.task} samples from {len(records)} episodes; {args.init or 'a fresh embedded model'}, "
           f"batch {args.batch}, lr {args.lr}")

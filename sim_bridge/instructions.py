@@ -159,6 +159,19 @@ def sentence(parts: list[str], rng: np.random.Generator) -> str:
     return text.rstrip(".") + "."
 
 
+#: The clauses that state a height the drone can compare with the height it has climbed.
+_HEIGHT_CLAUSES = {kind: [re.compile(re.escape(t).replace(re.escape("{h}"), r"(\d+)"), re.IGNORECASE) for t in TEMPLATES[kind]]
+                   for kind in ("climb_by", "climb_to", "descend")}
+
+
+def height_clause(text: str) -> tuple[str, int] | None:
+    """(kind, metres) of the first clause of `text` that states a height ("go up about 10 metres" ->
+    ("climb_by", 10)); None without one (a roof to climb to is seen, not stated)."""
+    found = [(m.start(), kind, int(m.group(1))) for kind, patterns in _HEIGHT_CLAUSES.items()
+             for pattern in patterns if (m := pattern.search(text))]
+    return min(found)[1:] if found else None
+
+
 def round_metres(d: float, step: int = 10) -> int:
     """Distances as people say them: to the nearest 10 m (5 m below 20 m), never 0."""
     step = 5 if d < 20 else step

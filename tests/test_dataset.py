@@ -9,14 +9,18 @@ import numpy as np
 import pytest
 
 from aeroact_ros.actions import action_weights, expand_merged, merge_actions, parse_action
-from aeroact_ros.prompts import IMAGE_TOKEN, landmark_prompt
+from aeroact_ros.prompts import IMAGE_TOKEN, climb_prompt, landmark_prompt
 from aeroact_ros.training.dataset import (
     DEAF_INSTRUCTION,
+    LEVEL_OFF,
     AeroActDataset,
     DataConfig,
     DatasetError,
     FrameStore,
+    NOTE,
     build_samples,
+    climb_notes,
+    climb_samples,
     config_from_dict,
     landmark_name,
     landmark_samples,
@@ -275,6 +279,63 @@ def test_landmark_words_name_the_landmark_flown_to_at_every_step_from_text_alone
     assert "landmarks" not in build_samples(records, replace(cfg, deaf=True)).task_counts  # the words are the instruction's
     with pytest.raises(DatasetError, match="data.landmarks needs the export's sights.json"):
         landmark_samples(replace(records[0], sights=[]), cfg)
+
+
+def test_climb_words_climb_on_level_off_and_come_back_from_past_the_height():
+    actions = ["ascend"] * 4 + ["turn_left"] * 2 + ["forward"] * 3 + ["descend"] * 2 + ["forward", "stop"]
+    rec = Record("ep0", "Climb about 8 metres, turn left, fly on and drop down to roughly 4 metres.", actions,
+                 frames=[Path(f"{i}.png") for i in range(len(actions) + 1)])  # never read: build_samples checks indices
+    cfg = DataConfig(action_history=6, prompt_style="short", climbs=True, lambda_climbs=0.5, overshoot=2)
+    samples = climb_samples(rec, cfg)
+    assert [s.answer for s in samples] == [
+        "Ascend 6 units.", "Ascend 2 units.", LEVEL_OFF, "Descend 2 units.", "Descend 4 units.",  # the climb
+        "Descend 4 units.", LEVEL_OFF, "Ascend 2 units.", "Ascend 4 units."]  # the descent
+    assert all(s.task == "climbs" and s.frames == () and IMAGE_TOKEN not in s.prompt and s.weight == 0.5 for s in samples)
+    flown = [m.text for m in merge_actions(actions)]
+    assert samples[0].prompt == climb_prompt(rec.instruction, [], 6)
+    assert samples[0].prompt.endswith("You have not moved yet. Climb on?")
+    assert samples[2].prompt == climb_prompt(rec.instruction, flown[:2], 6)  # levelling at 8 m
+    # 1 and 2 primitives past it: the climb as one run, re-merged as a policy would have flown it
+    assert "Last actions: ascend 6 units; ascend 4 units. Climbed 10 m" in samples[3].prompt
+    assert "Last actions: ascend 6 units; ascend 6 units. Climbed 12 m" in samples[4].prompt
+    assert "Last actions: ascend 6 units; ascend 2 units; turn left 30 degrees; move forward 15 units; descend 6 units. " \
+        "Climbed 2 m" in samples[7].prompt  # 2 m past the descent -> back up 2
+    assert len(climb_samples(rec, replace(cfg, overshoot=0))) == 5  # 2 climbing, 1 descending, 2 levelling
+    assert len(climb_samples(rec, replace(cfg, mirror=True))) == 2 * len(samples)
+    built = build_samples([rec], cfg)
+    assert built.task_counts["climbs"] == len(samples) and built.weight_shares()["climbs"] > 0
+    assert "climbs" not in build_samples([rec], replace(cfg, deaf=True)).task_counts
+    assert "climbs" not in build_samples([rec], replace(cfg, climbs=False)).task_counts
+    with pytest.raises(DatasetError, match="overshoot"):
+        DataConfig(overshoot=-1)
+
+
+def test_climb_notes_copy_the_stated_height_before_the_action():
+    from sim_bridge.episodes import SubInstruction
+
+    actions = ["ascend"] * 4 + ["turn_left"] * 2 + ["forward"] * 3 + ["ascend"] * 2 + ["forward", "stop"]
+    subs = [SubInstruction("Take off and ascend to roughly 10 metres, then turn left.", 0, 9),
+            SubInstruction("Go up about 4 metres and fly on to the park.", 9, len(actions))]
+    rec = Record("ep0", " ".join(s.text for s in subs), actions, frames=[Path(f"{i}.png") for i in range(len(actions) + 1)],
+                 sub_instructions=subs)
+    cfg = DataConfig(action_history=6, prompt_style="short", climb_note=True, climbs=True, overshoot=1)
+    merged = merge_actions(actions)  # ascend 6, ascend 2, turn left 30, forward 15, ascend 4, forward 5, stop
+    # climbing and the step after each climb; the note comes from the segment the climb is in
+    assert climb_notes(rec, cfg) == {0: "To 10 m.", 1: "To 10 m.", 2: "To 10 m.", 4: "Up 4 m.", 5: "Up 4 m."}
+    nav = navigation_samples(rec, cfg)
+    assert [s.target for s in nav[:4]] == ["To 10 m. " + merged[0].text, "To 10 m. " + merged[1].text,
+                                           "To 10 m. " + merged[2].text, merged[3].text]
+    assert [s.answer for s in nav] == [m.text for m in merged]  # labels (and so their weights) unchanged
+    assert [s.answer for s in climb_samples(rec, cfg)] == [
+        "To 10 m. Ascend 6 units.", "To 10 m. Ascend 2 units.", "To 10 m. Level off.", "To 10 m. Descend 2 units.",
+        "Up 4 m. Ascend 4 units.", "Up 4 m. Level off.", "Up 4 m. Descend 2 units."]
+    with_sight = replace(nav[0], sight="The park is not in view.")
+    assert with_sight.target == f"The park is not in view. To 10 m. {merged[0].text}"
+    assert NOTE.sub("", "The park is not in view. Up 10 m.") == "The park is not in view."
+    sight = "The park is straight ahead, about 30 metres away."
+    assert NOTE.sub("", sight) == sight
+    assert climb_notes(replace(rec, sub_instructions=[]), cfg) == {}  # no segments (or no stated height): no notes
+    assert all(not s.note for s in navigation_samples(rec, replace(cfg, climb_note=False)))
 
 
 def test_mirror_adds_the_same_flight_in_the_mirrored_city(export_dir):

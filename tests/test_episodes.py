@@ -94,6 +94,23 @@ def test_text_states_every_stop_and_pass_point(episodes):
     assert all("{side}" in t for t in ins.TEMPLATES["turn_around"])
 
 
+def test_height_clause_reads_the_height_every_climb_states(episodes):
+    """`height_clause` (the climb notes' labels) finds the kind and metres the generator stated."""
+    checked = 0
+    for e in episodes:
+        for s in e.sub_instructions:
+            altitude = s.spec["altitude"]
+            stated = (altitude["kind"], altitude["h"]) if altitude and "h" in altitude else None
+            assert ins.height_clause(s.text) == stated, s.text
+            checked += stated is not None
+    assert checked >= 10
+    for kind in ("climb_by", "climb_to", "descend"):
+        for template in ins.TEMPLATES[kind]:
+            assert ins.height_clause("Take off, " + template.format(h=35) + ", then turn left.") == (kind, 35)
+    assert ins.height_clause("Climb to the roof height of the red tower.") is None  # seen, not stated
+    assert ins.height_clause("Fly about 40 metres, then climb about 10 metres.") == ("climb_by", 10)
+
+
 def test_reference_paths_do_not_zigzag(episodes):
     """No turn -> forward -> opposite turn: the expert accepts a waypoint within tolerance."""
     opposite = {"turn_left": "turn_right", "turn_right": "turn_left"}

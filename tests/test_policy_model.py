@@ -147,8 +147,8 @@ def test_image_positions_tell_the_slots_apart(tiny, tmp_path):
     assert model.image_positions is None and not model.config.image_positions  # off by default
 
 
-def test_a_sight_checkpoint_decodes_free_with_room_for_the_sight(tiny, tmp_path, monkeypatch):
-    from aeroact_ros.policy import SIGHT_TOKENS, AeroActPolicy
+def test_a_sight_or_climb_note_checkpoint_decodes_free_with_room_for_its_words(tiny, tmp_path, monkeypatch):
+    from aeroact_ros.policy import NOTE_TOKENS, SIGHT_TOKENS, AeroActPolicy
     from aeroact_ros.policy import decoding
 
     model, proc = tiny
@@ -163,6 +163,14 @@ def test_a_sight_checkpoint_decodes_free_with_room_for_the_sight(tiny, tmp_path,
     monkeypatch.setattr(decoding, "generate", lambda *a, **k: calls.append((a[4], k["constrained"])) or "x")
     AeroActPolicy(tmp_path, max_new_tokens=16).decide(frames(2), INSTRUCTION)
     assert calls == [(16 + SIGHT_TOKENS, False)]  # the grammar holds actions, not sights
+    proc.climb_note = True
+    try:
+        proc.save_pretrained(tmp_path)
+    finally:
+        proc.climb_note = False
+    assert AeroActProcessor.from_pretrained(tmp_path).climb_note
+    AeroActPolicy(tmp_path, max_new_tokens=16).decide(frames(2), INSTRUCTION)
+    assert calls[-1] == (16 + NOTE_TOKENS, False)  # nor climb notes
 
 
 def test_preset_sizes():

@@ -151,11 +151,12 @@ def test_a_malformed_export_ends_training_with_a_one_line_error(tmp_path, capsys
     assert message.startswith("aeroact-train:") and "\n" not in message and "e0" in message
 
 
-def test_a_sight_run_saves_a_processor_that_decodes_sights(tmp_path):
+def test_a_sight_and_climb_note_run_saves_a_processor_that_decodes_them(tmp_path):
     from aeroact_ros.policy.processing import AeroActProcessor
 
     recipe = tiny_recipe(tmp_path, 2, max_steps=20, logging_steps=5, save_steps=100)
-    recipe["data"].update(sight=True, action_history=2, prompt_style="short")
+    recipe["data"].update(sight=True, climb_note=True, climbs=True, action_history=2, prompt_style="short")
     provenance = train(RunConfig.from_dict(recipe))
     assert provenance["final_logged_loss"] < provenance["first_logged_loss"]
-    assert AeroActProcessor.from_pretrained(tmp_path / "model").sight
+    saved = AeroActProcessor.from_pretrained(tmp_path / "model")
+    assert saved.sight and saved.climb_note

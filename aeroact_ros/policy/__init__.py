@@ -50,6 +50,7 @@ class Policy(ABC):
 #: Room for a sight sentence before the action ("The bridge over the river is slightly to your
 #: right, about 40 metres away." is ~20 tokens of the embedded tokenizer).
 SIGHT_TOKENS = 32
+NOTE_TOKENS = 8  # "Up 10 m." is 5
 
 
 class AeroActPolicy(Policy):
@@ -83,15 +84,15 @@ class AeroActPolicy(Policy):
         self.caches = make_caches(self.model, self.processor, cache, prefix_cache, cache_frames)
 
     def decide(self, frames: Sequence[np.ndarray], instruction: str, previous: Sequence[str] = ()) -> str:
-        """The action text. A checkpoint trained to say what it sees first (`processor.sight`)
-        decodes free, sight sentence and then the action, and `parse_action` reads the action;
-        the grammar of constrained decoding holds actions only."""
+        """The action text. A checkpoint trained to say what it sees first (`processor.sight`) or
+        a climb's height (`processor.climb_note`) decodes free, those words and then the action, and
+        `parse_action` reads the action; the grammar of constrained decoding holds actions only."""
         from aeroact_ros.policy.decoding import generate
 
-        sight = self.processor.sight
+        sight, note = self.processor.sight, self.processor.climb_note
         return generate(self.model, self.processor, frames, instruction,
-                        self.max_new_tokens + (SIGHT_TOKENS if sight else 0),
-                        constrained=self.constrained and not sight, space=self.space, caches=self.caches,
+                        self.max_new_tokens + (SIGHT_TOKENS if sight else 0) + (NOTE_TOKENS if note else 0),
+                        constrained=self.constrained and not (sight or note), space=self.space, caches=self.caches,
                         selection=self.selection, previous=previous)
 
     def reset(self) -> None:

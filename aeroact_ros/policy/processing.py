@@ -58,12 +58,14 @@ class AeroActProcessor:
 
     def __init__(self, tokenizer: PreTrainedTokenizerBase, image_size: int = 96, patch_size: int = 16,
                  stc_grid: int = 2, prompt_style: str = "paper", action_history: int | None = None,
-                 trajectory_instruction: bool = False, sight: bool = False) -> None:
+                 trajectory_instruction: bool = False, sight: bool = False, climb_note: bool = False) -> None:
         """prompt_style / action_history: the navigation prompt the model was trained on
         (`prompts.navigation_prompt`; action_history None = the paper's prompt without the
         drone's own actions); trajectory_instruction: its trajectory-reasoning prompts quoted the
         instruction (`prompts.trajectory_prompt`); sight: its navigation answers start with what the
-        frame shows of the landmark flown to (`DataConfig.sight`), so they are decoded free."""
+        frame shows of the landmark flown to (`DataConfig.sight`); climb_note: its climbs' answers
+        first copy the height the instruction states (`DataConfig.climb_note`). Either way its
+        navigation answers are decoded free."""
         self.tokenizer = tokenizer
         self.image_size = image_size
         self.patch_size = patch_size
@@ -72,6 +74,7 @@ class AeroActProcessor:
         self.action_history = action_history
         self.trajectory_instruction = trajectory_instruction
         self.sight = sight
+        self.climb_note = climb_note
         self.image_token_id = tokenizer.convert_tokens_to_ids(IMAGE_TOKEN)
         if self.image_token_id is None or self.image_token_id == tokenizer.unk_token_id:
             raise ValueError(f"tokenizer has no {IMAGE_TOKEN!r} token; build it with build_tokenizer")
@@ -162,7 +165,8 @@ class AeroActProcessor:
         self.tokenizer.save_pretrained(directory)
         settings = {"image_size": self.image_size, "patch_size": self.patch_size, "stc_grid": self.stc_grid,
                     "prompt_style": self.prompt_style, "action_history": self.action_history,
-                    "trajectory_instruction": self.trajectory_instruction, "sight": self.sight}
+                    "trajectory_instruction": self.trajectory_instruction, "sight": self.sight,
+                    "climb_note": self.climb_note}
         (directory / PROCESSOR_FILE).write_text(json.dumps(settings, indent=2) + "\n")
 
     @classmethod

@@ -15,13 +15,17 @@ The sample kinds share one next-token format:
   and the next one after N turns, weight ``lambda_turns``: a dense signal for reading "left" and
   "right" out of the instruction, which the navigation loss alone did not teach (README, "Learner");
 - landmark words (ours, off by default; text only): the instruction and the actions flown so far
-  -> the landmark flown to now, weight ``lambda_landmarks``: the first words of a sight.
+  -> the landmark flown to now, weight ``lambda_landmarks``: the first words of a sight;
+- climb words (ours, off by default; text only): the instruction and the actions flown so far
+  -> climb on by how much, or level off, at every step of a climb and the step after it, also
+  past the height the expert levelled at; weight ``lambda_climbs``.
 
 Samples hold frame *indices*; pixels are decoded lazily by `FrameStore` so a large export
 never has to fit in memory before training starts.
 """
 from __future__ import annotations
 
+import itertools
 import re
 from collections import Counter
 from collections.abc import Callable, Iterable, Iterator, Sequence
@@ -32,12 +36,12 @@ from typing import Any, Protocol
 import numpy as np
 from PIL import Image
 
-from aeroact_ros.actions import MergedAction, action_weights, changes_action, merge_actions
+from aeroact_ros.actions import LABEL_PREFIX, MergedAction, action_weights, changes_action, merge_actions
 from aeroact_ros.keyframes import HISTORY_STRATEGIES, sample_keyframe_indices, select_history
-from aeroact_ros.prompts import (PROMPT_STYLES, landmark_prompt, navigation_prompt, spatial_prompt, trajectory_prompt,
-                                 turns_prompt)
+from aeroact_ros.prompts import (PROMPT_STYLES, climb_prompt, landmark_prompt, navigation_prompt, spatial_prompt,
+                                 trajectory_prompt, turns_prompt)
 
-TASKS = ("nav", "sp", "tr", "turns", "landmarks")
+TASKS = ("nav", "sp", "tr", "turns", "landmarks", "climbs")
 #: Instruction the "deaf" control sees instead of the real one.
 DEAF_INSTRUCTION = "Follow the route."
 
@@ -107,6 +111,19 @@ class DataConfig:
     # the first words of its sight. Copying the right name is a text skill, taught like the turns.
     landmarks: bool = False
     lambda_landmarks: float = 1.0
+    # Climb-word task (text only): at each step of a climb or descent and at the step after it,
+    # the instruction and the actions flown so far -> "Ascend 6 units." / "Level off.", and
+    # `overshoot` more states per levelling step, 1..N primitives past the expert's height ->
+    # back by as much. Closed loop, sight models climbed on past the named height until the
+    # 42-climb guard stopped them: comparing "Climbed 24 m" with "about 20 metres" is a text skill.
+    climbs: bool = False
+    lambda_climbs: float = 1.0
+    overshoot: int = 3
+    # Answers of the steps of a climb or descent and of the step after it (navigation and climb
+    # words) first copy the height its clause states: "Up 10 m." ("climb about 10 metres"),
+    # "To 20 m." ("rise to an altitude of around 20 metres"). The climb words learnt to compare
+    # the climbed height with the instruction's only once they had copied it next to the answer.
+    climb_note: bool = False
 
     def __post_init__(self) -> None:
         if self.max_merge < 1:
@@ -123,6 +140,8 @@ class DataConfig:
             raise DatasetError(f"action_history must be None or >= 0, got {self.action_history}")
         if not (0.0 <= self.sp_fraction <= 1.0 and 0.0 <= self.tr_fraction <= 1.0):
             raise DatasetError("sp_fraction and tr_fraction must be within [0, 1]")
+        if self.overshoot < 0:
+            raise DatasetError(f"overshoot must be >= 0, got {self.overshoot}")
         if not 0.0 < self.transition_weight < float("inf"):
             raise DatasetError(f"transition_weight must be a positive number, got {self.transition_weight}")
 
@@ -140,11 +159,12 @@ class Sample:
     mirrored: bool = False  # frames flipped left-right (the text is already mirrored)
     transition: bool = False  # navigation: the label changes the action just flown (`changes_action`)
     sight: str = ""  # navigation with `DataConfig.sight`: said before the answer, and supervised too
+    note: str = ""  # navigation with `DataConfig.climb_note`: the climb's stated height, after the sight
 
     @property
     def target(self) -> str:
-        """The text the model learns to write: the sight, if any, then the answer."""
-        return f"{self.sight} {self.answer}" if self.sight else self.answer
+        """The text the model learns to write: the sight and the climb note, if any, then the answer."""
+        return " ".join(t for t in (self.sight, self.note, self.answer) if t)
 
 
 def instruction_for(record: EpisodeRecord, cfg: DataConfig) -> str:
@@ -204,9 +224,10 @@ def navigation_samples(record: EpisodeRecord, cfg: DataConfig) -> list[Sample]:
     instruction = instruction_for(record, cfg)
     if cfg.sight:
         _need_sights(record, "data.sight")
+    notes = climb_notes(record, cfg) if cfg.climb_note else {}
     return [Sample("nav", record.episode_id, tuple(frames), nav_prompt(text(instruction), len(frames), previous, cfg),
                    text(step.text), mirrored=mirrored, transition=changes_action(previous, step.text),
-                   sight=text(record.sights[step.start]) if cfg.sight else "")
+                   sight=text(record.sights[step.start]) if cfg.sight else "", note=notes.get(len(previous), ""))
             for mirrored, text, frames, previous, step in _flown_steps(record, cfg)]
 
 
@@ -232,6 +253,78 @@ def landmark_samples(record: EpisodeRecord, cfg: DataConfig) -> list[Sample]:
     return [Sample("landmarks", record.episode_id, (), landmark_prompt(text(instruction), previous, cfg.action_history or 0),
                    landmark_name(record.sights[step.start]), cfg.lambda_landmarks, mirrored=mirrored)
             for mirrored, text, _, previous, step in _flown_steps(record, cfg)]
+
+
+VERTICAL = {"ascend": "descend", "descend": "ascend"}  # each vertical primitive and the one that undoes it
+LEVEL_OFF = "Level off."
+
+
+def _answer(text: str) -> str:
+    """A label as a short answer: "The next action is ascend 6 units." -> "Ascend 6 units."."""
+    words = text.removeprefix(LABEL_PREFIX)
+    return words[:1].upper() + words[1:]
+
+
+NOTE = re.compile(r"\s*\b(?:Up|To) \d+ m\.$")  # a climb note at the end of the text said before the action
+
+
+def climb_note(segment_text: str) -> str:
+    """The note of a segment's climb: "Up 10 m." / "To 20 m."; "" when its text states no height."""
+    from sim_bridge.instructions import height_clause
+
+    stated = height_clause(segment_text)
+    if stated is None:
+        return ""
+    return f"{'Up' if stated[0] == 'climb_by' else 'To'} {stated[1]} m."
+
+
+def climb_notes(record: EpisodeRecord, cfg: DataConfig) -> dict[int, str]:
+    """{merged step index: climb note} for each step of a climb or descent and the step after it,
+    from the sub-instruction the climb starts in (`DataConfig.climb_note`)."""
+    merged = merge_actions(list(record.actions), max_merge=cfg.max_merge)
+    notes: dict[int, str] = {}
+    for t, step in enumerate(merged):
+        first = t
+        while first > 0 and merged[first - 1].name in VERTICAL:
+            first -= 1
+        if step.name not in VERTICAL and first == t:
+            continue  # neither climbing nor just levelled
+        start = merged[first].start
+        segment = next((s for s in record.sub_instructions if getattr(s, "start", -1) <= start < getattr(s, "end", -1)), None)
+        note = climb_note(segment.text) if segment is not None else ""
+        if note:
+            notes[t] = note
+    return notes
+
+
+def climb_samples(record: EpisodeRecord, cfg: DataConfig) -> list[Sample]:
+    """Text-only climb-word samples of one episode (`DataConfig.climbs`): each vertical step and
+    the step after a vertical run, plus that step's states `cfg.overshoot` primitives past it."""
+    merged = merge_actions(list(record.actions), max_merge=cfg.max_merge)
+    instruction = instruction_for(record, cfg)
+    notes = climb_notes(record, cfg) if cfg.climb_note else {}
+    out = []
+
+    def add(text: Callable[[str], str], previous: list[str], answer: str, mirrored: bool) -> None:
+        note = notes.get(t, "")
+        out.append(Sample("climbs", record.episode_id, (), climb_prompt(text(instruction), previous, cfg.action_history or 0),
+                          f"{note} {answer}" if note else answer, cfg.lambda_climbs, mirrored=mirrored))
+
+    for mirrored, text, _, previous, step in _flown_steps(record, cfg):
+        t = len(previous)
+        if step.name in VERTICAL:
+            add(text, previous, _answer(step.text), mirrored)
+            continue
+        run = list(itertools.takewhile(lambda m: m.name == merged[t - 1].name, reversed(merged[:t])))
+        if not run or run[0].name not in VERTICAL:
+            continue
+        add(text, previous, LEVEL_OFF, mirrored)
+        name, flown = run[0].name, sum(m.count for m in run)
+        for extra in range(1, cfg.overshoot + 1):
+            past = [text(m.text) for m in merge_actions([name] * (flown + extra), max_merge=cfg.max_merge)]
+            back = merge_actions([VERTICAL[name]] * extra, max_merge=cfg.max_merge)[0].text
+            add(text, previous[:t - len(run)] + past, _answer(back), mirrored)
+    return out
 
 
 #: A turn: a side word after a turning verb ("turn right", "rotate slowly left", "swing to the right").
@@ -355,6 +448,8 @@ def build_samples(records: Sequence[EpisodeRecord], cfg: DataConfig) -> BuiltDat
         samples += [s for r in records for s in turn_samples(r, cfg)]
     if cfg.landmarks and not cfg.deaf:
         samples += [s for r in records for s in landmark_samples(r, cfg)]
+    if cfg.climbs and not cfg.deaf:
+        samples += [s for r in records for s in climb_samples(r, cfg)]
     n_frames = {r.episode_id: len(r.frames) for r in records}
     for s in samples:
         if s.frames and (max(s.frames) >= n_frames[s.episode_id] or min(s.frames) < 0):

@@ -33,7 +33,7 @@ from aeroact_ros.policy import checkpoint_dir, read_provenance
 from aeroact_ros.policy.baselines import BaselineError
 from aeroact_ros.safety import Pose
 from aeroact_ros.state import Phase
-from aeroact_ros.training.dataset import DEAF_INSTRUCTION, config_from_dict, sight_parts
+from aeroact_ros.training.dataset import DEAF_INSTRUCTION, NOTE, config_from_dict, sight_parts
 from aeroact_ros.worker import InlineDecider
 from msg_adapters.airsim import CHANNEL_ORDERS, EPISODE_FRAMES
 from sim_bridge.env import EnvError
@@ -359,6 +359,7 @@ def stepwise_accuracy(spec: str, cfg: EvalConfig, max_merge: int = 3) -> dict[st
             said, _, action = (told(policy, frames, instruction, previous, truth()) if cfg.given_sight
                                else policy.decide(frames, instruction, previous)).strip().rpartition(LABEL_PREFIX)
             text = LABEL_PREFIX + action if _ else action
+            said = NOTE.sub("", said)  # a climb note after the sight is not part of it
             if said.strip() and not cfg.given_sight:
                 sights.append(sight_match(said.strip(), truth()))
                 if not sights[-1][1]:
