@@ -70,7 +70,7 @@ def turn_scores(model, proc, instructions: list[str]) -> tuple[float, float]:
     return 100.0 * firsts / max(1, n), 100.0 * lists / max(1, n)
 
 
-def task_samples(task: str, records, mirror: bool, note: bool = False):
+def task_samples(task: str, records, mirror: bool, note: str = ""):
     cfg = DataConfig(mirror=mirror)
     if task == "turns":
         return [s for r in records for s in turn_samples(r, cfg)]
@@ -164,8 +164,9 @@ def main() -> None:
     ap.add_argument("--eval-episodes", type=int, default=None,
                     help="unseen episodes scored (default: 60 instructions for turns, 10 episodes for the others)")
     ap.add_argument("--mirror", action="store_true", help="also the mirrored samples (as data.mirror)")
-    ap.add_argument("--climb-note", action="store_true", help="climbs: answers first copy the climb's height "
-                    "(data.climb_note: \"Up 10 m. Level off.\")")
+    ap.add_argument("--climb-note", choices=("height", "clause"), default="",
+                    help="climbs: answers first copy the climb's height (data.climb_note: \"Up 10 m. Level off.\", "
+                    "or its clause's words)")
     ap.add_argument("--threads", type=int, default=2)
     ap.add_argument("--init", help="train this checkpoint instead of a fresh model (its tokenizer is used)")
     ap.add_argument("--save", help="write the trained checkpoint here (with PROVENANCE.json)")

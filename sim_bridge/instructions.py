@@ -164,10 +164,11 @@ _HEIGHT_CLAUSES = {kind: [re.compile(re.escape(t).replace(re.escape("{h}"), r"(\
                    for kind in ("climb_by", "climb_to", "descend")}
 
 
-def height_clause(text: str) -> tuple[str, int] | None:
-    """(kind, metres) of the first clause of `text` that states a height ("go up about 10 metres" ->
-    ("climb_by", 10)); None without one (a roof to climb to is seen, not stated)."""
-    found = [(m.start(), kind, int(m.group(1))) for kind, patterns in _HEIGHT_CLAUSES.items()
+def height_clause(text: str) -> tuple[str, int, str] | None:
+    """(kind, metres, the clause's words) of the first clause of `text` that states a height ("Go
+    up about 10 metres, then" -> ("climb_by", 10, "Go up about 10 metres")); None without one (a
+    roof to climb to is seen, not stated)."""
+    found = [(m.start(), kind, int(m.group(1)), m.group(0)) for kind, patterns in _HEIGHT_CLAUSES.items()
              for pattern in patterns if (m := pattern.search(text))]
     return min(found)[1:] if found else None
 

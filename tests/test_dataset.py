@@ -318,7 +318,7 @@ def test_climb_notes_copy_the_stated_height_before_the_action():
             SubInstruction("Go up about 4 metres and fly on to the park.", 9, len(actions))]
     rec = Record("ep0", " ".join(s.text for s in subs), actions, frames=[Path(f"{i}.png") for i in range(len(actions) + 1)],
                  sub_instructions=subs)
-    cfg = DataConfig(action_history=6, prompt_style="short", climb_note=True, climbs=True, overshoot=1)
+    cfg = DataConfig(action_history=6, prompt_style="short", climb_note="height", climbs=True, overshoot=1)
     merged = merge_actions(actions)  # ascend 6, ascend 2, turn left 30, forward 15, ascend 4, forward 5, stop
     # climbing and the step after each climb; the note comes from the segment the climb is in
     assert climb_notes(rec, cfg) == {0: "To 10 m.", 1: "To 10 m.", 2: "To 10 m.", 4: "Up 4 m.", 5: "Up 4 m."}
@@ -335,7 +335,13 @@ def test_climb_notes_copy_the_stated_height_before_the_action():
     sight = "The park is straight ahead, about 30 metres away."
     assert NOTE.sub("", sight) == sight
     assert climb_notes(replace(rec, sub_instructions=[]), cfg) == {}  # no segments (or no stated height): no notes
-    assert all(not s.note for s in navigation_samples(rec, replace(cfg, climb_note=False)))
+    assert all(not s.note for s in navigation_samples(rec, replace(cfg, climb_note="")))
+    # the clause's own words, as the instruction writes them
+    assert climb_notes(rec, replace(cfg, climb_note="clause"))[4] == "Height: Go up about 4 metres."
+    assert climb_notes(rec, replace(cfg, climb_note="clause"))[0] == "Height: ascend to roughly 10 metres."
+    assert NOTE.sub("", "The park is not in view. Height: go up about 4 metres.") == "The park is not in view."
+    with pytest.raises(DatasetError, match="climb_note must be one of"):
+        DataConfig(climb_note="yes")
 
 
 def test_mirror_adds_the_same_flight_in_the_mirrored_city(export_dir):

@@ -101,14 +101,17 @@ def test_height_clause_reads_the_height_every_climb_states(episodes):
         for s in e.sub_instructions:
             altitude = s.spec["altitude"]
             stated = (altitude["kind"], altitude["h"]) if altitude and "h" in altitude else None
-            assert ins.height_clause(s.text) == stated, s.text
+            found = ins.height_clause(s.text)
+            assert (found and found[:2]) == (stated or None), s.text
+            assert found is None or found[2] in s.text
             checked += stated is not None
     assert checked >= 10
     for kind in ("climb_by", "climb_to", "descend"):
         for template in ins.TEMPLATES[kind]:
-            assert ins.height_clause("Take off, " + template.format(h=35) + ", then turn left.") == (kind, 35)
+            clause = template.format(h=35)
+            assert ins.height_clause("Take off, " + clause + ", then turn left.") == (kind, 35, clause)
     assert ins.height_clause("Climb to the roof height of the red tower.") is None  # seen, not stated
-    assert ins.height_clause("Fly about 40 metres, then climb about 10 metres.") == ("climb_by", 10)
+    assert ins.height_clause("Fly about 40 metres, then climb about 10 metres.") == ("climb_by", 10, "climb about 10 metres")
 
 
 def test_reference_paths_do_not_zigzag(episodes):

@@ -163,12 +163,12 @@ def test_a_sight_or_climb_note_checkpoint_decodes_free_with_room_for_its_words(t
     monkeypatch.setattr(decoding, "generate", lambda *a, **k: calls.append((a[4], k["constrained"])) or "x")
     AeroActPolicy(tmp_path, max_new_tokens=16).decide(frames(2), INSTRUCTION)
     assert calls == [(16 + SIGHT_TOKENS, False)]  # the grammar holds actions, not sights
-    proc.climb_note = True
+    proc.climb_note = "height"
     try:
         proc.save_pretrained(tmp_path)
     finally:
-        proc.climb_note = False
-    assert AeroActProcessor.from_pretrained(tmp_path).climb_note
+        proc.climb_note = ""
+    assert AeroActProcessor.from_pretrained(tmp_path).climb_note == "height"
     AeroActPolicy(tmp_path, max_new_tokens=16).decide(frames(2), INSTRUCTION)
     assert calls[-1] == (16 + NOTE_TOKENS, False)  # nor climb notes
 

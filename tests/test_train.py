@@ -155,8 +155,8 @@ def test_a_sight_and_climb_note_run_saves_a_processor_that_decodes_them(tmp_path
     from aeroact_ros.policy.processing import AeroActProcessor
 
     recipe = tiny_recipe(tmp_path, 2, max_steps=20, logging_steps=5, save_steps=100)
-    recipe["data"].update(sight=True, climb_note=True, climbs=True, action_history=2, prompt_style="short")
+    recipe["data"].update(sight=True, climb_note="clause", climbs=True, action_history=2, prompt_style="short")
     provenance = train(RunConfig.from_dict(recipe))
     assert provenance["final_logged_loss"] < provenance["first_logged_loss"]
     saved = AeroActProcessor.from_pretrained(tmp_path / "model")
-    assert saved.sight and saved.climb_note
+    assert saved.sight and saved.climb_note == "clause"

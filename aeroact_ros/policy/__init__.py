@@ -50,7 +50,7 @@ class Policy(ABC):
 #: Room for a sight sentence before the action ("The bridge over the river is slightly to your
 #: right, about 40 metres away." is ~20 tokens of the embedded tokenizer).
 SIGHT_TOKENS = 32
-NOTE_TOKENS = 8  # "Up 10 m." is 5
+NOTE_TOKENS = 16  # "Height: rise to an altitude of around 20 metres." is 11
 
 
 class AeroActPolicy(Policy):

@@ -58,13 +58,13 @@ class AeroActProcessor:
 
     def __init__(self, tokenizer: PreTrainedTokenizerBase, image_size: int = 96, patch_size: int = 16,
                  stc_grid: int = 2, prompt_style: str = "paper", action_history: int | None = None,
-                 trajectory_instruction: bool = False, sight: bool = False, climb_note: bool = False) -> None:
+                 trajectory_instruction: bool = False, sight: bool = False, climb_note: str = "") -> None:
         """prompt_style / action_history: the navigation prompt the model was trained on
         (`prompts.navigation_prompt`; action_history None = the paper's prompt without the
         drone's own actions); trajectory_instruction: its trajectory-reasoning prompts quoted the
         instruction (`prompts.trajectory_prompt`); sight: its navigation answers start with what the
         frame shows of the landmark flown to (`DataConfig.sight`); climb_note: its climbs' answers
-        first copy the height the instruction states (`DataConfig.climb_note`). Either way its
+        first copy the height the instruction states (`DataConfig.climb_note`, its style; "" none). Either way its
         navigation answers are decoded free."""
         self.tokenizer = tokenizer
         self.image_size = image_size

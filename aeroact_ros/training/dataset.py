@@ -42,6 +42,7 @@ from aeroact_ros.prompts import (PROMPT_STYLES, climb_prompt, landmark_prompt, n
                                  trajectory_prompt, turns_prompt)
 
 TASKS = ("nav", "sp", "tr", "turns", "landmarks", "climbs")
+CLIMB_NOTES = ("", "height", "clause")
 #: Instruction the "deaf" control sees instead of the real one.
 DEAF_INSTRUCTION = "Follow the route."
 
@@ -120,10 +121,12 @@ class DataConfig:
     lambda_climbs: float = 1.0
     overshoot: int = 3
     # Answers of the steps of a climb or descent and of the step after it (navigation and climb
-    # words) first copy the height its clause states: "Up 10 m." ("climb about 10 metres"),
-    # "To 20 m." ("rise to an altitude of around 20 metres"). The climb words learnt to compare
-    # the climbed height with the instruction's only once they had copied it next to the answer.
-    climb_note: bool = False
+    # words) first copy the height its clause states (`CLIMB_NOTES`): "height" as "Up 10 m."
+    # ("climb about 10 metres") / "To 20 m." ("rise to an altitude of around 20 metres"),
+    # "clause" as the clause's own words, "Height: climb about 10 metres.". The climb words
+    # learnt to compare the climbed height with the instruction's only once it was copied next
+    # to the answer. "": no note.
+    climb_note: str = ""
 
     def __post_init__(self) -> None:
         if self.max_merge < 1:
@@ -140,6 +143,8 @@ class DataConfig:
             raise DatasetError(f"action_history must be None or >= 0, got {self.action_history}")
         if not (0.0 <= self.sp_fraction <= 1.0 and 0.0 <= self.tr_fraction <= 1.0):
             raise DatasetError("sp_fraction and tr_fraction must be within [0, 1]")
+        if self.climb_note not in CLIMB_NOTES:
+            raise DatasetError(f"climb_note must be one of {CLIMB_NOTES}, got {self.climb_note!r}")
         if self.overshoot < 0:
             raise DatasetError(f"overshoot must be >= 0, got {self.overshoot}")
         if not 0.0 < self.transition_weight < float("inf"):
@@ -265,17 +270,20 @@ def _answer(text: str) -> str:
     return words[:1].upper() + words[1:]
 
 
-NOTE = re.compile(r"\s*\b(?:Up|To) \d+ m\.$")  # a climb note at the end of the text said before the action
+#: A climb note (either style) at the end of the text said before the action.
+NOTE = re.compile(r"\s*\b(?:(?:Up|To) \d+ m|Height: [^.]*)\.$")
 
 
-def climb_note(segment_text: str) -> str:
-    """The note of a segment's climb: "Up 10 m." / "To 20 m."; "" when its text states no height."""
+def climb_note(segment_text: str, style: str) -> str:
+    """The note of a segment's climb in `style` ("height": "Up 10 m." / "To 20 m."; "clause":
+    "Height: go up about 10 metres."); "" when its text states no height."""
     from sim_bridge.instructions import height_clause
 
     stated = height_clause(segment_text)
     if stated is None:
         return ""
-    return f"{'Up' if stated[0] == 'climb_by' else 'To'} {stated[1]} m."
+    kind, metres, words = stated
+    return f"Height: {words}." if style == "clause" else f"{'Up' if kind == 'climb_by' else 'To'} {metres} m."
 
 
 def climb_notes(record: EpisodeRecord, cfg: DataConfig) -> dict[int, str]:
@@ -291,7 +299,7 @@ def climb_notes(record: EpisodeRecord, cfg: DataConfig) -> dict[int, str]:
             continue  # neither climbing nor just levelled
         start = merged[first].start
         segment = next((s for s in record.sub_instructions if getattr(s, "start", -1) <= start < getattr(s, "end", -1)), None)
-        note = climb_note(segment.text) if segment is not None else ""
+        note = climb_note(segment.text, cfg.climb_note) if segment is not None else ""
         if note:
             notes[t] = note
     return notes
