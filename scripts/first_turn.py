@@ -10,6 +10,10 @@ replays the primitives flown up to the end of the first turn:
   policy stops turning, i.e. whether it stopped facing what the instruction named. The reference
   ends every first turn within half a turn primitive of it.
 
+A policy trained with `data.climb_note` also gets its first decision's note checked: whether it
+copied the height the first segment states, and how often the climb ends right when it did and
+when it did not.
+
 Step-wise accuracy scores these decisions on the reference's states; this scores them in closed
 loop, where the policy's own earlier choices decide what it sees.
 
@@ -25,6 +29,7 @@ from pathlib import Path
 import numpy as np
 
 from aeroact_ros.actions import ACTION_SPACES
+from aeroact_ros.training.dataset import NOTE, climb_note
 from sim_bridge.episodes import anchor_point, generate_episode, local_landmarks, relative_bearing, scene_for
 
 
@@ -59,6 +64,19 @@ def first_climb_and_turn(record: dict) -> tuple[float, float, float | None]:
     return climbed, reference, abs(math.degrees(bearing))
 
 
+def first_note(record: dict) -> bool | None:
+    """Whether the first decision's climb note is the one the first segment's words give; None
+    when it wrote none (a policy without notes, or one that did not start with a climb)."""
+    found = NOTE.search(record["actions"][0]["text"].rpartition("The next action is ")[0].strip()) \
+        if record["actions"] else None
+    if found is None:
+        return None
+    split, seed, index = record["episode_id"].rsplit("-", 2)
+    text = generate_episode(split, int(seed), int(index), record.get("space", "aerialvln")).sub_instructions[0].text
+    said = found.group(0).strip()
+    return said == climb_note(text, "clause" if said.startswith("Height:") else "height")
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("out", type=Path, help="an `aeroact-eval --out` directory of simulator episodes")
@@ -72,6 +90,13 @@ def main() -> None:
     bearings = np.array([b for _, _, b in rows if b is not None])
     print(f"{args.out}: {len(rows)} episodes")
     print(f"first climb ends within {step:g} m of the reference's height: {100 * np.mean(climbs):.0f} %")
+    notes = [first_note(r) for r in records]
+    if any(n is not None for n in notes):
+        right = [c for c, n in zip(climbs, notes) if n]
+        wrong = [c for c, n in zip(climbs, notes) if n is False]
+        print(f"first decision's climb note: {sum(map(bool, notes))} of {len(notes)} copy the first segment's height "
+              f"({len(wrong)} another); the climb ends right after a right note {100 * np.mean(right or [0]):.0f} %, "
+              f"after a wrong one {100 * np.mean(wrong or [0]):.0f} %")
     if len(bearings):
         print(f"first turn ({len(bearings)} episodes turned): the landmark within 15 deg of the heading after it "
               f"{100 * np.mean(bearings <= 15):.0f} %, within 30 deg {100 * np.mean(bearings <= 30):.0f} %, "
