@@ -331,7 +331,7 @@ def test_climb_notes_copy_the_stated_height_before_the_action():
         "Up 4 m. Ascend 4 units.", "Up 4 m. Level off.", "Up 4 m. Descend 2 units."]
     with_sight = replace(nav[0], sight="The park is not in view.")
     assert with_sight.target == f"The park is not in view. To 10 m. {merged[0].text}"
-    assert NOTE.sub("", "The park is not in view. Up 10 m.") == "The park is not in view."
+    assert NOTE.sub("", "The park is not in view. Up 10 m. ") == "The park is not in view."  # as said before the action
     sight = "The park is straight ahead, about 30 metres away."
     assert NOTE.sub("", sight) == sight
     assert climb_notes(replace(rec, sub_instructions=[]), cfg) == {}  # no segments (or no stated height): no notes

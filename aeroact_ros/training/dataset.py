@@ -271,7 +271,7 @@ def _answer(text: str) -> str:
 
 
 #: A climb note (either style) at the end of the text said before the action.
-NOTE = re.compile(r"\s*\b(?:(?:Up|To) \d+ m|Height: [^.]*)\.$")
+NOTE = re.compile(r"\s*\b(?:(?:Up|To) \d+ m|Height: [^.]*)\.\s*$")
 
 
 def climb_note(segment_text: str, style: str) -> str:
