@@ -28,7 +28,7 @@ from pathlib import Path
 
 import numpy as np
 
-from aeroact_ros.actions import ACTION_SPACES
+from aeroact_ros.actions import ACTION_SPACES, LABEL_PREFIX
 from aeroact_ros.training.dataset import NOTE, climb_note
 from sim_bridge.episodes import anchor_point, generate_episode, local_landmarks, relative_bearing, scene_for
 
@@ -67,8 +67,7 @@ def first_climb_and_turn(record: dict) -> tuple[float, float, float | None]:
 def first_note(record: dict) -> bool | None:
     """Whether the first decision's climb note is the one the first segment's words give; None
     when it wrote none (a policy without notes, or one that did not start with a climb)."""
-    found = NOTE.search(record["actions"][0]["text"].rpartition("The next action is ")[0].strip()) \
-        if record["actions"] else None
+    found = NOTE.search(record["actions"][0]["text"].rpartition(LABEL_PREFIX)[0].strip()) if record["actions"] else None
     if found is None:
         return None
     split, seed, index = record["episode_id"].rsplit("-", 2)

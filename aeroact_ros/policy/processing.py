@@ -64,8 +64,8 @@ class AeroActProcessor:
         drone's own actions); trajectory_instruction: its trajectory-reasoning prompts quoted the
         instruction (`prompts.trajectory_prompt`); sight: its navigation answers start with what the
         frame shows of the landmark flown to (`DataConfig.sight`); climb_note: its climbs' answers
-        first copy the height the instruction states (`DataConfig.climb_note`, its style; "" none). Either way its
-        navigation answers are decoded free."""
+        first copy the height the instruction states (`DataConfig.climb_note`, its style; "": none).
+        Either way its navigation answers are decoded free."""
         self.tokenizer = tokenizer
         self.image_size = image_size
         self.patch_size = patch_size

@@ -123,9 +123,9 @@ class DataConfig:
     # Answers of the steps of a climb or descent and of the step after it (navigation and climb
     # words) first copy the height its clause states (`CLIMB_NOTES`): "height" as "Up 10 m."
     # ("climb about 10 metres") / "To 20 m." ("rise to an altitude of around 20 metres"),
-    # "clause" as the clause's own words, "Height: climb about 10 metres.". The climb words
-    # learnt to compare the climbed height with the instruction's only once it was copied next
-    # to the answer. "": no note.
+    # "clause" as the clause's own words, "Height: climb about 10 metres.". Taught from text
+    # alone the climb words stayed at chance; with the right height next to its answer the model
+    # ends the climb there (docs/learner.md). "": no note.
     climb_note: str = ""
 
     def __post_init__(self) -> None:
@@ -313,25 +313,25 @@ def climb_samples(record: EpisodeRecord, cfg: DataConfig) -> list[Sample]:
     notes = climb_notes(record, cfg) if cfg.climb_note else {}
     out = []
 
-    def add(text: Callable[[str], str], previous: list[str], answer: str, mirrored: bool) -> None:
-        note = notes.get(t, "")
+    def add(t: int, text: Callable[[str], str], previous: list[str], answer: str, mirrored: bool) -> None:
+        note = notes.get(t, "")  # the note of step t, also at the states past its height
         out.append(Sample("climbs", record.episode_id, (), climb_prompt(text(instruction), previous, cfg.action_history or 0),
                           f"{note} {answer}" if note else answer, cfg.lambda_climbs, mirrored=mirrored))
 
     for mirrored, text, _, previous, step in _flown_steps(record, cfg):
         t = len(previous)
         if step.name in VERTICAL:
-            add(text, previous, _answer(step.text), mirrored)
+            add(t, text, previous, _answer(step.text), mirrored)
             continue
         run = list(itertools.takewhile(lambda m: m.name == merged[t - 1].name, reversed(merged[:t])))
         if not run or run[0].name not in VERTICAL:
             continue
-        add(text, previous, LEVEL_OFF, mirrored)
+        add(t, text, previous, LEVEL_OFF, mirrored)
         name, flown = run[0].name, sum(m.count for m in run)
         for extra in range(1, cfg.overshoot + 1):
             past = [text(m.text) for m in merge_actions([name] * (flown + extra), max_merge=cfg.max_merge)]
             back = merge_actions([VERTICAL[name]] * extra, max_merge=cfg.max_merge)[0].text
-            add(text, previous[:t - len(run)] + past, _answer(back), mirrored)
+            add(t, text, previous[:t - len(run)] + past, _answer(back), mirrored)
     return out
 
 
