@@ -112,8 +112,11 @@ def test_record_closed_loop_then_replay_same_actions(ros_context: Any, ros_env: 
     bag = tmp_path / "episode_bag"
     # A fixed decision latency makes frame selection independent of how fast each run decides.
     nav_params = {"use_sim_time": True, "odom_topic": "", "settle_time": 0.5, "fixed_decision_latency": 2.0}
+    # Same frames only if every frame gets through: the camera is best effort (sensor data QoS), and
+    # 224 px frames (150 kB, many UDP fragments) were at times lost on a loaded 2-core CI machine.
     sim = launch("sim_bridge.node", {"split": "val_unseen", "seed": 0, "episode_index": 1, "real_time_factor": 5.0,
-                                     "camera_rate": 4.0, "publish_instruction": False})
+                                     "camera_rate": 4.0, "publish_instruction": False,
+                                     "image_width": 64, "image_height": 64})
     probe = TopicProbe(ros_context)
     executor = executor_for(ros_context, probe.node)
     # The operator's latched instruction publisher exists before the recorder, so the bag keeps its QoS.
@@ -144,6 +147,7 @@ def test_record_closed_loop_then_replay_same_actions(ros_context: Any, ros_env: 
         recorder.wait(timeout=20)
     recorded = [m.data for m in read_topic(bag, "/aeroact/action")]
     assert recorded == probe.actions and recorded[-1] == "The next action is stop."
+    seen = probe.states[-1]["counters"]["frames"]  # to tell a lost frame from a wrong pick if the replay differs
 
     # Replay camera + instruction (not the actions) into a fresh navigator in a fresh context.
     context = rclpy.Context()
@@ -166,8 +170,10 @@ def test_record_closed_loop_then_replay_same_actions(ros_context: Any, ros_env: 
             probe.node.destroy_node()
     finally:
         rclpy.try_shutdown(context=context)
-    assert probe.actions == recorded
-    assert [text for _, text in replayed.calls] == [text for _, text in original.calls]
+    frames = (f"frames: the recording navigator got {seen}, the bag holds {len(list(read_topic(bag, 'camera/image_raw')))}, "
+              f"the replaying navigator got {probe.states[-1]['counters']['frames']}")
+    assert probe.actions == recorded, frames
+    assert [text for _, text in replayed.calls] == [text for _, text in original.calls], frames
 
 
 def test_record_duration_counts_from_the_start_of_recording(ros_context: Any, tmp_path: Path) -> None:
