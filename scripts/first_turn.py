@@ -30,14 +30,12 @@ import numpy as np
 
 from aeroact_ros.actions import ACTION_SPACES, LABEL_PREFIX
 from aeroact_ros.training.dataset import NOTE, climb_note
-from sim_bridge.episodes import anchor_point, generate_episode, local_landmarks, relative_bearing, scene_for
+from sim_bridge.episodes import Episode, anchor_point, episode_from_id, local_landmarks, relative_bearing, scene_for
 
 
-def first_climb_and_turn(record: dict) -> tuple[float, float, float | None]:
+def first_climb_and_turn(record: dict, episode: Episode) -> tuple[float, float, float | None]:
     """(height reached by the first climb, the reference's, |bearing| in degrees of the first
     segment's landmark after the first turn; None when the policy never turned)."""
-    split, seed, index = record["episode_id"].rsplit("-", 2)
-    episode = generate_episode(split, int(seed), int(index), record.get("space", "aerialvln"))
     space = ACTION_SPACES[episode.space]
     climb, turn = space.steps["ascend"], math.radians(space.steps["turn_left"])
     reference = next(z for (_, _, z), a in zip(episode.reference_path, episode.actions) if a not in ("ascend", "descend"))
@@ -64,16 +62,14 @@ def first_climb_and_turn(record: dict) -> tuple[float, float, float | None]:
     return climbed, reference, abs(math.degrees(bearing))
 
 
-def first_note(record: dict) -> bool | None:
+def first_note(record: dict, episode: Episode) -> bool | None:
     """Whether the first decision's climb note is the one the first segment's words give; None
     when it wrote none (a policy without notes, or one that did not start with a climb)."""
     found = NOTE.search(record["actions"][0]["text"].rpartition(LABEL_PREFIX)[0].strip()) if record["actions"] else None
     if found is None:
         return None
-    split, seed, index = record["episode_id"].rsplit("-", 2)
-    text = generate_episode(split, int(seed), int(index), record.get("space", "aerialvln")).sub_instructions[0].text
     said = found.group(0).strip()
-    return said == climb_note(text, "clause" if said.startswith("Height:") else "height")
+    return said == climb_note(episode.sub_instructions[0].text, "clause" if said.startswith("Height:") else "height")
 
 
 def main() -> None:
@@ -83,13 +79,14 @@ def main() -> None:
     records = [json.loads(p.read_text()) for p in sorted((args.out / "episodes").glob("*.json"))]
     if not records:
         raise SystemExit(f"{args.out}/episodes holds no episode records: run aeroact-eval --out {args.out} first")
-    rows = [first_climb_and_turn(r) for r in records]
+    episodes = [episode_from_id(r["episode_id"], r.get("space", "aerialvln")) for r in records]
+    rows = [first_climb_and_turn(r, e) for r, e in zip(records, episodes)]
     step = ACTION_SPACES[records[0].get("space", "aerialvln")].steps["ascend"]
     climbs = [abs(a - b) <= step + 1e-6 for a, b, _ in rows]
     bearings = np.array([b for _, _, b in rows if b is not None])
     print(f"{args.out}: {len(rows)} episodes")
     print(f"first climb ends within {step:g} m of the reference's height: {100 * np.mean(climbs):.0f} %")
-    notes = [first_note(r) for r in records]
+    notes = [first_note(r, e) for r, e in zip(records, episodes)]
     if any(n is not None for n in notes):
         right = [c for c, n in zip(climbs, notes) if n]
         wrong = [c for c, n in zip(climbs, notes) if n is False]

@@ -133,9 +133,10 @@ def scorer(task: str, args: argparse.Namespace, records, image_size: int):
     if task == "climbs":
         cfg = replace(HISTORY_DATA, climb_note=args.climb_note)
         flown = [s for e in unseen for s in climb_samples(e, replace(cfg, overshoot=0))]
+        visited = set(flown)
         groups = {"climbing": [s for s in flown if not s.answer.endswith(LEVEL_OFF)],
                   "level": [s for s in flown if s.answer.endswith(LEVEL_OFF)],
-                  "past": [s for e in unseen for s in climb_samples(e, cfg) if s not in set(flown)]}
+                  "past": [s for e in unseen for s in climb_samples(e, cfg) if s not in visited]}
 
         def score(model, proc):
             result = {k: 100.0 * sum(hits(model, proc, v)) / max(1, len(v)) for k, v in groups.items()}

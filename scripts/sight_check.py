@@ -21,7 +21,7 @@ import numpy as np
 
 from aeroact_ros.actions import ACTION_SPACES, LABEL_PREFIX
 from aeroact_ros.training.dataset import sight_parts
-from sim_bridge.episodes import RADIUS, generate_episode, scene_for
+from sim_bridge.episodes import RADIUS, episode_from_id, scene_for
 from sim_bridge.export import renderer_for
 from sim_bridge.sights import sight_text
 from sim_bridge.uav import UAV, NoObstacles, UAVState
@@ -29,8 +29,7 @@ from sim_bridge.uav import UAV, NoObstacles, UAVState
 def said_and_true(record: dict, frame_size: int) -> list[tuple[str, str, str]]:
     """(where the policy said its landmark is, where the frame at its pose shows it, the primitive
     it then flew) per decision."""
-    split, seed, index = record["episode_id"].rsplit("-", 2)
-    episode = generate_episode(split, int(seed), int(index), record.get("space", "aerialvln"))
+    episode = episode_from_id(record["episode_id"], record.get("space", "aerialvln"))
     scene, space = scene_for(episode.scene_seed), ACTION_SPACES[episode.space]
     renderer = renderer_for(episode.scene_seed, frame_size)
     uav = UAV(NoObstacles(), UAVState(np.array(episode.start_position, float), episode.start_yaw), RADIUS)

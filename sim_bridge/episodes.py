@@ -495,6 +495,12 @@ def where_answer(bearing_deg: float | None) -> str:
     return f"It is {where_words(bearing_deg)}."
 
 
+def episode_from_id(episode_id: str, space: str = "aerialvln") -> Episode:
+    """The episode `generate_episode` gives the id "split-seed-index" (as evaluation records name it)."""
+    split, seed, index = episode_id.rsplit("-", 2)
+    return generate_episode(split, int(seed), int(index), space)
+
+
 def segment_at(episode: Episode, frame: int) -> SubInstruction:
     """The segment being flown at reference frame `frame` (the last one at the final frame)."""
     return next((s for s in episode.sub_instructions if s.start <= frame < s.end), episode.sub_instructions[-1])

@@ -6,8 +6,8 @@ import pytest
 
 from aeroact_ros.actions import ACTION_SPACES
 from sim_bridge import instructions as ins
-from sim_bridge.episodes import (MIN_STEPS, RADIUS, STANDOFFS, Episode, EpisodeError, target_point, first_box_ahead,
-                                 generate_episode, generate_episodes, line_of_sight, local_landmarks,
+from sim_bridge.episodes import (MIN_STEPS, RADIUS, STANDOFFS, Episode, EpisodeError, episode_from_id, target_point,
+                                 first_box_ahead, generate_episode, generate_episodes, line_of_sight, local_landmarks,
                                  relative_bearing, scene_for, visible, where_answer)
 from sim_bridge.uav import UAV, UAVState, wrap_angle
 from sim_bridge.world import Box, Landmark, Scene
@@ -92,6 +92,12 @@ def test_text_states_every_stop_and_pass_point(episodes):
     for kind in ("approach", "past", "stop_near"):
         assert all("{gap}" in t or "{d}" in t for t in ins.TEMPLATES[kind])
     assert all("{side}" in t for t in ins.TEMPLATES["turn_around"])
+
+
+def test_episode_from_id_gives_the_episode_back(episodes):
+    for e in episodes[::5]:
+        again = episode_from_id(e.episode_id)
+        assert (again.episode_id, again.instruction, again.actions) == (e.episode_id, e.instruction, e.actions)
 
 
 def test_height_clause_reads_the_height_every_climb_states(episodes):

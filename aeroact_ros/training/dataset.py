@@ -25,7 +25,6 @@ never has to fit in memory before training starts.
 """
 from __future__ import annotations
 
-import itertools
 import re
 from collections import Counter
 from collections.abc import Callable, Iterable, Iterator, Sequence
@@ -266,8 +265,18 @@ LEVEL_OFF = "Level off."
 
 def _answer(text: str) -> str:
     """A label as a short answer: "The next action is ascend 6 units." -> "Ascend 6 units."."""
-    words = text.removeprefix(LABEL_PREFIX)
-    return words[:1].upper() + words[1:]
+    from sim_bridge.episodes import capitalised
+
+    return capitalised(text.removeprefix(LABEL_PREFIX))
+
+
+def _run_before(merged: Sequence[MergedAction], t: int) -> Sequence[MergedAction]:
+    """The steps of `merged[t - 1]`'s primitive that end just before step t (the run a climb's
+    levelling step ends, or a climb step continues), oldest first; empty at t = 0."""
+    first = t
+    while first > 0 and merged[first - 1].name == merged[t - 1].name:
+        first -= 1
+    return merged[first:t]
 
 
 #: A climb note (either style) at the end of the text said before the action.
@@ -289,17 +298,17 @@ def climb_note(segment_text: str, style: str) -> str:
 def climb_notes(record: EpisodeRecord, cfg: DataConfig) -> dict[int, str]:
     """{merged step index: climb note} for each step of a climb or descent and the step after it,
     from the sub-instruction the climb starts in (`DataConfig.climb_note`)."""
+    from sim_bridge.episodes import segment_at
+
     merged = merge_actions(list(record.actions), max_merge=cfg.max_merge)
     notes: dict[int, str] = {}
     for t, step in enumerate(merged):
-        first = t
-        while first > 0 and merged[first - 1].name in VERTICAL:
-            first -= 1
-        if step.name not in VERTICAL and first == t:
-            continue  # neither climbing nor just levelled
-        start = merged[first].start
-        segment = next((s for s in record.sub_instructions if getattr(s, "start", -1) <= start < getattr(s, "end", -1)), None)
-        note = climb_note(segment.text, cfg.climb_note) if segment is not None else ""
+        run = _run_before(merged, t)
+        climbing = step.name in VERTICAL
+        if not (climbing or (run and run[0].name in VERTICAL)) or not record.sub_instructions:
+            continue  # neither climbing nor just levelled, or no segments to read a height from
+        first = merged[t - len(run)] if run and (not climbing or run[0].name == step.name) else step
+        note = climb_note(segment_at(record, first.start).text, cfg.climb_note)
         if note:
             notes[t] = note
     return notes
@@ -323,7 +332,7 @@ def climb_samples(record: EpisodeRecord, cfg: DataConfig) -> list[Sample]:
         if step.name in VERTICAL:
             add(t, text, previous, _answer(step.text), mirrored)
             continue
-        run = list(itertools.takewhile(lambda m: m.name == merged[t - 1].name, reversed(merged[:t])))
+        run = _run_before(merged, t)
         if not run or run[0].name not in VERTICAL:
             continue
         add(t, text, previous, LEVEL_OFF, mirrored)
