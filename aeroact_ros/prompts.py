@@ -6,6 +6,7 @@ frames followed by the current one (AeroAct always samples the first and the cur
 """
 from __future__ import annotations
 
+import re
 from collections.abc import Sequence
 
 from aeroact_ros.actions import LABEL_PREFIX, parse_action
@@ -47,25 +48,63 @@ def _observations(num_frames: int) -> str:
 
 PROMPT_STYLES = ("paper", "short")
 
+#: What a model trained with parts (`DataConfig.parts`) writes before its action when the part of
+#: the instruction it was flying is done; the episode loop's pointer then moves to the next part.
+DONE = "Done."
+
+# A sentence that opens with one of these words goes on with the sentence before it ("Then turn
+# left ..."), so it belongs to the same part of the route.
+_CONTINUES = re.compile(r"^(?:then|next|after that|and|afterwards)\b", re.IGNORECASE)
+_SENTENCE_END = re.compile(r"(?<=[.!?])\s+")
+
+
+def instruction_parts(instruction: str) -> list[str]:
+    """The parts of an instruction, in order: its sentences, each joined by the ones after it that
+    go on with it ("Take off and climb about 10 metres. Then turn left towards the red tower.
+    Stop above the bridge." -> two parts). Our simulator's instructions give one part per segment
+    of the route (tests/test_prompts.py); any text gives at least one part."""
+    parts: list[str] = []
+    for sentence in _SENTENCE_END.split(clean_text(instruction)):
+        if parts and _CONTINUES.match(sentence):
+            parts[-1] += " " + sentence
+        else:
+            parts.append(sentence)
+    return parts
+
+
+def task_text(instruction: str, part: int | None) -> str:
+    """The task as the navigation prompt quotes it: the whole instruction, or (`part`: the pointer
+    of a model trained with parts) the part being flown and the one after it."""
+    if part is None:
+        return f'"{clean_text(instruction)}"'
+    parts = instruction_parts(instruction)
+    if isinstance(part, bool) or not isinstance(part, int) or part < 0:
+        raise PromptError(f"part must be a non-negative int, got {part!r}")
+    now = min(part, len(parts) - 1)
+    after = f'Then: "{parts[now + 1]}"' if now + 1 < len(parts) else "Then: nothing more"
+    return f'"{parts[now]}". {after}'
+
 
 def navigation_prompt(instruction: str, num_frames: int, previous: Sequence[str] | None = None,
-                      style: str = "paper", history: int = 6) -> str:
+                      style: str = "paper", history: int = 6, part: int | None = None) -> str:
     """Embodied-navigation prompt: the model answers "The next action is ...".
 
     style "paper" is AeroAct's prompt; "short" drops its constant boilerplate (76 of ~216 tokens).
     `previous` (None: the paper's prompt, which never says what the drone has done) is the
     merged actions executed so far this episode, oldest first; the prompt then states the last
     `history` of them and the odometry they add up to (`progress_text`), which a drone knows
-    without any extra sensor.
+    without any extra sensor. `part` (None: the whole instruction, as the paper) quotes only the
+    part being flown and the next one (`task_text`).
     """
     if style not in PROMPT_STYLES:
         raise PromptError(f"prompt style must be one of {PROMPT_STYLES}, got {style!r}")
     progress = "" if previous is None else progress_text(previous, history) + " "
+    task = task_text(instruction, part)
     if style == "short":
-        return f"Frames {_observations(num_frames)}. Task: \"{clean_text(instruction)}\". {progress}Next action?"
+        return f"Frames {_observations(num_frames)}. Task: {task}. {progress}Next action?"
     return (
         f"{_PREAMBLE}{_observations(num_frames)}. "
-        f'Your assigned task is: "{clean_text(instruction)}". {progress}'
+        f'Your assigned task is: {task}. {progress}'
         "Analyze this series of images to decide your next action, which could be turning left or "
         "right by a specific degree, moving forward a certain distance, ascend or descend a certain "
         "distance, or stop if the task is completed."

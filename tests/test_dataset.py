@@ -26,6 +26,7 @@ from aeroact_ros.training.dataset import (
     landmark_samples,
     mirror_text,
     navigation_samples,
+    part_pointers,
     sight_parts,
 )
 from aeroact_ros.keyframes import select_history
@@ -393,3 +394,39 @@ def test_turn_words_teach_reading_the_turns_from_text_only(export_dir):
     first_turns = next(i for i, s in enumerate(built.samples) if s.task == "turns")
     batch = ds.collate([ds[0], ds[first_turns]])
     assert batch["image_mask"][1].sum() == 0 and batch["image_mask"][0].sum() > 0
+
+
+def test_parts_point_at_the_segment_flown_and_say_done_when_it_ends():
+    from sim_bridge.episodes import SubInstruction
+
+    actions = ["ascend"] * 4 + ["turn_left"] * 2 + ["forward"] * 3 + ["forward"] * 2 + ["turn_right", "stop"]
+    subs = [SubInstruction("Take off and climb about 8 metres, then turn left.", 0, 6),
+            SubInstruction("Fly towards the park. Then fly on.", 6, 9),
+            SubInstruction("Turn right to face the river and stop.", 9, len(actions))]
+    rec = Record("ep0", " ".join(s.text for s in subs), actions, frames=[Path(f"{i}.png") for i in range(len(actions) + 1)],
+                 sub_instructions=subs)
+    cfg = DataConfig(action_history=6, prompt_style="short", parts=True, mirror=True)
+    merged = merge_actions(actions)  # ascend 6, ascend 2, turn left 30, forward 15, forward 10, turn right 15, stop
+    # the first step of each later segment says "Done." and moves the pointer on
+    assert part_pointers(rec, merged) == [(0, False), (0, False), (0, False), (0, True), (1, True), (2, False),
+                                          (2, False)]
+    nav = [s for s in navigation_samples(rec, cfg) if not s.mirrored]
+    assert [s.target for s in nav[2:6]] == [merged[2].text, "Done. " + merged[3].text, "Done. " + merged[4].text,
+                                            merged[5].text]
+    assert [s.answer for s in nav] == [m.text for m in merged]  # labels (and so their weights) unchanged
+    assert 'Task: "Take off and climb about 8 metres, then turn left.". Then: "Fly towards the park. Then fly on."' \
+        in nav[3].prompt
+    assert 'Task: "Fly towards the park. Then fly on.". Then: "Turn right' in nav[4].prompt
+    assert 'Task: "Turn right to face the river and stop.". Then: nothing more.' in nav[6].prompt
+    # a merged step whose primitives reach into the next segment: its part ends at the step after it
+    late = replace(rec, sub_instructions=[subs[0], replace(subs[1], end=8), replace(subs[2], start=8)])
+    assert part_pointers(late, merged)[3:6] == [(0, True), (1, True), (2, False)]
+    assert part_pointers(late, merge_actions(actions, max_merge=1))[8:10] == [(1, True), (2, False)]
+    mirrored = [s for s in navigation_samples(rec, cfg) if s.mirrored]
+    assert 'Task: "Take off and climb about 8 metres, then turn right.".' in mirrored[0].prompt
+    assert not any(s.done for s in navigation_samples(rec, replace(cfg, parts=False)))
+    with pytest.raises(DatasetError, match="splits into 1 parts, not its 3 segments"):
+        part_pointers(replace(rec, instruction="Fly to the park."), merged)
+    for bad in (dict(deaf=True), dict(action_history=None)):
+        with pytest.raises(DatasetError, match="data.parts needs"):
+            replace(cfg, **bad)

@@ -180,3 +180,41 @@ def test_preset_sizes():
     assert 1.5e9 < count_parameters(make_config("paper-2b")) < 2.5e9  # NVILA-lite-2B scale, on meta
     with pytest.raises(KeyError):
         make_config("huge")
+
+
+def test_a_parts_checkpoint_keeps_its_pointer_and_its_grammar_holds_done(tiny, tmp_path, monkeypatch):
+    from aeroact_ros.policy import AeroActPolicy
+    from aeroact_ros.policy import decoding
+    from aeroact_ros.policy.decoding import action_candidates
+
+    model, proc = tiny
+    model.save_pretrained(tmp_path)
+    proc.parts, proc.action_history = True, 6
+    try:
+        proc.save_pretrained(tmp_path)
+    finally:
+        proc.parts, proc.action_history = False, None
+    loaded = AeroActProcessor.from_pretrained(tmp_path)
+    assert loaded.parts
+    text = "Climb about 10 metres. Turn left to face the park. Stop above the park."
+    assert 'task is: "Turn left to face the park.". Then: "Stop above the park."' in loaded.navigation_prompt(text, 2, [], 1)
+    # the real constrained decoding: an action label, or one after "Done."
+    said = AeroActPolicy(tmp_path).decide(frames(2), text)
+    assert said in action_candidates() + [f"Done. {c}" for c in action_candidates()]
+
+    replies = iter(["Done. The next action is ascend 6 units.", "The next action is turn left 15 degrees.",
+                    "Done. The next action is turn left 15 degrees.", "The next action is turn left 15 degrees.",
+                    "The next action is stop.", "Done. The next action is stop.", "The next action is stop."])
+    parts = []
+    monkeypatch.setattr(decoding, "generate", lambda *a, **k: parts.append(k["part"]) or next(replies))
+    policy = AeroActPolicy(tmp_path)
+    a, b = "The next action is ascend 6 units.", "The next action is turn left 15 degrees."
+    policy.decide(frames(2), text, [])          # says "Done." at the first step
+    policy.decide(frames(2), text, [a])         # so the next decision is told part 1; no "Done."
+    policy.decide(frames(2), text, [a, b])      # "Done." (then refused: the loop retries the same step)
+    policy.decide(frames(2), text, [a, b])      # the retry is told part 1 again and says nothing
+    policy.decide(frames(2), text, [a, b, b])   # still part 1
+    policy.decide(frames(2), text, [a, b, b], part=0)  # told a part: no tracking
+    policy.reset()
+    policy.decide(frames(2), text, [a, b, b, b])  # a new episode starts at part 0
+    assert parts == [0, 1, 1, 1, 1, 0, 0]

@@ -11,6 +11,7 @@ from aeroact_ros.prompts import (
     PromptError,
     clean_text,
     count_image_tokens,
+    instruction_parts,
     navigation_prompt,
     spatial_prompt,
     trajectory_prompt,
@@ -80,3 +81,36 @@ def test_navigation_prompt_with_the_drones_progress():
     assert navigation_prompt("x", 1) == navigation_prompt("x", 1, None, "paper")
     with pytest.raises(PromptError):
         navigation_prompt("x", 1, style="long")
+
+
+def test_instruction_parts_are_sentences_joined_by_the_ones_that_go_on():
+    text = "Take off and climb about 10 metres, then turn left towards the red tower. Next, fly towards it and " \
+           "stop about 20 metres before it.  Turn right to face the bridge. Then stop above the bridge."
+    assert instruction_parts(text) == [
+        "Take off and climb about 10 metres, then turn left towards the red tower. Next, fly towards it and stop "
+        "about 20 metres before it.", "Turn right to face the bridge. Then stop above the bridge."]
+    assert instruction_parts("fly to the tower") == ["fly to the tower"]  # any text: at least one part
+    with pytest.raises(PromptError):
+        instruction_parts("   ")
+
+
+def test_simulator_instructions_split_into_their_segments():
+    from sim_bridge.episodes import generate_episodes
+
+    for episode in generate_episodes("val_unseen", 30, 0):
+        assert instruction_parts(episode.instruction) == [s.text for s in episode.sub_instructions]
+
+
+def test_navigation_prompt_quotes_the_part_being_flown_and_the_next():
+    text = "Climb about 10 metres. Turn left to face the river. Stop above the river."
+    previous = ["The next action is ascend 6 units."]
+    assert 'Task: "Turn left to face the river.". Then: "Stop above the river.". Last actions' in \
+        navigation_prompt(text, 2, previous, "short", part=1)
+    last = navigation_prompt(text, 2, previous, "short", part=2)
+    assert 'Task: "Stop above the river.". Then: nothing more. ' in last
+    assert navigation_prompt(text, 2, previous, "short", part=7) == last  # a pointer past the end stays at the end
+    assert navigation_prompt(text, 2, previous, "short") == navigation_prompt(text, 2, previous, "short", part=None)
+    assert text in navigation_prompt(text, 2, previous, "short")  # without a part: the whole instruction
+    for bad in (-1, True, 1.5):
+        with pytest.raises(PromptError, match="part"):
+            navigation_prompt(text, 2, previous, "short", part=bad)

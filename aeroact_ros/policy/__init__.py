@@ -18,6 +18,8 @@ from typing import Any
 
 import numpy as np
 
+from aeroact_ros.prompts import DONE
+
 EMBEDDED_DIR = Path(__file__).resolve().parent / "embedded"
 TRAIN_HINT = "aeroact-train --config config/train_embedded.yaml"
 PROVENANCE = "PROVENANCE.json"
@@ -82,23 +84,50 @@ class AeroActPolicy(Policy):
         self.space = space
         self.max_new_tokens = max_new_tokens
         self.caches = make_caches(self.model, self.processor, cache, prefix_cache, cache_frames)
+        # A parts model's pointer: {len(previous): (part quoted, said "Done.")} of this episode's
+        # decisions; a retry on the same step replaces its entry, so a refused "Done." moves nothing.
+        self._parts_said: dict[int, tuple[int, bool]] = {}
 
-    def decide(self, frames: Sequence[np.ndarray], instruction: str, previous: Sequence[str] = ()) -> str:
+    def decide(self, frames: Sequence[np.ndarray], instruction: str, previous: Sequence[str] = (),
+               part: int | None = None) -> str:
         """The action text. A checkpoint trained to say what it sees first (`processor.sight`) or
         a climb's height (`processor.climb_note`) decodes free, those words and then the action, and
-        `parse_action` reads the action; the grammar of constrained decoding holds actions only."""
+        `parse_action` reads the action; the grammar of constrained decoding holds actions only.
+
+        A checkpoint trained with parts (`processor.parts`) is told the part of the instruction
+        being flown: `part`, or (None) its own pointer, moved on by each executed decision of this
+        episode that said "Done." (`prompts.DONE`)."""
         from aeroact_ros.policy.decoding import generate
 
         sight, note = self.processor.sight, self.processor.climb_note
-        return generate(self.model, self.processor, frames, instruction,
+        tracked = part is None
+        if tracked:
+            part = self.pointer(len(previous))
+        text = generate(self.model, self.processor, frames, instruction,
                         self.max_new_tokens + (SIGHT_TOKENS if sight else 0) + (NOTE_TOKENS if note else 0),
                         constrained=self.constrained and not (sight or note), space=self.space, caches=self.caches,
-                        selection=self.selection, previous=previous)
+                        selection=self.selection, previous=previous, part=part)
+        if tracked and self.processor.parts:
+            self._parts_said[len(previous)] = (part, text.lstrip().startswith(DONE))
+        return text
+
+    def pointer(self, step: int) -> int:
+        """The part of the instruction the decision after `step` executed actions is told of: the
+        latest earlier decision's part, one on if it said "Done." (0 at the first step)."""
+        if step == 0:
+            self._parts_said.clear()
+        earlier = [n for n in self._parts_said if n < step]
+        if not earlier:
+            return 0
+        part, done = self._parts_said[max(earlier)]
+        return part + done
 
     def reset(self) -> None:
-        """Drop cached visual tokens and prefix KV (a new episode shares no frames with the last)."""
+        """Drop cached visual tokens and prefix KV (a new episode shares no frames with the last)
+        and the parts pointer."""
         if self.caches is not None:
             self.caches.clear()
+        self._parts_said.clear()
 
     def answer(self, frame: np.ndarray, question: str) -> str:
         """The spatial-perception task: the paper's spatial prompt over the current frame."""

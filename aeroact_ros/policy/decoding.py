@@ -21,6 +21,7 @@ from aeroact_ros.actions import action_text, get_space
 from aeroact_ros.policy.cache import PrefixKVCache, VisualTokenCache
 from aeroact_ros.policy.modeling import AeroActForCausalLM
 from aeroact_ros.policy.processing import AeroActProcessor, FrameError
+from aeroact_ros.prompts import DONE
 
 
 def action_candidates(space: str = "aerialvln", max_merge: int = 3) -> list[str]:
@@ -75,7 +76,7 @@ def trie_allowed(trie: dict[int, dict], generated: Sequence[int], fallback: int)
 
 def _prefill(model: AeroActForCausalLM, processor: AeroActProcessor, frames: Sequence[np.ndarray],
              instruction: str, extra_ids: Sequence[int] = (), caches: DecodeCaches | None = None,
-             previous: Sequence[str] = ()):
+             previous: Sequence[str] = (), part: int = 0):
     """Run prompt (+ `extra_ids`) through the model once; return the logits of the last
     len(extra_ids) + 1 positions (all a paper-scale vocabulary can afford) and the KV cache.
 
@@ -84,7 +85,7 @@ def _prefill(model: AeroActForCausalLM, processor: AeroActProcessor, frames: Seq
     to float rounding (tests/test_policy_cache.py)."""
     if not frames:
         raise FrameError("decoding needs at least one frame (the current view)")
-    prompt = processor.navigation_prompt(instruction, len(frames), previous)
+    prompt = processor.navigation_prompt(instruction, len(frames), previous, part)
     keep = len(extra_ids) + 1
     if caches is None or caches.visual is None:
         sample = processor(prompt, frames)
@@ -113,12 +114,12 @@ def _prefill(model: AeroActForCausalLM, processor: AeroActProcessor, frames: Seq
 @torch.inference_mode()
 def greedy_generate(model: AeroActForCausalLM, processor: AeroActProcessor, frames: Sequence[np.ndarray],
                     instruction: str, max_new_tokens: int = 16, caches: DecodeCaches | None = None,
-                    previous: Sequence[str] = (), answer_prefix: str = "") -> str:
+                    previous: Sequence[str] = (), answer_prefix: str = "", part: int = 0) -> str:
     """Free-form greedy (temperature 0) decoding up to eos or `max_new_tokens`. `answer_prefix` is
     forced as the answer's start (a sight model told what the frame shows) and returned with the rest."""
     model.eval()
     forced = processor.encode_answer(answer_prefix)[:-1] if answer_prefix else []
-    logits, cache = _prefill(model, processor, frames, instruction, forced, caches=caches, previous=previous)
+    logits, cache = _prefill(model, processor, frames, instruction, forced, caches=caches, previous=previous, part=part)
     return answer_prefix + _greedy_continue(model, processor, logits[-1], cache, max_new_tokens)
 
 
@@ -158,7 +159,7 @@ def _common_prefix(seqs: Sequence[Sequence[int]]) -> int:
 @torch.inference_mode()
 def candidate_token_logprobs(model: AeroActForCausalLM, processor: AeroActProcessor, frames: Sequence[np.ndarray],
                              instruction: str, candidates: Sequence[str], caches: DecodeCaches | None = None,
-                             previous: Sequence[str] = ()) -> tuple[list[list[int]], list[torch.Tensor]]:
+                             previous: Sequence[str] = (), part: int = 0) -> tuple[list[list[int]], list[torch.Tensor]]:
     """Each candidate's tokens (text + eos) and the log-probability of each token given the prompt
     and the candidate's earlier tokens: ([ids], [tensor of len(ids)]) per candidate."""
     if not candidates:
@@ -167,7 +168,7 @@ def candidate_token_logprobs(model: AeroActForCausalLM, processor: AeroActProces
     seqs = [processor.encode_answer(text) for text in candidates]
     # Keep >= 1 token per candidate out of the shared part so each has a suffix to score.
     shared = min(_common_prefix(seqs), min(len(s) for s in seqs) - 1)
-    logits, cache = _prefill(model, processor, frames, instruction, seqs[0][:shared], caches, previous)
+    logits, cache = _prefill(model, processor, frames, instruction, seqs[0][:shared], caches, previous, part)
     logp = torch.log_softmax(logits.float(), dim=-1)
     shared_lp = logp[torch.arange(shared), torch.tensor(seqs[0][:shared], dtype=torch.long)]
     suffixes = [s[shared:] for s in seqs]
@@ -247,7 +248,7 @@ SELECTIONS = ("greedy", "likelihood")
 def generate(model: AeroActForCausalLM, processor: AeroActProcessor, frames: Sequence[np.ndarray],
              instruction: str, max_new_tokens: int = 16, constrained: bool = False,
              space: str = "aerialvln", max_merge: int = 3, caches: DecodeCaches | None = None,
-             selection: str = "greedy", previous: Sequence[str] = ()) -> str:
+             selection: str = "greedy", previous: Sequence[str] = (), part: int = 0) -> str:
     """The model's action text for the navigation prompt over `frames` (deterministic).
 
     constrained=False: greedy free decoding (may produce text `parse_action` rejects).
@@ -258,14 +259,19 @@ def generate(model: AeroActForCausalLM, processor: AeroActProcessor, frames: Seq
       labels with few siblings in the trie ("move forward 15 units" shares "move" with five
       labels, each "turn" label with five others split two ways), so it under-predicts turns.
     caches: reuse visual tokens / prompt-prefix KV across calls (same output, less work).
-    previous: the merged actions executed so far this episode (for a model trained with them).
+    previous: the merged actions executed so far this episode (for a model trained with them);
+    part: the pointer into the instruction's parts (for a model trained with parts, whose grammar
+    also holds each label after "Done.").
     """
     if not constrained:
-        return greedy_generate(model, processor, frames, instruction, max_new_tokens, caches, previous)
+        return greedy_generate(model, processor, frames, instruction, max_new_tokens, caches, previous, part=part)
     if selection not in SELECTIONS:
         raise ValueError(f"selection must be one of {SELECTIONS}, got {selection!r}")
     candidates = action_candidates(space, max_merge)
-    seqs, token_lps = candidate_token_logprobs(model, processor, frames, instruction, candidates, caches, previous)
+    if processor.parts:
+        candidates += [f"{DONE} {text}" for text in candidates]
+    seqs, token_lps = candidate_token_logprobs(model, processor, frames, instruction, candidates, caches, previous,
+                                               part)
     if selection == "likelihood":
         return candidates[int(torch.stack([lp.sum() for lp in token_lps]).argmax())]
     return candidates[grammar_greedy(seqs, token_lps)]

@@ -37,8 +37,8 @@ from PIL import Image
 
 from aeroact_ros.actions import LABEL_PREFIX, MergedAction, action_weights, changes_action, merge_actions
 from aeroact_ros.keyframes import HISTORY_STRATEGIES, sample_keyframe_indices, select_history
-from aeroact_ros.prompts import (PROMPT_STYLES, climb_prompt, landmark_prompt, navigation_prompt, spatial_prompt,
-                                 trajectory_prompt, turns_prompt)
+from aeroact_ros.prompts import (DONE, PROMPT_STYLES, climb_prompt, instruction_parts, landmark_prompt,
+                                 navigation_prompt, spatial_prompt, trajectory_prompt, turns_prompt)
 
 TASKS = ("nav", "sp", "tr", "turns", "landmarks", "climbs")
 CLIMB_NOTES = ("", "height", "clause")
@@ -126,6 +126,12 @@ class DataConfig:
     # alone the climb words stayed at chance; with the right height next to its answer the model
     # ends the climb there (docs/learner.md). "": no note.
     climb_note: str = ""
+    # The navigation prompt quotes only the part of the instruction being flown and the next one
+    # (`prompts.instruction_parts`, one per segment of our episodes), and the first answer after a
+    # part ends starts with "Done." (`prompts.DONE`), which moves the episode loop's pointer on.
+    # The learners wrote the commonest height whatever the instruction said: finding the current
+    # clause among all of them is a copy the small LM did not learn; a pointer makes it a lookup.
+    parts: bool = False
 
     def __post_init__(self) -> None:
         if self.max_merge < 1:
@@ -148,6 +154,9 @@ class DataConfig:
             raise DatasetError(f"overshoot must be >= 0, got {self.overshoot}")
         if not 0.0 < self.transition_weight < float("inf"):
             raise DatasetError(f"transition_weight must be a positive number, got {self.transition_weight}")
+        if self.parts and (self.deaf or self.action_history is None):
+            raise DatasetError("data.parts needs the instruction (not deaf) and action_history (the prompt the "
+                               "pointer is built with)")
 
 
 @dataclass(frozen=True)
@@ -164,22 +173,43 @@ class Sample:
     transition: bool = False  # navigation: the label changes the action just flown (`changes_action`)
     sight: str = ""  # navigation with `DataConfig.sight`: said before the answer, and supervised too
     note: str = ""  # navigation with `DataConfig.climb_note`: the climb's stated height, after the sight
+    done: bool = False  # navigation with `DataConfig.parts`: the part in the prompt is done
 
     @property
     def target(self) -> str:
-        """The text the model learns to write: the sight and the climb note, if any, then the answer."""
-        return " ".join(t for t in (self.sight, self.note, self.answer) if t)
+        """The text the model learns to write: "Done.", the sight and the climb note, if any, then the answer."""
+        return " ".join(t for t in (DONE if self.done else "", self.sight, self.note, self.answer) if t)
 
 
 def instruction_for(record: EpisodeRecord, cfg: DataConfig) -> str:
     return DEAF_INSTRUCTION if cfg.deaf else record.instruction
 
 
-def nav_prompt(instruction: str, num_frames: int, previous: Sequence[str], cfg: DataConfig) -> str:
+def nav_prompt(instruction: str, num_frames: int, previous: Sequence[str], cfg: DataConfig,
+               part: int | None = None) -> str:
     """The navigation prompt in `cfg`'s format (`AeroActProcessor.navigation_prompt` at run time)."""
     if cfg.action_history is None:
         return navigation_prompt(instruction, num_frames, style=cfg.prompt_style)
-    return navigation_prompt(instruction, num_frames, list(previous), cfg.prompt_style, cfg.action_history)
+    return navigation_prompt(instruction, num_frames, list(previous), cfg.prompt_style, cfg.action_history, part)
+
+
+def part_pointers(record: EpisodeRecord, merged: Sequence[MergedAction]) -> list[tuple[int, bool]]:
+    """(the part the prompt quotes, whether the answer says "Done.") at each merged step, as the
+    episode loop's pointer moves (`DataConfig.parts`): a step whose first primitive lies in a later
+    segment than the pointer's answers "Done." and moves the pointer one part on."""
+    from sim_bridge.episodes import segment_at
+
+    parts = instruction_parts(record.instruction)
+    texts = [s.text for s in record.sub_instructions]
+    if parts != texts:
+        raise DatasetError(f"data.parts: {record.episode_id}'s instruction splits into {len(parts)} parts, not its "
+                           f"{len(texts)} segments {texts!r}")
+    pointer, out = 0, []
+    for step in merged:
+        done = record.sub_instructions.index(segment_at(record, step.start)) > pointer
+        out.append((pointer, done))
+        pointer += done
+    return out
 
 
 _SIDES = re.compile(r"\b(left|right)\b", re.IGNORECASE)
@@ -229,9 +259,13 @@ def navigation_samples(record: EpisodeRecord, cfg: DataConfig) -> list[Sample]:
     if cfg.sight:
         _need_sights(record, "data.sight")
     notes = climb_notes(record, cfg) if cfg.climb_note else {}
-    return [Sample("nav", record.episode_id, tuple(frames), nav_prompt(text(instruction), len(frames), previous, cfg),
+    merged = merge_actions(list(record.actions), max_merge=cfg.max_merge)
+    pointers = part_pointers(record, merged) if cfg.parts else [(None, False)] * len(merged)
+    return [Sample("nav", record.episode_id, tuple(frames),
+                   nav_prompt(text(instruction), len(frames), previous, cfg, pointers[len(previous)][0]),
                    text(step.text), mirrored=mirrored, transition=changes_action(previous, step.text),
-                   sight=text(record.sights[step.start]) if cfg.sight else "", note=notes.get(len(previous), ""))
+                   sight=text(record.sights[step.start]) if cfg.sight else "", note=notes.get(len(previous), ""),
+                   done=pointers[len(previous)][1])
             for mirrored, text, frames, previous, step in _flown_steps(record, cfg)]
 
 

@@ -33,7 +33,8 @@ from aeroact_ros.policy import checkpoint_dir, read_provenance
 from aeroact_ros.policy.baselines import BaselineError
 from aeroact_ros.safety import Pose
 from aeroact_ros.state import Phase
-from aeroact_ros.training.dataset import DEAF_INSTRUCTION, NOTE, config_from_dict, sight_parts
+from aeroact_ros.prompts import DONE
+from aeroact_ros.training.dataset import DEAF_INSTRUCTION, NOTE, config_from_dict, part_pointers, sight_parts
 from aeroact_ros.worker import InlineDecider
 from msg_adapters.airsim import CHANNEL_ORDERS, EPISODE_FRAMES
 from sim_bridge.env import EnvError
@@ -317,7 +318,9 @@ def stepwise_accuracy(spec: str, cfg: EvalConfig, max_merge: int = 3) -> dict[st
     A policy that says what it sees first (`data.sight`) is scored on the action after it, and its
     sight sentences against the reference's (`sight`: exact, and where the landmark is); with
     `cfg.given_sight` it is told the reference's sight instead (its answer starts with it), which
-    scores its actions given perfect perception."""
+    scores its actions given perfect perception. A parts policy (`processor.parts`) is told the
+    reference's part at each step and its "Done." is scored against the reference's (`done`:
+    right at the steps that end a part and at the others)."""
     from aeroact_ros.actions import LABEL_PREFIX, changes_action, merge_actions
     from sim_bridge.env import NavEnv
     from sim_bridge.episodes import generate_episodes, segment_at
@@ -331,6 +334,7 @@ def stepwise_accuracy(spec: str, cfg: EvalConfig, max_merge: int = 3) -> dict[st
     moved: dict[str, list[tuple[bool, bool]]] = {}
     sights: list[tuple[bool, bool, bool]] = []
     misnamed: Counter[str] = Counter()
+    dones: dict[bool, list[bool]] = {True: [], False: []}
     for index, episode in enumerate(tqdm(generate_episodes(cfg.split, cfg.episodes, cfg.seed, space=cfg.space),
                                          desc=f"stepwise {spec} {cfg.split}", unit="ep")):
         env.reset(episode)
@@ -338,6 +342,7 @@ def stepwise_accuracy(spec: str, cfg: EvalConfig, max_merge: int = 3) -> dict[st
         render = env.renderer(episode.scene_seed).render
         instruction = DEAF_INSTRUCTION if cfg.deaf else episode.instruction
         steps = merge_actions(list(episode.actions), max_merge=max_merge)
+        pointers = part_pointers(episode, steps) if getattr(getattr(policy, "processor", None), "parts", False) else None
         keyframes = [render(np.array(episode.reference_path[i]), episode.reference_yaw[i])
                      for i in ([m.start for m in steps] if cfg.keyframe_selection else range(len(episode.actions)))]
         for t, step in enumerate(steps):
@@ -356,9 +361,13 @@ def stepwise_accuracy(spec: str, cfg: EvalConfig, max_merge: int = 3) -> dict[st
                                   np.array(episode.reference_path[step.start]), episode.reference_yaw[step.start],
                                   segment_at(episode, step.start).landmark)
 
-            said, _, action = (told(policy, frames, instruction, previous, truth()) if cfg.given_sight
-                               else policy.decide(frames, instruction, previous)).strip().rpartition(LABEL_PREFIX)
+            told_part = {} if pointers is None else {"part": pointers[t][0]}
+            said, _, action = (told(policy, frames, instruction, previous, truth(), **told_part) if cfg.given_sight
+                               else policy.decide(frames, instruction, previous, **told_part)).strip().rpartition(LABEL_PREFIX)
             text = LABEL_PREFIX + action if _ else action
+            if pointers is not None:
+                dones[pointers[t][1]].append(said.startswith(DONE) == pointers[t][1])
+                said = said.removeprefix(DONE)
             said = NOTE.sub("", said)  # a climb note after the sight is not part of it
             if said.strip() and not cfg.given_sight:
                 sights.append(sight_match(said.strip(), truth()))
@@ -388,6 +397,9 @@ def stepwise_accuracy(spec: str, cfg: EvalConfig, max_merge: int = 3) -> dict[st
                                                for i, k in enumerate(("exact", "name", "where"))},
                           "wrong_name": {k: 100.0 * v / len(sights) for k, v in misnamed.most_common()}}}
                if sights else {}),
+            **({"done": {"at_part_ends": {"n": len(dones[True]), "right": 100.0 * float(np.mean(dones[True] or [0]))},
+                         "elsewhere": {"n": len(dones[False]), "right": 100.0 * float(np.mean(dones[False] or [0]))}}}
+               if dones[True] or dones[False] else {}),
             "blind": cfg.blind, "deaf": cfg.deaf, "given_sight": cfg.given_sight}
 
 
@@ -406,14 +418,15 @@ def wrong_name(said: str, episode: Any) -> str:
     return "named in the instruction, no segment's" if name in episode.instruction.lower() else "not in the instruction"
 
 
-def told(policy: Any, frames: Sequence[np.ndarray], instruction: str, previous: Sequence[str], sight: str) -> str:
+def told(policy: Any, frames: Sequence[np.ndarray], instruction: str, previous: Sequence[str], sight: str,
+         part: int = 0) -> str:
     """A sight checkpoint's decision when its answer is made to start with `sight`."""
     from aeroact_ros.policy.decoding import greedy_generate
 
     if not getattr(getattr(policy, "processor", None), "sight", False):
         raise EvalError("--given-sight scores an AeroAct checkpoint trained with data.sight: this policy writes no sights")
     return greedy_generate(policy.model, policy.processor, frames, instruction, policy.max_new_tokens, policy.caches,
-                           previous, answer_prefix=sight)
+                           previous, answer_prefix=sight, part=part)
 
 
 def spatial_accuracy(spec: str, cfg: EvalConfig) -> dict[str, Any]:

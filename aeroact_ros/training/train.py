@@ -393,7 +393,7 @@ def train(cfg: RunConfig, resume: bool | str = False, config_path: str | None = 
     # The checkpoint carries its navigation prompt format, so every loop that flies it builds the same prompt.
     processor.prompt_style, processor.action_history = cfg.data.prompt_style, cfg.data.action_history
     processor.trajectory_instruction = cfg.data.tr_instruction
-    processor.sight, processor.climb_note = cfg.data.sight, cfg.data.climb_note
+    processor.sight, processor.climb_note, processor.parts = cfg.data.sight, cfg.data.climb_note, cfg.data.parts
     shares = built.weight_shares()
     print("loss-weight share per task: " + ", ".join(f"{t} {100 * v:.1f} %" for t, v in shares.items())
           + f" ({built.task_counts})", flush=True)
