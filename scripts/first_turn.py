@@ -12,7 +12,9 @@ replays the primitives flown up to the end of the first turn:
 
 A policy trained with `data.climb_note` also gets its first decision's note checked: whether it
 copied the height the first segment states, and how often the climb ends right when it did and
-when it did not.
+when it did not. A policy trained with `data.parts` gets its "Done." counted: how many times an
+episode said it against how many parts the instruction has, and how the episodes end when the
+count is right and when it is not.
 
 Step-wise accuracy scores these decisions on the reference's states; this scores them in closed
 loop, where the policy's own earlier choices decide what it sees.
@@ -29,6 +31,7 @@ from pathlib import Path
 import numpy as np
 
 from aeroact_ros.actions import ACTION_SPACES, LABEL_PREFIX
+from aeroact_ros.prompts import DONE
 from aeroact_ros.training.dataset import NOTE, climb_note
 from sim_bridge.episodes import Episode, anchor_point, episode_from_id, local_landmarks, relative_bearing, scene_for
 
@@ -93,6 +96,14 @@ def main() -> None:
         print(f"first decision's climb note: {sum(map(bool, notes))} of {len(notes)} copy the first segment's height "
               f"({len(wrong)} another); the climb ends right after a right note {100 * np.mean(right or [0]):.0f} %, "
               f"after a wrong one {100 * np.mean(wrong or [0]):.0f} %")
+    said = [sum(a["text"].lstrip().startswith(DONE) for a in r["actions"]) for r in records]
+    if any(said):
+        ends = [len(e.sub_instructions) - 1 for e in episodes]
+        right = [n == m for n, m in zip(said, ends)]
+        sr = [[bool(r.get("success")) for r, ok in zip(records, right) if ok is want] for want in (True, False)]
+        print(f"parts: \"{DONE}\" said {np.mean(said):.2f} times an episode against {np.mean(ends):.2f} part ends; "
+              f"as many times as the instruction's part ends in {sum(right)} of {len(right)} episodes (SR "
+              f"{100 * np.mean(sr[0] or [0]):.0f} %), the others SR {100 * np.mean(sr[1] or [0]):.0f} %")
     if len(bearings):
         print(f"first turn ({len(bearings)} episodes turned): the landmark within 15 deg of the heading after it "
               f"{100 * np.mean(bearings <= 15):.0f} %, within 30 deg {100 * np.mean(bearings <= 30):.0f} %, "

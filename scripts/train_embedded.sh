@@ -1,12 +1,10 @@
 #!/usr/bin/env bash
-# Reproduce the shipped embedded checkpoint (aeroact_ros/policy/embedded/) in the background.
+# Run config/train_embedded.yaml (or $CONFIG) in the background with a log.
 #
-# One command does everything: config/train_embedded.yaml names config/train_embedded_base.yaml
-# as init_from, so stage 1 (export 800 episodes, tokenizer, behaviour cloning from scratch) runs
-# first when runs/embedded_base is missing; then stage 2 exports its own episodes, fine-tunes,
-# runs the DAgger rounds, ships the round that flies best on val_seen and writes PROVENANCE.json
-# (both stages, every round, the selection, git commit, wall time). Exports are reused when
-# present. Extra arguments go to aeroact-train, e.g. `--resume` after an interruption.
+# One command does everything the config asks: export its episodes (reused when present), dense
+# vision pre-training of the tower, the tokenizer, behaviour cloning, any DAgger rounds, and
+# PROVENANCE.json (settings, git commit, wall time) beside the model. Extra arguments go to
+# aeroact-train: `--set key=value` overrides, `--resume` after an interruption.
 #
 #   scripts/train_embedded.sh            # log: runs/train_embedded.log, pid: runs/train_embedded.pid
 #   tail -f runs/train_embedded.log

@@ -178,6 +178,43 @@ def test_stepwise_scores_a_sight_policy_on_the_action_after_its_sight(tmp_path):
         main(["--policy", "pagoda-sayer", "--given-sight", "--split", "val_seen", "--episodes", "1", "--out", str(tmp_path)])
 
 
+class SaysDoneAtEveryStep:
+    """A parts policy (its processor says so) that says "Done." before always climbing."""
+
+    processor = type("PartsProcessor", (), {"parts": True})()
+
+    def __init__(self):
+        self.told = []
+
+    def decide(self, frames, instruction, previous=(), part=0):
+        self.told.append(part)
+        return "Done. The next action is ascend 2 units."
+
+    def reset(self):
+        pass
+
+
+def test_stepwise_tells_a_parts_policy_the_reference_part_and_scores_its_done(tmp_path):
+    from aeroact_ros.actions import merge_actions
+    from aeroact_ros.policy import register_policy
+    from aeroact_ros.training.dataset import part_pointers
+    from sim_bridge.episodes import generate_episodes
+
+    policy = SaysDoneAtEveryStep()
+    register_policy("done-sayer", lambda **_: policy)
+    assert main(["--policy", "done-sayer", "--stepwise", "--split", "val_seen", "--episodes", "2",
+                 "--out", str(tmp_path)]) == 0
+    report = json.loads((tmp_path / "stepwise.json").read_text())
+    episodes = generate_episodes("val_seen", 2, 0)  # an easy one-part episode and a moderate one
+    pointers = [p for e in episodes for p in part_pointers(e, merge_actions(list(e.actions)))]
+    assert policy.told == [p for p, _ in pointers]
+    ends = sum(d for _, d in pointers)
+    assert ends == sum(len(e.sub_instructions) - 1 for e in episodes) > 0
+    assert report["done"] == {"at_part_ends": {"n": ends, "right": 100.0},
+                              "elsewhere": {"n": len(pointers) - ends, "right": 0.0}}
+    assert report["by_action"]["ascend"]["kind"] == 100.0 and "sight" not in report  # "Done." is no sight
+
+
 class Spinner:
     """Turns in place for ever."""
 

@@ -51,10 +51,9 @@ def test_config_validation_and_overrides(tmp_path):
         RunConfig.from_dict({"train": {"learning_rat": 1.0}})
     with pytest.raises(TrainConfigError):
         load_config(tmp_path / "absent.yaml")
-    with pytest.raises(TrainConfigError, match="relabelled states carry no sights"):
-        RunConfig.from_dict({"data": {"sight": True}, "dagger": {"rounds": 1}})
-    with pytest.raises(TrainConfigError, match="relabelled states carry no sights"):
-        RunConfig.from_dict({"data": {"landmarks": True}, "dagger": {"rounds": 1}})
+    for data in ({"sight": True}, {"landmarks": True}, {"parts": True, "action_history": 6}):
+        with pytest.raises(TrainConfigError, match="states carry no sights and no part of the route"):
+            RunConfig.from_dict({"data": data, "dagger": {"rounds": 1}})
 
 
 TINY_MODEL = {
@@ -159,4 +158,4 @@ def test_a_sight_and_climb_note_run_saves_a_processor_that_decodes_them(tmp_path
     provenance = train(RunConfig.from_dict(recipe))
     assert provenance["final_logged_loss"] < provenance["first_logged_loss"]
     saved = AeroActProcessor.from_pretrained(tmp_path / "model")
-    assert saved.sight and saved.climb_note == "clause"
+    assert saved.sight and saved.climb_note == "clause" and not saved.parts

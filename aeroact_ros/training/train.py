@@ -115,9 +115,9 @@ class RunConfig:
         )
         if run.optim.max_steps == 0 and not (run.optim.init_from and run.dagger.rounds):
             raise TrainConfigError("train.max_steps: 0 (no behaviour cloning) needs train.init_from and dagger.rounds >= 1")
-        if (run.data.sight or run.data.landmarks) and run.dagger.rounds:
-            raise TrainConfigError("data.sight or data.landmarks with dagger.rounds >= 1: the relabelled states "
-                                   "carry no sights; train with one or the other")
+        if (run.data.sight or run.data.landmarks or run.data.parts) and run.dagger.rounds:
+            raise TrainConfigError("data.sight, data.landmarks or data.parts with dagger.rounds >= 1: the relabelled "
+                                   "states carry no sights and no part of the route; train with one or the other")
         return run
 
     def to_dict(self) -> dict[str, Any]:
