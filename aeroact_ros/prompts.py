@@ -49,7 +49,7 @@ def _observations(num_frames: int) -> str:
 PROMPT_STYLES = ("paper", "short")
 
 #: What a model trained with parts (`DataConfig.parts`) writes before its action when the part of
-#: the instruction it was flying is done; the episode loop's pointer then moves to the next part.
+#: the instruction it was flying is done; the policy's pointer then moves to the next part.
 DONE = "Done."
 
 # A sentence that opens with one of these words goes on with the sentence before it ("Then turn

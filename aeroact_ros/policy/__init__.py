@@ -38,7 +38,8 @@ class Policy(ABC):
     def decide(self, frames: Sequence[np.ndarray], instruction: str, previous: Sequence[str] = ()) -> str: ...
 
     def reset(self) -> None:
-        """Forget per-episode state (none for the model policies: each decision is self-contained)."""
+        """Forget per-episode state (the episode loop calls it before an episode's first decision):
+        cached frames, a parts model's pointer."""
 
     def answer(self, frame: np.ndarray, question: str) -> str:
         """Answer a free question about the current view (`/aeroact/query`)."""

@@ -128,7 +128,7 @@ class DataConfig:
     climb_note: str = ""
     # The navigation prompt quotes only the part of the instruction being flown and the next one
     # (`prompts.instruction_parts`, one per segment of our episodes), and the first answer after a
-    # part ends starts with "Done." (`prompts.DONE`), which moves the episode loop's pointer on.
+    # part ends starts with "Done." (`prompts.DONE`), which moves the policy's pointer on.
     # The learners wrote the commonest height whatever the instruction said: finding the current
     # clause among all of them is a copy the small LM did not learn; a pointer makes it a lookup.
     parts: bool = False
@@ -195,7 +195,7 @@ def nav_prompt(instruction: str, num_frames: int, previous: Sequence[str], cfg: 
 
 def part_pointers(record: EpisodeRecord, merged: Sequence[MergedAction]) -> list[tuple[int, bool]]:
     """(the part the prompt quotes, whether the answer says "Done.") at each merged step, as the
-    episode loop's pointer moves (`DataConfig.parts`): a step whose first primitive lies in a later
+    policy's pointer moves (`DataConfig.parts`, `AeroActPolicy.pointer`): a step whose first primitive lies in a later
     segment than the pointer's answers "Done." and moves the pointer one part on."""
     from sim_bridge.episodes import segment_at
 
