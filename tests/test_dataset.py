@@ -27,6 +27,7 @@ from aeroact_ros.training.dataset import (
     mirror_text,
     navigation_samples,
     part_pointers,
+    reweight,
     sight_parts,
 )
 from aeroact_ros.keyframes import select_history
@@ -229,8 +230,8 @@ def test_transition_weight_moves_navigations_weight_onto_the_decisions_that_chan
     ratio = {(a.transition, a.answer): b.weight / a.weight for a, b in zip(nav, heavy)}
     both = {answer for moved, answer in ratio if (not moved, answer) in ratio}
     assert both and all(ratio[(True, a)] == pytest.approx(4 * ratio[(False, a)]) for a in both)
-    assert emphasised.transition_share()[1] > plain.transition_share()[1] and \
-        emphasised.transition_share()[0] == plain.transition_share()[0]
+    assert emphasised.nav_share("transition")[1] > plain.nav_share("transition")[1] and \
+        emphasised.nav_share("transition")[0] == plain.nav_share("transition")[0]
     with pytest.raises(DatasetError, match="transition_weight"):
         DataConfig(transition_weight=0.0)
 
@@ -430,3 +431,10 @@ def test_parts_point_at_the_segment_flown_and_say_done_when_it_ends():
     for bad in (dict(deaf=True), dict(action_history=None)):
         with pytest.raises(DatasetError, match="data.parts needs"):
             replace(cfg, **bad)
+    # done_weight: the answers that say "Done." weigh that many times the others, same total
+    plain, heavy = (reweight(nav, {}, done_weight=w) for w in (1.0, 5.0))
+    assert sum(x.weight for x in heavy) == pytest.approx(sum(x.weight for x in plain))
+    said = [x.weight for x in heavy if x.done]
+    assert len(said) == 2 and all(w == pytest.approx(5 * x.weight) for w in said for x in heavy if not x.done)
+    with pytest.raises(DatasetError, match="done_weight"):
+        replace(cfg, done_weight=0.0)

@@ -132,6 +132,10 @@ class DataConfig:
     # The learners wrote the commonest height whatever the instruction said: finding the current
     # clause among all of them is a copy the small LM did not learn; a pointer makes it a lookup.
     parts: bool = False
+    # With parts, the answers that say "Done." weigh this many times the rest (on top of
+    # `transition_weight`; navigation's total weight stays the same). They are 4 % of the samples,
+    # and at weight 1 a model never said it (docs/learner.md, "A pointer into the instruction").
+    done_weight: float = 1.0
 
     def __post_init__(self) -> None:
         if self.max_merge < 1:
@@ -152,8 +156,9 @@ class DataConfig:
             raise DatasetError(f"climb_note must be one of {CLIMB_NOTES}, got {self.climb_note!r}")
         if self.overshoot < 0:
             raise DatasetError(f"overshoot must be >= 0, got {self.overshoot}")
-        if not 0.0 < self.transition_weight < float("inf"):
-            raise DatasetError(f"transition_weight must be a positive number, got {self.transition_weight}")
+        for name in ("transition_weight", "done_weight"):
+            if not 0.0 < getattr(self, name) < float("inf"):
+                raise DatasetError(f"{name} must be a positive number, got {getattr(self, name)}")
         if self.parts and (self.deaf or self.action_history is None):
             raise DatasetError("data.parts needs the instruction (not deaf) and action_history (the prompt the "
                                "pointer is built with)")
@@ -411,11 +416,13 @@ def label_counts(samples: Iterable[Sample]) -> dict[str, int]:
     return dict(Counter(s.answer for s in samples if s.task == "nav"))
 
 
-def reweight(samples: Sequence[Sample], weights: dict[str, float], transition_weight: float = 1.0) -> list[Sample]:
-    """Navigation samples get w(a_t) (labels unseen in `weights`: 1), and transitions
-    `transition_weight` times that, rescaled so that navigation's total weight is still the sum of w(a_t)."""
+def reweight(samples: Sequence[Sample], weights: dict[str, float], transition_weight: float = 1.0,
+             done_weight: float = 1.0) -> list[Sample]:
+    """Navigation samples get w(a_t) (labels unseen in `weights`: 1), transitions `transition_weight`
+    times that and answers that say "Done." `done_weight` times, rescaled so that navigation's total
+    weight is still the sum of w(a_t)."""
     paper = [weights.get(s.answer, 1.0) if s.task == "nav" else s.weight for s in samples]
-    emphasis = [transition_weight if s.transition else 1.0 for s in samples]
+    emphasis = [(transition_weight if s.transition else 1.0) * (done_weight if s.done else 1.0) for s in samples]
     nav = [s.task == "nav" for s in samples]
     scale = (sum(w for w, n in zip(paper, nav) if n)
              / (sum(w * e for w, e, n in zip(paper, emphasis, nav) if n) or 1.0))
@@ -468,11 +475,12 @@ class BuiltDataset:
         total = sum(s.weight for s in self.samples) or 1.0
         return {t: sum(s.weight for s in self.samples if s.task == t) / total for t in TASKS}
 
-    def transition_share(self) -> tuple[float, float]:
-        """(share of navigation samples, share of navigation's weight) at a transition (`changes_action`)."""
+    def nav_share(self, flag: str) -> tuple[float, float]:
+        """(share of navigation samples, share of navigation's weight) whose `flag` is set: "transition"
+        (the label changes the action just flown, `changes_action`) or "done" (the answer says "Done.")."""
         nav = [s for s in self.samples if s.task == "nav"]
-        moved = [s for s in nav if s.transition]
-        return (len(moved) / (len(nav) or 1), sum(s.weight for s in moved) / (sum(s.weight for s in nav) or 1.0))
+        chosen = [s for s in nav if getattr(s, flag)]
+        return (len(chosen) / (len(nav) or 1), sum(s.weight for s in chosen) / (sum(s.weight for s in nav) or 1.0))
 
 
 def _subsample(samples: list[Sample], fraction: float, seed: int) -> list[Sample]:
@@ -490,7 +498,7 @@ def build_samples(records: Sequence[EpisodeRecord], cfg: DataConfig) -> BuiltDat
     if weights and cfg.normalize_weights:  # the paper's relative weights, averaging 1 per sample
         mean = sum(weights[a] * n for a, n in counts.items()) / sum(counts.values())
         weights = {a: w / mean for a, w in weights.items()}
-    samples = reweight(nav, weights, cfg.transition_weight)
+    samples = reweight(nav, weights, cfg.transition_weight, cfg.done_weight)
     if cfg.spatial:
         samples += _subsample([s for r in records for s in spatial_samples(r, cfg.lambda_sp)], cfg.sp_fraction, 1)
     if cfg.trajectory:

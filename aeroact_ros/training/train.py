@@ -397,10 +397,14 @@ def train(cfg: RunConfig, resume: bool | str = False, config_path: str | None = 
     shares = built.weight_shares()
     print("loss-weight share per task: " + ", ".join(f"{t} {100 * v:.1f} %" for t, v in shares.items())
           + f" ({built.task_counts})", flush=True)
-    moved, moved_weight = built.transition_share()
+    moved, moved_weight = built.nav_share("transition")
     print(f"navigation samples that change the action just flown: {100 * moved:.1f} % of them, "
           f"{100 * moved_weight:.1f} % of navigation's weight (data.transition_weight {cfg.data.transition_weight:g})",
           flush=True)
+    if cfg.data.parts:
+        said, said_weight = built.nav_share("done")
+        print(f'navigation answers that say "Done.": {100 * said:.1f} % of them, {100 * said_weight:.1f} % of '
+              f"navigation's weight (data.done_weight {cfg.data.done_weight:g})", flush=True)
     vision = _vision_stage(cfg, model, data_dir, processor.image_size, work_dir, source is None, resume)
     if cfg.vision.freeze:  # the frozen tower's features are computed once per frame, not once per sample
         model.tower_cache = FrozenTowerCache(model)
@@ -448,6 +452,7 @@ def train(cfg: RunConfig, resume: bool | str = False, config_path: str | None = 
         "samples": built.task_counts,
         "loss_weight_shares": shares,
         "transition_share": {"samples": moved, "weight": moved_weight},
+        "done_share": dict(zip(("samples", "weight"), built.nav_share("done"))),
         "label_counts": built.label_counts,
         "label_weights": built.label_weights,
         "parameters": sum(p.numel() for p in model.parameters()),
