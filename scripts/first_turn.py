@@ -31,6 +31,7 @@ from pathlib import Path
 import numpy as np
 
 from aeroact_ros.actions import ACTION_SPACES, LABEL_PREFIX
+from aeroact_ros.policy.processing import PROCESSOR_FILE
 from aeroact_ros.prompts import DONE
 from aeroact_ros.training.dataset import NOTE, climb_note
 from sim_bridge.episodes import Episode, anchor_point, episode_from_id, local_landmarks, relative_bearing, scene_for
@@ -75,6 +76,15 @@ def first_note(record: dict, episode: Episode) -> bool | None:
     return said == climb_note(episode.sub_instructions[0].text, "clause" if said.startswith("Height:") else "height")
 
 
+def trained_with_parts(out: Path) -> bool:
+    """Whether the checkpoint `aeroact-eval --out` evaluated was trained with `data.parts` (so that
+    never saying "Done." is reported, not skipped)."""
+    metrics = out / "metrics.json"
+    policy = json.loads(metrics.read_text()).get("policy", "") if metrics.is_file() else ""
+    settings = Path(policy) / PROCESSOR_FILE
+    return settings.is_file() and bool(json.loads(settings.read_text()).get("parts"))
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("out", type=Path, help="an `aeroact-eval --out` directory of simulator episodes")
@@ -97,7 +107,7 @@ def main() -> None:
               f"({len(wrong)} another); the climb ends right after a right note {100 * np.mean(right or [0]):.0f} %, "
               f"after a wrong one {100 * np.mean(wrong or [0]):.0f} %")
     said = [sum(a["text"].lstrip().startswith(DONE) for a in r["actions"]) for r in records]
-    if any(said):
+    if any(said) or trained_with_parts(args.out):
         ends = [len(e.sub_instructions) - 1 for e in episodes]
         right = [n == m for n, m in zip(said, ends)]
         sr = [[bool(r.get("success")) for r, ok in zip(records, right) if ok is want] for want in (True, False)]
