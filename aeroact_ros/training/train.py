@@ -401,8 +401,8 @@ def train(cfg: RunConfig, resume: bool | str = False, config_path: str | None = 
     print(f"navigation samples that change the action just flown: {100 * moved:.1f} % of them, "
           f"{100 * moved_weight:.1f} % of navigation's weight (data.transition_weight {cfg.data.transition_weight:g})",
           flush=True)
+    said, said_weight = built.nav_share("done")
     if cfg.data.parts:
-        said, said_weight = built.nav_share("done")
         print(f'navigation answers that say "Done.": {100 * said:.1f} % of them, {100 * said_weight:.1f} % of '
               f"navigation's weight (data.done_weight {cfg.data.done_weight:g})", flush=True)
     vision = _vision_stage(cfg, model, data_dir, processor.image_size, work_dir, source is None, resume)
@@ -452,7 +452,7 @@ def train(cfg: RunConfig, resume: bool | str = False, config_path: str | None = 
         "samples": built.task_counts,
         "loss_weight_shares": shares,
         "transition_share": {"samples": moved, "weight": moved_weight},
-        "done_share": dict(zip(("samples", "weight"), built.nav_share("done"))),
+        "done_share": {"samples": said, "weight": said_weight},
         "label_counts": built.label_counts,
         "label_weights": built.label_weights,
         "parameters": sum(p.numel() for p in model.parameters()),
