@@ -31,7 +31,7 @@ from pathlib import Path
 import numpy as np
 
 from aeroact_ros.actions import ACTION_SPACES, LABEL_PREFIX
-from aeroact_ros.policy.processing import PROCESSOR_FILE
+from aeroact_ros.policy import read_provenance
 from aeroact_ros.prompts import DONE
 from aeroact_ros.training.dataset import NOTE, climb_note
 from sim_bridge.episodes import Episode, anchor_point, episode_from_id, local_landmarks, relative_bearing, scene_for
@@ -81,8 +81,7 @@ def trained_with_parts(out: Path) -> bool:
     never saying "Done." is reported, not skipped)."""
     metrics = out / "metrics.json"
     policy = json.loads(metrics.read_text()).get("policy", "") if metrics.is_file() else ""
-    settings = Path(policy) / PROCESSOR_FILE
-    return settings.is_file() and bool(json.loads(settings.read_text()).get("parts"))
+    return bool(read_provenance(policy).get("config", {}).get("data", {}).get("parts"))
 
 
 def main() -> None:
