@@ -3,6 +3,7 @@ from __future__ import annotations
 
 import json
 
+import numpy as np
 import pytest
 
 from aeroact_ros.policy.baselines import ActionSamplingPolicy, BaselineError, RandomPolicy
@@ -174,8 +175,56 @@ def test_stepwise_scores_a_sight_policy_on_the_action_after_its_sight(tmp_path):
     with pytest.raises(SystemExit, match="trained with data.sight"):
         main(["--policy", "pagoda-sayer", "--stepwise", "--given-sight", "--split", "val_seen", "--episodes", "1",
               "--out", str(tmp_path)])
-    with pytest.raises(SystemExit, match="use it with --stepwise"):
+    # Flying, it is told the sight of the part its pointer is at: a policy without parts has none.
+    with pytest.raises(SystemExit, match="data.sight and data.parts"):
         main(["--policy", "pagoda-sayer", "--given-sight", "--split", "val_seen", "--episodes", "1", "--out", str(tmp_path)])
+
+
+class WritesWhatItIsTold:
+    """A sight and parts policy (its processor says so): its answer starts with the sight it is
+    told, of part 0 at the first decision and of part 1 after it; it climbs three times, then stops."""
+
+    processor = type("SightPartsProcessor", (), {"sight": True, "parts": True, "image_size": 96})()
+
+    def __init__(self):
+        self.sights = []
+
+    def decide(self, frames, instruction, previous=(), part=None, told_sight=None):
+        self.sights.append(told_sight(min(len(previous), 1)))
+        return f"{self.sights[-1]} The next action is {'stop' if len(previous) == 3 else 'ascend 2 units'}."
+
+    def reset(self):
+        pass
+
+
+def test_flying_with_given_sight_tells_the_sight_of_its_own_frame_of_its_parts_landmark(tmp_path):
+    from aeroact_ros.policy import register_policy
+    from sim_bridge.episodes import generate_episodes
+    from sim_bridge.export import renderer_for, scene_for
+    from sim_bridge.sights import sight_text
+
+    policy = WritesWhatItIsTold()
+    register_policy("told-sayer", lambda **_: policy)
+    cfg = EvalConfig(split="val_seen", episodes=2, seed=1, image_size=96, given_sight=True)
+    summary = evaluate("told-sayer", cfg, tmp_path)
+    assert summary["endings"]["stop"] == 2 and len(policy.sights) == 8
+    for episode, sights in zip(generate_episodes("val_seen", 2, 1), (policy.sights[:4], policy.sights[4:])):
+        flown = json.loads((tmp_path / "episodes" / f"{episode.episode_id}.json").read_text())
+        renderer, scene = renderer_for(episode.scene_seed, 96), scene_for(episode.scene_seed)
+        # the landmark of the part it is told of (one segment: the last part is the only one) ...
+        landmarks = [s.landmark for s in episode.sub_instructions]
+        # ... seen from where it is at each decision: the start, then after each climb
+        at = np.cumsum([0] + [len(a["primitives"]) for a in flown["actions"][:-1]])
+        assert sights == [sight_text(renderer, scene, np.array(flown["path"][i]), episode.reference_yaw[0],
+                                     landmarks[min(n, 1, len(landmarks) - 1)]) for n, i in enumerate(at)]
+    assert len(set(policy.sights[4:])) > 1  # the second episode's sights name its second landmark
+
+
+def test_a_worker_that_cannot_build_its_policy_ends_the_evaluation_with_the_reason(tmp_path):
+    # The pool would respawn a worker whose initializer raised, forever: the error comes back instead.
+    with pytest.raises(SystemExit, match="set what the perception-oracle sees"):
+        main(["--policy", "random", "--oracle-grid", "6", "--workers", "2", "--split", "val_seen", "--episodes", "2",
+              "--out", str(tmp_path)])
 
 
 class SaysDoneAtEveryStep:

@@ -218,3 +218,44 @@ def test_a_parts_checkpoint_keeps_its_pointer_and_its_grammar_holds_done(tiny, t
     policy.reset()
     policy.decide(frames(2), text, [a, b, b, b])  # a new episode starts at part 0
     assert parts == [0, 1, 1, 1, 1, 0, 0]
+
+
+def test_a_sight_checkpoint_told_its_sight_says_its_done_first_and_writes_the_action_after(tiny, tmp_path, monkeypatch):
+    from aeroact_ros.policy import AeroActPolicy
+    from aeroact_ros.policy import decoding
+
+    model, proc = tiny
+    model.save_pretrained(tmp_path)
+    proc.parts, proc.sight, proc.action_history = True, True, 6
+    try:
+        proc.save_pretrained(tmp_path)
+    finally:
+        proc.parts, proc.sight, proc.action_history = False, False, None
+    text = "Climb about 10 metres. Turn left to face the park. Stop above the park."
+
+    def sight(part):
+        return f"Part {part} is straight ahead, about 30 metres away."
+
+    said = AeroActPolicy(tmp_path).decide(frames(2), text, told_sight=sight)  # the real decoder
+    assert said.startswith(sight(0)) or said.startswith(f"Done. {sight(1)}")
+
+    calls = []
+    first_words = iter(["Done.", "The", "Done.", "Done."])
+
+    def fake(model, processor, frames, instruction, max_new_tokens=16, caches=None, previous=(), answer_prefix="",
+             part=0):
+        calls.append((len(previous), part, answer_prefix))
+        return answer_prefix + " The next action is ascend 2 units." if answer_prefix else next(first_words)
+
+    monkeypatch.setattr(decoding, "greedy_generate", fake)
+    policy = AeroActPolicy(tmp_path)
+    a = "The next action is ascend 2 units."
+    assert policy.decide(frames(2), text, [], told_sight=sight) == f"Done. {sight(1)} {a}"
+    policy.decide(frames(2), text, [a], told_sight=sight)  # part 1 now; no "Done."
+    policy.decide(frames(2), text, [a, a], told_sight=sight)  # "Done.": told the last part's sight
+    policy.decide(frames(2), text, [a, a, a], told_sight=sight)  # "Done." at the last part: it stays there
+    assert calls == [(0, 0, ""), (0, 0, f"Done. {sight(1)}"), (1, 1, ""), (1, 1, sight(1)),
+                     (2, 1, ""), (2, 1, f"Done. {sight(2)}"), (3, 2, ""), (3, 2, f"Done. {sight(2)}")]
+    proc.save_pretrained(tmp_path)  # no sights
+    with pytest.raises(ValueError, match="trained with data.sight"):
+        AeroActPolicy(tmp_path).decide(frames(2), text, told_sight=sight)

@@ -18,7 +18,7 @@ from typing import Any
 
 import numpy as np
 
-from aeroact_ros.prompts import DONE
+from aeroact_ros.prompts import DONE, instruction_parts
 
 EMBEDDED_DIR = Path(__file__).resolve().parent / "embedded"
 TRAIN_HINT = "aeroact-train --config config/train_embedded.yaml"
@@ -90,24 +90,40 @@ class AeroActPolicy(Policy):
         self._parts_said: dict[int, tuple[int, bool]] = {}
 
     def decide(self, frames: Sequence[np.ndarray], instruction: str, previous: Sequence[str] = (),
-               part: int | None = None) -> str:
+               part: int | None = None, told_sight: Callable[[int], str] | None = None) -> str:
         """The action text. A checkpoint trained to say what it sees first (`processor.sight`) or
         a climb's height (`processor.climb_note`) decodes free, those words and then the action, and
         `parse_action` reads the action; the grammar of constrained decoding holds actions only.
 
         A checkpoint trained with parts (`processor.parts`) is told the part of the instruction
         being flown: `part`, or (None) its own pointer, moved on by each executed decision of this
-        episode that said "Done." (`prompts.DONE`)."""
-        from aeroact_ros.policy.decoding import generate
+        episode that said "Done." (`prompts.DONE`).
+
+        `told_sight` (evaluation of a sight checkpoint with perfect perception): the answer is
+        made to start with `told_sight(p)`, p the part it flies after its own "Done." or not."""
+        from aeroact_ros.policy.decoding import generate, greedy_generate
 
         sight, note = self.processor.sight, self.processor.climb_note
         tracked = part is None
         if tracked:
             part = self.pointer(len(previous))
-        text = generate(self.model, self.processor, frames, instruction,
-                        self.max_new_tokens + (SIGHT_TOKENS if sight else 0) + (NOTE_TOKENS if note else 0),
-                        constrained=self.constrained and not (sight or note), space=self.space, caches=self.caches,
-                        selection=self.selection, previous=previous, part=part)
+        if told_sight is not None:
+            if not sight:
+                raise ValueError("told_sight is for a checkpoint trained with data.sight: this one writes no sights")
+            said = greedy_generate(self.model, self.processor, frames, instruction,
+                                   len(self.processor.encode_answer(DONE)) - 1, self.caches, previous,
+                                   part=part) if self.processor.parts else ""  # as many tokens as "Done."
+            prefix = DONE + " " if said.lstrip().startswith(DONE) else ""
+            last = len(instruction_parts(instruction)) - 1
+            prefix += told_sight(min(part + bool(prefix), last))
+            text = greedy_generate(self.model, self.processor, frames, instruction,
+                                   self.max_new_tokens + (NOTE_TOKENS if note else 0), self.caches, previous,
+                                   answer_prefix=prefix, part=part)
+        else:
+            text = generate(self.model, self.processor, frames, instruction,
+                            self.max_new_tokens + (SIGHT_TOKENS if sight else 0) + (NOTE_TOKENS if note else 0),
+                            constrained=self.constrained and not (sight or note), space=self.space,
+                            caches=self.caches, selection=self.selection, previous=previous, part=part)
         if tracked and self.processor.parts:
             self._parts_said[len(previous)] = (part, text.lstrip().startswith(DONE))
         return text

@@ -69,7 +69,9 @@ class EvalConfig:
     repeat_stop_turns: int = 30
     blind: bool = False
     deaf: bool = False
-    given_sight: bool = False  # --stepwise, a sight checkpoint: force the reference's sight, score the action after it
+    # A sight checkpoint told what the frame shows: --stepwise, the reference's sight (its action after it
+    # is scored); closed loop, a parts one, the sight of its own frame of the landmark of the part it is at.
+    given_sight: bool = False
     oracle_grid: int = 0  # perception-oracle: read each frame as G x G cells, as a vision tower's patches (0: pixels)
     oracle_cover: float = 0.5  # a cell shows a landmark covering this share of it (0: any pixel; oracle_grid only)
     oracle_tower: str = ""  # perception-oracle: read each frame through this saved tower + dense head (tower_sight)
@@ -154,7 +156,38 @@ def policy_factory(spec: str, cfg: EvalConfig) -> PolicyFactory:
         policy.reset()
         return policy
 
+    if cfg.given_sight:
+        processor = getattr(policy, "processor", None)
+        if not (getattr(processor, "sight", False) and getattr(processor, "parts", False)):
+            raise EvalError("--given-sight in closed loop tells a checkpoint trained with data.sight and data.parts "
+                            "the sight of the landmark of the part its pointer is at: this one is not, so score it "
+                            "with --stepwise --given-sight")
+        return lambda env, seed: PerfectSight(reuse(env, seed), env)
     return reuse
+
+
+class PerfectSight:
+    """A sight and parts checkpoint flown with perfect perception: each answer starts with what
+    the drone's own frame shows (`sim_bridge.sights.sight_text` at its true pose) of the landmark
+    of the part its pointer is at. How far its actions go once perception is solved."""
+
+    def __init__(self, policy: Any, env: Any) -> None:
+        self.policy, self.env = policy, env
+
+    def decide(self, frames: Sequence[np.ndarray], instruction: str, previous: Sequence[str] = ()) -> str:
+        return told(self.policy, frames, instruction, previous, self._sight)
+
+    def _sight(self, part: int) -> str:
+        from sim_bridge.export import renderer_for
+        from sim_bridge.sights import sight_text
+
+        episode, state = self.env.episode, self.env.uav.state
+        segment = episode.sub_instructions[min(part, len(episode.sub_instructions) - 1)]
+        return sight_text(renderer_for(episode.scene_seed, self.policy.processor.image_size), self.env.scene,
+                          np.array(state.position), state.yaw, segment.landmark)
+
+    def reset(self) -> None:
+        self.policy.reset()
 
 
 def settings_for(cfg: EvalConfig) -> EpisodeSettings:
@@ -230,7 +263,12 @@ def _init_worker(spec: str, cfg: EvalConfig, threads: int) -> None:
     import torch
 
     torch.set_num_threads(threads)
-    _WORKER["factory"] = policy_factory(spec, cfg)
+    try:
+        _WORKER["factory"] = policy_factory(spec, cfg)
+    except (EvalError, FileNotFoundError) as exc:
+        # Raised by the first episode instead, so it reaches the caller: a pool respawns a worker
+        # whose initializer raised, forever, and the evaluation hung.
+        _WORKER["factory"] = exc
     _WORKER["cfg"] = cfg
     _WORKER["env"] = make_env(cfg)
 
@@ -269,6 +307,8 @@ def _worker_episode(job: tuple[int, Any]) -> tuple[int, dict[str, Any]]:
     index, episode = job
     cfg: EvalConfig = _WORKER["cfg"]
     env = _WORKER["env"]
+    if isinstance(_WORKER["factory"], Exception):
+        raise _WORKER["factory"]
     # Per-episode seeds keep stochastic baselines independent of the worker count.
     policy = _WORKER["factory"](env, cfg.seed * 100_003 + index)
     return index, run_episode(episode, policy, env, cfg)
@@ -362,7 +402,8 @@ def stepwise_accuracy(spec: str, cfg: EvalConfig, max_merge: int = 3) -> dict[st
                                   segment_at(episode, step.start).landmark)
 
             told_part = {} if pointers is None else {"part": pointers[t][0]}
-            said, _, action = (told(policy, frames, instruction, previous, truth(), **told_part) if cfg.given_sight
+            said, _, action = (told(policy, frames, instruction, previous, lambda _: truth(), **told_part)
+                               if cfg.given_sight
                                else policy.decide(frames, instruction, previous, **told_part)).strip().rpartition(LABEL_PREFIX)
             text = LABEL_PREFIX + action if _ else action
             if pointers is not None:
@@ -418,15 +459,13 @@ def wrong_name(said: str, episode: Any) -> str:
     return "named in the instruction, no segment's" if name in episode.instruction.lower() else "not in the instruction"
 
 
-def told(policy: Any, frames: Sequence[np.ndarray], instruction: str, previous: Sequence[str], sight: str,
-         part: int = 0) -> str:
-    """A sight checkpoint's decision when its answer is made to start with `sight`."""
-    from aeroact_ros.policy.decoding import greedy_generate
-
+def told(policy: Any, frames: Sequence[np.ndarray], instruction: str, previous: Sequence[str],
+         sight: Callable[[int], str], part: int | None = None) -> str:
+    """A sight checkpoint's decision when its answer is made to start with `sight(p)`, p the part it
+    flies (`AeroActPolicy.decide`'s `told_sight`)."""
     if not getattr(getattr(policy, "processor", None), "sight", False):
         raise EvalError("--given-sight scores an AeroAct checkpoint trained with data.sight: this policy writes no sights")
-    return greedy_generate(policy.model, policy.processor, frames, instruction, policy.max_new_tokens, policy.caches,
-                           previous, answer_prefix=sight, part=part)
+    return policy.decide(frames, instruction, previous, part=part, told_sight=sight)
 
 
 def spatial_accuracy(spec: str, cfg: EvalConfig) -> dict[str, Any]:
@@ -566,8 +605,10 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--blind", action="store_true", help="black out the frames the policy sees (input ablation)")
     p.add_argument("--deaf", action="store_true", help=f"replace the instruction with {DEAF_INSTRUCTION!r}")
     p.add_argument("--given-sight", action="store_true",
-                   help="with --stepwise, a checkpoint trained with data.sight: tell it what the frame shows (the "
-                        "reference's sight starts its answer) and score the action it writes after it")
+                   help="a checkpoint trained with data.sight: tell it what the frame shows, so its actions are "
+                        "scored with perfect perception. With --stepwise the reference's sight starts its answer; "
+                        "flying (a data.parts checkpoint too), the sight of its own frame of the landmark of the "
+                        "part its pointer is at")
     p.add_argument("--oracle-grid", type=int, metavar="G",
                    help="perception-oracle: see each frame as G x G cells, one point each and one per named landmark shown, as a "
                         "vision tower's patch tokens at best (6: the embedded model's 16 px patches of 96 px)")
@@ -612,9 +653,6 @@ def main(argv: Sequence[str] | None = None) -> int:
                "airsim_camera": args.airsim_camera,
                "airsim_channel_order": args.airsim_channel_order}
         cfg = replace(cfg, **{k: v for k, v in cli.items() if v is not None})
-        if args.given_sight and not args.stepwise:
-            raise EvalError("--given-sight tells a sight checkpoint the reference's sight on the reference's states: "
-                            "use it with --stepwise")
         if args.stepwise or args.spatial_qa:
             report, name = ((stepwise_accuracy(args.policy, cfg), "stepwise.json") if args.stepwise
                             else (spatial_accuracy(args.policy, cfg), "spatial_qa.json"))
