@@ -52,6 +52,30 @@ PROMPT_STYLES = ("paper", "short")
 #: the instruction it was flying is done; the policy's pointer then moves to the next part.
 DONE = "Done."
 
+#: Where a sight sentence (`DataConfig.sight`) places the landmark flown to.
+SIGHT_WHERE = ("not in view", "straight ahead", "slightly to your left", "slightly to your right", "to your left",
+               "to your right", "below you")
+_UNPLACED = ("not in view", "below you")  # sentences without a distance
+_SIGHT = re.compile(rf"^(.+?) is ({'|'.join(SIGHT_WHERE)})(?:, about (\d+) metres away)?\.$")
+
+
+def sight_sentence(name: str, where: str, metres: int | None = None) -> str:
+    """What the frame shows of a landmark, in the words the sight models learn: "The river is
+    slightly to your left, about 60 metres away." / "The park is not in view." / "... below you."."""
+    if where not in SIGHT_WHERE:
+        raise PromptError(f"a sight places a landmark {' / '.join(SIGHT_WHERE)}, not {where!r}")
+    name = name[:1].upper() + name[1:]
+    return f"{name} is {where}." if where in _UNPLACED else f"{name} is {where}, about {metres} metres away."
+
+
+def parse_sight(sentence: str) -> tuple[str, str, int | None] | None:
+    """(name, where, metres or None) of a sentence `sight_sentence` writes; None for any other text."""
+    m = _SIGHT.match(sentence.strip())
+    if m is None or (m.group(3) is None) != (m.group(2) in _UNPLACED):
+        return None
+    return m.group(1), m.group(2), None if m.group(3) is None else int(m.group(3))
+
+
 # A sentence that opens with one of these words goes on with the sentence before it ("Then turn
 # left ..."), so it belongs to the same part of the route.
 _CONTINUES = re.compile(r"^(?:then|next|after that|and|afterwards)\b", re.IGNORECASE)

@@ -14,8 +14,9 @@ import math
 
 import numpy as np
 
+from aeroact_ros.prompts import sight_sentence
 from sim_bridge import instructions as ins
-from sim_bridge.episodes import Episode, capitalised, landmark_rect, segment_at, where_words
+from sim_bridge.episodes import Episode, landmark_rect, segment_at, where_words
 from sim_bridge.oracle import named_landmarks, perceive
 from sim_bridge.render import Renderer
 from sim_bridge.world import Scene
@@ -43,15 +44,13 @@ def sight_text(renderer: Renderer, scene: Scene, position: np.ndarray, yaw: floa
     nearest edge is, or not in view."""
     found = named_landmarks(scene, position, [name])
     if not found:
-        return f"{capitalised(name)} is not in view."
+        return sight_sentence(name, "not in view")
     lo, hi = landmark_rect(scene, found[0][1])
     gap = float(np.linalg.norm(np.clip(position[:2], lo, hi) - position[:2]))
     if gap == 0.0:
-        return f"{capitalised(name)} is below you."
+        return sight_sentence(name, "below you")
     bearing = pixel_bearing(renderer, scene, position, yaw, name)
-    if bearing is None:
-        return f"{capitalised(name)} is not in view."
-    return f"{capitalised(name)} is {where_words(bearing)}, about {ins.round_metres(gap)} metres away."
+    return sight_sentence(name, where_words(bearing), ins.round_metres(gap))
 
 
 def episode_sights(renderer: Renderer, scene: Scene, episode: Episode) -> list[str]:

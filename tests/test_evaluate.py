@@ -218,6 +218,14 @@ def test_flying_with_given_sight_tells_the_sight_of_its_own_frame_of_its_parts_l
         assert sights == [sight_text(renderer, scene, np.array(flown["path"][i]), episode.reference_yaw[0],
                                      landmarks[min(n, 1, len(landmarks) - 1)]) for n, i in enumerate(at)]
     assert len(set(policy.sights[4:])) > 1  # the second episode's sights name its second landmark
+    # Step-wise, the same policy is told the reference's sight (not flown through PerfectSight).
+    policy.sights.clear()
+    assert main(["--policy", "told-sayer", "--stepwise", "--given-sight", "--split", "val_seen", "--episodes", "1",
+                 "--seed", "1", "--out", str(tmp_path / "stepwise")]) == 0
+    episode = generate_episodes("val_seen", 1, 1)[0]
+    assert policy.sights[0] == sight_text(renderer_for(episode.scene_seed, 96), scene_for(episode.scene_seed),
+                                          np.array(episode.reference_path[0]), episode.reference_yaw[0],
+                                          episode.sub_instructions[0].landmark)
 
 
 def test_a_worker_that_cannot_build_its_policy_ends_the_evaluation_with_the_reason(tmp_path):

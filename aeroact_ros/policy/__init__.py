@@ -62,14 +62,17 @@ class AeroActPolicy(Policy):
     def __init__(self, path: str | Path, constrained: bool = True, space: str = "aerialvln",
                  max_new_tokens: int = 16, num_threads: int | None = None, device: str = "cpu",
                  cache: bool = True, prefix_cache: bool = True, cache_frames: int = 2048,
-                 quantize: str | None = None, selection: str = "greedy") -> None:
+                 quantize: str | None = None, selection: str = "greedy", sight_head: bool = True) -> None:
         """cache: reuse each keyframe's visual tokens (LRU of `cache_frames` frames); prefix_cache:
         reuse the prompt's KV up to the first frame (only with cache). Both leave outputs unchanged.
         quantize="int8": int8 dynamic quantization of the Linear layers (CPU only).
-        selection: how constrained decoding picks a label, see `decoding.generate`."""
+        selection: how constrained decoding picks a label, see `decoding.generate`.
+        sight_head: a sight checkpoint's sight head, when one is saved beside it, places the
+        landmark the model names (`policy/sight_head.py`); False: the model's own sight stands."""
         from aeroact_ros.policy.modeling import AeroActForCausalLM
         from aeroact_ros.policy.processing import AeroActProcessor
         from aeroact_ros.policy.quantize import check_quantize_mode, quantize_model
+        from aeroact_ros.policy.sight_head import SightHead
 
         import torch
 
@@ -85,6 +88,7 @@ class AeroActPolicy(Policy):
         self.space = space
         self.max_new_tokens = max_new_tokens
         self.caches = make_caches(self.model, self.processor, cache, prefix_cache, cache_frames)
+        self.sight_head = SightHead.load(path) if sight_head and self.processor.sight else None
         # A parts model's pointer: {len(previous): (part quoted, said "Done.")} of this episode's
         # decisions; a retry on the same step replaces its entry, so a refused "Done." moves nothing.
         self._parts_said: dict[int, tuple[int, bool]] = {}
@@ -107,6 +111,12 @@ class AeroActPolicy(Policy):
         tracked = part is None
         if tracked:
             part = self.pointer(len(previous))
+
+        def after(prefix: str) -> str:  # the answer, made to start with `prefix`
+            return greedy_generate(self.model, self.processor, frames, instruction,
+                                   self.max_new_tokens + (NOTE_TOKENS if note else 0), self.caches, previous,
+                                   answer_prefix=prefix, part=part)
+
         if told_sight is not None:
             if not sight:
                 raise ValueError("told_sight is for a checkpoint trained with data.sight: this one writes no sights")
@@ -115,18 +125,40 @@ class AeroActPolicy(Policy):
                                    part=part) if self.processor.parts else ""  # as many tokens as "Done."
             prefix = DONE + " " if said.lstrip().startswith(DONE) else ""
             last = len(instruction_parts(instruction)) - 1
-            prefix += told_sight(min(part + bool(prefix), last))
-            text = greedy_generate(self.model, self.processor, frames, instruction,
-                                   self.max_new_tokens + (NOTE_TOKENS if note else 0), self.caches, previous,
-                                   answer_prefix=prefix, part=part)
+            text = after(prefix + told_sight(min(part + bool(prefix), last)))
         else:
             text = generate(self.model, self.processor, frames, instruction,
                             self.max_new_tokens + (SIGHT_TOKENS if sight else 0) + (NOTE_TOKENS if note else 0),
                             constrained=self.constrained and not (sight or note), space=self.space,
                             caches=self.caches, selection=self.selection, previous=previous, part=part)
+            placed = self._placed(text, frames[-1])
+            if placed is not None:
+                text = after(placed)
         if tracked and self.processor.parts:
             self._parts_said[len(previous)] = (part, text.lstrip().startswith(DONE))
         return text
+
+    def _placed(self, text: str, frame: np.ndarray) -> str | None:
+        """The start of `text` ("Done." and the sight) with the sight head's sentence of the
+        landmark the model named in the current frame; None when it stands as written (no head, no
+        name the head knows, or the same sentence)."""
+        if self.sight_head is None:
+            return None
+        import torch
+
+        from aeroact_ros.policy.processing import preprocess_frames
+
+        said = text.lstrip()
+        done = DONE + " " if said.startswith(DONE) else ""
+        own = said.removeprefix(DONE).lstrip()
+        name, found, _ = own.partition(" is ")
+        if not found:
+            return None
+        with torch.no_grad():
+            tokens = self.model.vision_tower(
+                pixel_values=preprocess_frames([frame], self.processor.image_size)).last_hidden_state[0]
+        seen = self.sight_head.read(tokens, name)
+        return None if seen is None or own.startswith(seen) else done + seen
 
     def pointer(self, step: int) -> int:
         """The part of the instruction the decision after `step` executed actions is told of: the

@@ -156,14 +156,20 @@ def policy_factory(spec: str, cfg: EvalConfig) -> PolicyFactory:
         policy.reset()
         return policy
 
-    if cfg.given_sight:
-        processor = getattr(policy, "processor", None)
-        if not (getattr(processor, "sight", False) and getattr(processor, "parts", False)):
-            raise EvalError("--given-sight in closed loop tells a checkpoint trained with data.sight and data.parts "
-                            "the sight of the landmark of the part its pointer is at: this one is not, so score it "
-                            "with --stepwise --given-sight")
-        return lambda env, seed: PerfectSight(reuse(env, seed), env)
     return reuse
+
+
+def flying_factory(spec: str, cfg: EvalConfig) -> PolicyFactory:
+    """`policy_factory` for closed loop: with `cfg.given_sight`, each policy is a `PerfectSight`."""
+    factory = policy_factory(spec, cfg)
+    if not cfg.given_sight:
+        return factory
+    processor = getattr(factory(None, 0), "processor", None)
+    if not (getattr(processor, "sight", False) and getattr(processor, "parts", False)):
+        raise EvalError("--given-sight in closed loop tells a checkpoint trained with data.sight and data.parts "
+                        "the sight of the landmark of the part its pointer is at: this one is not, so score it "
+                        "with --stepwise --given-sight")
+    return lambda env, seed: PerfectSight(factory(env, seed), env)
 
 
 class PerfectSight:
@@ -264,7 +270,7 @@ def _init_worker(spec: str, cfg: EvalConfig, threads: int) -> None:
 
     torch.set_num_threads(threads)
     try:
-        _WORKER["factory"] = policy_factory(spec, cfg)
+        _WORKER["factory"] = flying_factory(spec, cfg)
     except (EvalError, FileNotFoundError) as exc:
         # Raised by the first episode instead, so it reaches the caller: a pool respawns a worker
         # whose initializer raised, forever, and the evaluation hung.

@@ -1,0 +1,129 @@
+"""Train a sight checkpoint's sight head (`aeroact_ros.policy.sight_head`) on an export's sights.
+
+    .venv/bin/python -m aeroact_ros.training.sight_head --policy runs/embedded_parts_sight \\
+        --data data/sim_train_v4
+
+The checkpoint's own tower stays frozen: its patch tokens of every exported frame (and of each
+frame mirrored, with "left" and "right" swapped in its sentence) are computed once, and only the
+head learns. 10 % of the episodes are held out and scored as it goes: the place, the distance (of
+the sentences that state one) and the whole sentence. The head is saved beside the checkpoint
+(`sight_head.safetensors` + `sight_head.json`), where `AeroActPolicy` finds it.
+"""
+from __future__ import annotations
+
+import argparse
+import time
+import zlib
+from collections.abc import Sequence
+from pathlib import Path
+
+import numpy as np
+import torch
+from tqdm import tqdm
+
+from aeroact_ros.policy.sight_head import SightHead, landmark_words, sight_labels
+from aeroact_ros.prompts import parse_sight
+from aeroact_ros.training.dataset import FrameStore, mirror_text
+
+
+def held_out(episode_id: str, share: float = 0.1) -> bool:
+    """A fixed share of the episodes, by a hash of the id (the same on every run; a small export
+    whose ids all miss it holds out its last episode)."""
+    return zlib.crc32(episode_id.encode()) % 1000 < share * 1000
+
+
+@torch.no_grad()
+def patch_tokens(tower: torch.nn.Module, frames: Sequence[np.ndarray], image_size: int, batch: int = 256) -> torch.Tensor:
+    """The tower's patch tokens of each frame (N, P, hidden), as float16 to halve the memory."""
+    from aeroact_ros.policy.processing import preprocess_frames
+
+    return torch.cat([tower(pixel_values=preprocess_frames(frames[i:i + batch], image_size)).last_hidden_state.half()
+                      for i in tqdm(range(0, len(frames), batch), desc="tower tokens", unit="batch")])
+
+
+def accuracy(head: SightHead, tokens: torch.Tensor, labels: torch.Tensor) -> dict[str, float]:
+    """Held-out place / distance (where stated) / whole-sentence accuracy, in %."""
+    with torch.no_grad():
+        where, distance = head(tokens.float(), labels[:, 0], labels[:, 1])
+    place = where.argmax(-1) == labels[:, 2]
+    stated = labels[:, 3] >= 0
+    metres = distance.argmax(-1) == labels[:, 3]
+    whole = place & (metres | ~stated)
+    return {"place": 100.0 * place.float().mean().item(), "distance": 100.0 * metres[stated].float().mean().item(),
+            "sentence": 100.0 * whole.float().mean().item()}
+
+
+def train_sight_head(policy_dir: str | Path, data_dir: str | Path, steps: int = 3000, batch: int = 512,
+                     lr: float = 2e-3, seed: int = 0) -> tuple[SightHead, dict[str, float]]:
+    """Fit the head on `data_dir`'s train-split sights; returns it and its held-out accuracy."""
+    from aeroact_ros.policy.modeling import AeroActForCausalLM
+    from sim_bridge.export import load_dataset
+    from sim_bridge.world import PALETTE
+
+    torch.manual_seed(seed)
+    model = AeroActForCausalLM.from_pretrained(policy_dir)
+    vision = model.config.vision_config
+    records = [r for r in load_dataset(data_dir, "train") if r.sights]
+    if not records:
+        raise SystemExit(f"{data_dir} has no sights.json of its train split: run aeroact-sim-export --sights-only "
+                         "with the export's --split/--episodes/--seed/--out")
+    colours = sorted(PALETTE)
+    sentences = {(r.episode_id, i, m): mirror_text(s) if m else s
+                 for r in records for i, s in enumerate(r.sights[:len(r.frames)]) for m in (False, True)}
+    kinds = sorted({landmark_words(parse_sight(s)[0], colours)[1] for s in sentences.values() if parse_sight(s)})
+    metres = sorted({p[2] for s in sentences.values() if (p := parse_sight(s)) and p[2] is not None})
+    head = SightHead(vision.hidden_size, (vision.image_size // vision.patch_size) ** 2, colours, kinds, metres)
+    keys = [k for k, s in sentences.items() if sight_labels(s, head) is not None]
+    store = FrameStore(records, vision.image_size)
+    frames = [store.get(*k) for k in tqdm(keys, desc="frames", unit="frame")]
+    tokens = patch_tokens(model.vision_tower.eval(), frames, vision.image_size)
+    labels = torch.tensor([sight_labels(sentences[k], head) for k in keys])
+    held = {r.episode_id for r in records if held_out(r.episode_id)} or {records[-1].episode_id}  # never none
+    test = torch.tensor([k[0] in held for k in keys])
+    train_idx, test_idx = torch.nonzero(~test)[:, 0], torch.nonzero(test)[:, 0]
+    print(f"sight head: {len(train_idx)} training and {len(test_idx)} held-out frames (mirrored too), "
+          f"{len(kinds)} kinds, {len(metres)} distances")
+    opt = torch.optim.AdamW(head.parameters(), lr=lr, weight_decay=0.01)
+    sched = torch.optim.lr_scheduler.CosineAnnealingLR(opt, steps)
+    xent = torch.nn.CrossEntropyLoss(ignore_index=-1)
+    progress = tqdm(range(steps), desc="sight head", unit="step")
+    for step in progress:
+        idx = train_idx[torch.randint(len(train_idx), (batch,))]
+        where, distance = head(tokens[idx].float(), labels[idx, 0], labels[idx, 1])
+        loss = xent(where, labels[idx, 2]) + xent(distance, labels[idx, 3])
+        opt.zero_grad()
+        loss.backward()
+        opt.step()
+        sched.step()
+        if (step + 1) % 500 == 0 or step + 1 == steps:
+            head.eval()
+            scores = accuracy(head, tokens[test_idx], labels[test_idx])
+            head.train()
+            progress.write(f"step {step + 1}: loss {loss.item():.3f}; held out: " +
+                           ", ".join(f"{k} {v:.1f} %" for k, v in scores.items()))
+    return head.eval(), scores
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    p = argparse.ArgumentParser(
+        prog="python -m aeroact_ros.training.sight_head",
+        description="Fit a sight checkpoint's sight head (where the named landmark is in the current frame and how "
+                    "far, read from the frozen tower) on an export's sights.json, and save it beside the checkpoint.")
+    p.add_argument("--policy", required=True, help="the sight checkpoint (data.sight) whose tower the head reads")
+    p.add_argument("--data", required=True, help="an aeroact-sim-export directory with sights.json")
+    p.add_argument("--steps", type=int, default=3000, help="training steps (batch 512)")
+    p.add_argument("--lr", type=float, default=2e-3)
+    p.add_argument("--out", help="where to save the head (default: the checkpoint directory)")
+    args = p.parse_args(argv)
+    start = time.time()
+    head, scores = train_sight_head(args.policy, args.data, args.steps, lr=args.lr)
+    out = Path(args.out or args.policy)
+    out.mkdir(parents=True, exist_ok=True)
+    head.save(out)
+    print(f"saved {out}: held out " + ", ".join(f"{k} {v:.1f} %" for k, v in scores.items()) +
+          f" ({time.time() - start:.0f} s)")
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

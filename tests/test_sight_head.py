@@ -1,0 +1,134 @@
+"""The sight head: its sentences, what it can learn, how a sight checkpoint uses it, its trainer."""
+from __future__ import annotations
+
+import numpy as np
+import pytest
+import torch
+
+from aeroact_ros.policy.sight_head import SightHead, landmark_words, sight_labels
+from aeroact_ros.prompts import SIGHT_WHERE, PromptError, parse_sight, sight_sentence
+
+COLOURS = ["blue", "red"]
+KINDS = ["park", "river", "tower"]
+METRES = [5, 10, 20, 30]
+
+
+def test_sight_sentences_are_written_and_read_back():
+    assert sight_sentence("the river", "slightly to your left", 60) == "The river is slightly to your left, about 60 metres away."
+    assert sight_sentence("The park", "not in view") == "The park is not in view."
+    assert sight_sentence("The park", "below you") == "The park is below you."
+    for sentence in ("The river is slightly to your left, about 60 metres away.", "The park is below you.",
+                     "The tall red tower is not in view."):
+        assert sight_sentence(*parse_sight(sentence)) == sentence
+    for other in ("The next action is stop.", "The park is below you, about 5 metres away.",
+                  "The park is straight ahead.", "The park is behind you, about 5 metres away."):
+        assert parse_sight(other) is None
+    with pytest.raises(PromptError, match="not 'behind you'"):
+        sight_sentence("The park", "behind you", 5)
+
+
+def test_the_simulator_places_landmarks_in_the_heads_words():
+    from sim_bridge.episodes import where_words
+
+    assert {where_words(b) for b in (None, 0.0, 10.0, -10.0, 40.0, -40.0)} | {"below you"} == set(SIGHT_WHERE)
+
+
+def test_a_landmark_name_is_a_colour_and_a_kind():
+    assert landmark_words("The tall red tower", COLOURS) == ("red", "tower")
+    assert landmark_words("The bridge over the river", COLOURS) == ("none", "bridge over the river")
+    head = SightHead(8, 4, COLOURS, KINDS, METRES)
+    assert head.ids("The blue park") == (1, 0) and head.ids("The tower") == (0, 2)
+    assert head.ids("The stadium") is None and head.ids("The green tower") is None  # words it never saw
+    assert sight_labels("The red tower is to your right, about 20 metres away.", head) == (2, 2, 5, 2)
+    assert sight_labels("The river is not in view.", head) == (0, 1, 0, -1)
+    assert sight_labels("The stadium is not in view.", head) is None
+
+
+def synthetic(n: int, code: np.ndarray, rng: np.random.Generator) -> tuple[torch.Tensor, torch.Tensor]:
+    """2 x 3 patch grids of noise; a landmark's `code` (per colour and kind) in one column, or in
+    none: the place is the column (left / ahead / right) or "not in view"; the distance is in the
+    code's size."""
+    tokens = rng.normal(scale=0.3, size=(n, 6, 8)).astype(np.float32)
+    labels = np.zeros((n, 4), np.int64)
+    for i in range(n):
+        c, k, col, m = rng.integers(3), rng.integers(3), rng.integers(-1, 3), rng.integers(len(METRES))
+        if col >= 0:
+            tokens[i, [col, 3 + col]] += code[c, k] * (1 + m)
+        where = ("not in view", "to your left", "straight ahead", "to your right")[col + 1]
+        labels[i] = c, k, SIGHT_WHERE.index(where), m if col >= 0 else -1
+    return torch.from_numpy(tokens), torch.from_numpy(labels)
+
+
+def test_the_head_learns_where_a_named_landmark_lies_among_the_patches():
+    torch.manual_seed(0)
+    rng = np.random.default_rng(0)
+    head = SightHead(8, 6, COLOURS, KINDS, METRES, width=32)
+    code = rng.normal(size=(len(COLOURS) + 1, len(KINDS), 8)).astype(np.float32)
+    tokens, labels = synthetic(2000, code, rng)
+    opt = torch.optim.Adam(head.parameters(), 3e-3)
+    xent = torch.nn.CrossEntropyLoss(ignore_index=-1)
+    for _ in range(300):
+        where, distance = head(tokens, labels[:, 0], labels[:, 1])
+        loss = xent(where, labels[:, 2]) + xent(distance, labels[:, 3])
+        opt.zero_grad()
+        loss.backward()
+        opt.step()
+    test_tokens, test_labels = synthetic(500, code, rng)
+    with torch.no_grad():
+        where, _ = head(test_tokens, test_labels[:, 0], test_labels[:, 1])
+    assert (where.argmax(-1) == test_labels[:, 2]).float().mean() > 0.9  # chance: 0.25
+
+
+def test_a_saved_head_loads_and_writes_a_sentence(tmp_path):
+    head = SightHead(8, 6, COLOURS, KINDS, METRES).eval()
+    head.save(tmp_path)
+    loaded = SightHead.load(tmp_path)
+    tokens = torch.randn(6, 8)
+    said = loaded.read(tokens, "The tall red tower")
+    assert said == head.read(tokens, "The tall red tower") and parse_sight(said)[0] == "The tall red tower"
+    assert loaded.read(tokens, "The stadium") is None
+    assert SightHead.load(tmp_path / "nothing") is None
+
+
+def test_a_sight_checkpoint_with_a_head_writes_the_heads_sentence_and_the_action_after(tmp_path, monkeypatch):
+    from tiny_model import random_frames, tiny_model
+
+    from aeroact_ros.policy import AeroActPolicy, decoding
+
+    model, proc = tiny_model("Turn left to face the park.", 0)
+    model.save_pretrained(tmp_path)
+    proc.sight = True
+    proc.save_pretrained(tmp_path)
+    vision = model.config.vision_config
+    SightHead(vision.hidden_size, (vision.image_size // vision.patch_size) ** 2, COLOURS, KINDS, METRES).save(tmp_path)
+    own = "Done. The park is not in view. The next action is ascend 2 units."
+    monkeypatch.setattr(decoding, "generate", lambda *a, **k: own)
+    forced = []
+    monkeypatch.setattr(decoding, "greedy_generate",
+                        lambda *a, answer_prefix="", **k: forced.append(answer_prefix) or answer_prefix + " The next action is turn left 15 degrees.")
+    policy = AeroActPolicy(tmp_path)
+    frames = random_frames(2, vision.image_size, vision.image_size)
+    monkeypatch.setattr(policy.sight_head, "read", lambda tokens, name: f"{name} is straight ahead, about 30 metres away.")
+    assert policy.decide(frames, "Turn left to face the park.") == \
+        "Done. The park is straight ahead, about 30 metres away. The next action is turn left 15 degrees."
+    monkeypatch.setattr(policy.sight_head, "read", lambda tokens, name: f"{name} is not in view.")
+    assert policy.decide(frames, "Turn left to face the park.") == own and len(forced) == 1  # the same sight: kept
+    assert AeroActPolicy(tmp_path, sight_head=False).sight_head is None
+
+
+def test_a_head_trains_on_an_exports_sights_and_is_saved_beside_the_checkpoint(tmp_path):
+    from tiny_model import tiny_model
+
+    from aeroact_ros.policy import AeroActPolicy
+    from aeroact_ros.training.sight_head import main
+    from sim_bridge.export import export
+
+    data = tmp_path / "export"
+    export("train", 3, data, seed=0, image_size=32, progress=False)
+    model, proc = tiny_model("Turn left to face the park.", 0)
+    model.save_pretrained(tmp_path / "ckpt")
+    proc.sight = True
+    proc.save_pretrained(tmp_path / "ckpt")
+    assert main(["--policy", str(tmp_path / "ckpt"), "--data", str(data), "--steps", "20"]) == 0
+    head = AeroActPolicy(tmp_path / "ckpt").sight_head
+    assert head is not None and "river" in head.kinds and head.metres == sorted(head.metres)
