@@ -36,6 +36,8 @@ VARIANTS: dict[str, dict] = {
     "+cache+constrained": dict(cache=True, prefix_cache=False, constrained=True),
     "+cache+constrained+prefixKV": dict(cache=True, prefix_cache=True, constrained=True),
     "+cache+constrained+prefixKV+int8": dict(cache=True, prefix_cache=True, constrained=True, quantize="int8"),
+    # a sight checkpoint with a sight head, without it: the model's own sight stands
+    "+cache+constrained+prefixKV-sighthead": dict(cache=True, prefix_cache=True, constrained=True, sight_head=False),
 }
 FP32_OF = {"+cache+constrained+prefixKV+int8": "+cache+constrained+prefixKV"}
 

@@ -20,6 +20,7 @@ from pathlib import Path
 import numpy as np
 
 from aeroact_ros.actions import ACTION_SPACES, LABEL_PREFIX
+from aeroact_ros.prompts import DONE
 from aeroact_ros.training.dataset import sight_parts
 from sim_bridge.episodes import RADIUS, episode_from_id, scene_for
 from sim_bridge.export import renderer_for
@@ -35,7 +36,7 @@ def said_and_true(record: dict, frame_size: int) -> list[tuple[str, str, str]]:
     uav = UAV(NoObstacles(), UAVState(np.array(episode.start_position, float), episode.start_yaw), RADIUS)
     out = []
     for action in record["actions"]:
-        said = sight_parts(action["text"].split(LABEL_PREFIX)[0].strip())
+        said = sight_parts(action["text"].split(LABEL_PREFIX)[0].strip().removeprefix(DONE).lstrip())  # parts: "Done." first
         if said is not None:
             name = said[0][:1].lower() + said[0][1:]
             shown = sight_parts(sight_text(renderer, scene, uav.state.position.copy(), uav.state.yaw, name))

@@ -1,6 +1,8 @@
 """The sight head: its sentences, what it can learn, how a sight checkpoint uses it, its trainer."""
 from __future__ import annotations
 
+import json
+
 import numpy as np
 import pytest
 import torch
@@ -90,30 +92,60 @@ def test_a_saved_head_loads_and_writes_a_sentence(tmp_path):
     assert SightHead.load(tmp_path / "nothing") is None
 
 
-def test_a_sight_checkpoint_with_a_head_writes_the_heads_sentence_and_the_action_after(tmp_path, monkeypatch):
-    from tiny_model import random_frames, tiny_model
+ANSWER = "The park is not in view. The next action is ascend 2 units."
+PLACED = "The park is straight ahead, about 30 metres away."
+FITTED = "Turn left to face the park."
 
-    from aeroact_ros.policy import AeroActPolicy, decoding
 
-    model, proc = tiny_model("Turn left to face the park.", 0)
-    model.save_pretrained(tmp_path)
+def fitted_model():
+    """A tiny sight model fitted to write ANSWER to FITTED over two random frames."""
+    from tiny_model import random_frames
+
+    from aeroact_ros.policy.configuration import config_for_tokenizer
+    from aeroact_ros.policy.modeling import AeroActForCausalLM
+    from aeroact_ros.policy.processing import AeroActProcessor
+    from aeroact_ros.policy.tokenizer import build_tokenizer
+    from aeroact_ros.prompts import navigation_prompt
+
+    torch.manual_seed(0)
+    tok = build_tokenizer([navigation_prompt(FITTED, 2), ANSWER, PLACED] * 3, vocab_size=400)
+    config = config_for_tokenizer(tok, "tiny")
+    model, proc = AeroActForCausalLM(config), AeroActProcessor.for_config(tok, config)
     proc.sight = True
+    frames = random_frames(2, config.vision_config.image_size, config.vision_config.image_size)
+    batch = proc.collate([proc(proc.navigation_prompt(FITTED, 2), frames, ANSWER)])
+    opt = torch.optim.Adam(model.parameters(), 3e-3)
+    for _ in range(80):
+        loss = model(**batch).loss
+        opt.zero_grad()
+        loss.backward()
+        opt.step()
+    return model.eval(), proc, frames
+
+
+def test_placed_decoding_hands_the_place_to_the_reader_once_the_landmark_is_named(tmp_path):
+    from aeroact_ros.policy import AeroActPolicy
+    from aeroact_ros.policy.decoding import greedy_generate, placed_generate
+
+    model, proc, frames = fitted_model()
+    assert greedy_generate(model, proc, frames, FITTED, 40) == ANSWER
+    names = []
+    said = placed_generate(model, proc, frames, FITTED, lambda name: names.append(name) or PLACED, 40)
+    # the same as decoding with the reader's sentence forced from the start, in one pass
+    assert names == ["The park"] and said == greedy_generate(model, proc, frames, FITTED, 20, answer_prefix=PLACED)
+    assert placed_generate(model, proc, frames, FITTED, lambda name: None, 40) == ANSWER  # cannot place it: its own
+
+    # A checkpoint with a head saved beside it decodes so, the head reading the current frame.
+    model.save_pretrained(tmp_path)
     proc.save_pretrained(tmp_path)
     vision = model.config.vision_config
-    SightHead(vision.hidden_size, (vision.image_size // vision.patch_size) ** 2, COLOURS, KINDS, METRES).save(tmp_path)
-    own = "Done. The park is not in view. The next action is ascend 2 units."
-    monkeypatch.setattr(decoding, "generate", lambda *a, **k: own)
-    forced = []
-    monkeypatch.setattr(decoding, "greedy_generate",
-                        lambda *a, answer_prefix="", **k: forced.append(answer_prefix) or answer_prefix + " The next action is turn left 15 degrees.")
+    patches = (vision.image_size // vision.patch_size) ** 2
+    SightHead(vision.hidden_size, patches, COLOURS, KINDS, METRES).save(tmp_path)
     policy = AeroActPolicy(tmp_path)
-    frames = random_frames(2, vision.image_size, vision.image_size)
-    monkeypatch.setattr(policy.sight_head, "read", lambda tokens, name: f"{name} is straight ahead, about 30 metres away.")
-    assert policy.decide(frames, "Turn left to face the park.") == \
-        "Done. The park is straight ahead, about 30 metres away. The next action is turn left 15 degrees."
-    monkeypatch.setattr(policy.sight_head, "read", lambda tokens, name: f"{name} is not in view.")
-    assert policy.decide(frames, "Turn left to face the park.") == own and len(forced) == 1  # the same sight: kept
-    assert AeroActPolicy(tmp_path, sight_head=False).sight_head is None
+    read = []
+    policy.sight_head.read = lambda tokens, name: read.append((tuple(tokens.shape), name)) or PLACED
+    assert policy.decide(frames, FITTED).startswith(PLACED) and read == [((patches, vision.hidden_size), "The park")]
+    assert AeroActPolicy(tmp_path, sight_head=False).decide(frames, FITTED) == ANSWER
 
 
 def test_a_head_trains_on_an_exports_sights_and_is_saved_beside_the_checkpoint(tmp_path):
@@ -129,6 +161,10 @@ def test_a_head_trains_on_an_exports_sights_and_is_saved_beside_the_checkpoint(t
     model.save_pretrained(tmp_path / "ckpt")
     proc.sight = True
     proc.save_pretrained(tmp_path / "ckpt")
+    (tmp_path / "ckpt" / "PROVENANCE.json").write_text(json.dumps({"steps": 7}))
     assert main(["--policy", str(tmp_path / "ckpt"), "--data", str(data), "--steps", "20"]) == 0
     head = AeroActPolicy(tmp_path / "ckpt").sight_head
     assert head is not None and "river" in head.kinds and head.metres == sorted(head.metres)
+    provenance = json.loads((tmp_path / "ckpt" / "PROVENANCE.json").read_text())
+    assert provenance["steps"] == 7 and provenance["sight_head"]["steps"] == 20
+    assert set(provenance["sight_head"]["held_out"]) == {"place", "distance", "sentence"}

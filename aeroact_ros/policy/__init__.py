@@ -105,18 +105,13 @@ class AeroActPolicy(Policy):
 
         `told_sight` (evaluation of a sight checkpoint with perfect perception): the answer is
         made to start with `told_sight(p)`, p the part it flies after its own "Done." or not."""
-        from aeroact_ros.policy.decoding import generate, greedy_generate
+        from aeroact_ros.policy.decoding import generate, greedy_generate, placed_generate
 
         sight, note = self.processor.sight, self.processor.climb_note
         tracked = part is None
         if tracked:
             part = self.pointer(len(previous))
-
-        def after(prefix: str) -> str:  # the answer, made to start with `prefix`
-            return greedy_generate(self.model, self.processor, frames, instruction,
-                                   self.max_new_tokens + (NOTE_TOKENS if note else 0), self.caches, previous,
-                                   answer_prefix=prefix, part=part)
-
+        budget = self.max_new_tokens + (SIGHT_TOKENS if sight else 0) + (NOTE_TOKENS if note else 0)
         if told_sight is not None:
             if not sight:
                 raise ValueError("told_sight is for a checkpoint trained with data.sight: this one writes no sights")
@@ -124,41 +119,30 @@ class AeroActPolicy(Policy):
                                    len(self.processor.encode_answer(DONE)) - 1, self.caches, previous,
                                    part=part) if self.processor.parts else ""  # as many tokens as "Done."
             prefix = DONE + " " if said.lstrip().startswith(DONE) else ""
-            last = len(instruction_parts(instruction)) - 1
-            text = after(prefix + told_sight(min(part + bool(prefix), last)))
+            prefix += told_sight(min(part + bool(prefix), len(instruction_parts(instruction)) - 1))
+            text = greedy_generate(self.model, self.processor, frames, instruction, budget - SIGHT_TOKENS,
+                                   self.caches, previous, answer_prefix=prefix, part=part)
+        elif self.sight_head is not None:  # the model names the landmark, the head places it
+            text = placed_generate(self.model, self.processor, frames, instruction,
+                                   lambda name: self.sight_head.read(self._patch_tokens(frames[-1]), name),
+                                   budget, self.caches, previous, part)
         else:
-            text = generate(self.model, self.processor, frames, instruction,
-                            self.max_new_tokens + (SIGHT_TOKENS if sight else 0) + (NOTE_TOKENS if note else 0),
+            text = generate(self.model, self.processor, frames, instruction, budget,
                             constrained=self.constrained and not (sight or note), space=self.space,
                             caches=self.caches, selection=self.selection, previous=previous, part=part)
-            placed = self._placed(text, frames[-1])
-            if placed is not None:
-                text = after(placed)
         if tracked and self.processor.parts:
             self._parts_said[len(previous)] = (part, text.lstrip().startswith(DONE))
         return text
 
-    def _placed(self, text: str, frame: np.ndarray) -> str | None:
-        """The start of `text` ("Done." and the sight) with the sight head's sentence of the
-        landmark the model named in the current frame; None when it stands as written (no head, no
-        name the head knows, or the same sentence)."""
-        if self.sight_head is None:
-            return None
+    def _patch_tokens(self, frame: np.ndarray) -> Any:
+        """The vision tower's patch tokens (P, hidden) of one frame, as the sight head reads them."""
         import torch
 
         from aeroact_ros.policy.processing import preprocess_frames
 
-        said = text.lstrip()
-        done = DONE + " " if said.startswith(DONE) else ""
-        own = said.removeprefix(DONE).lstrip()
-        name, found, _ = own.partition(" is ")
-        if not found:
-            return None
         with torch.no_grad():
-            tokens = self.model.vision_tower(
+            return self.model.vision_tower(
                 pixel_values=preprocess_frames([frame], self.processor.image_size)).last_hidden_state[0]
-        seen = self.sight_head.read(tokens, name)
-        return None if seen is None or own.startswith(seen) else done + seen
 
     def pointer(self, step: int) -> int:
         """The part of the instruction the decision after `step` executed actions is told of: the

@@ -10,7 +10,7 @@ packed as a token trie, run as one sequence with a tree attention mask over that
 from __future__ import annotations
 
 import math
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 from typing import Any
 
@@ -124,16 +124,38 @@ def greedy_generate(model: AeroActForCausalLM, processor: AeroActProcessor, fram
 
 
 def _greedy_continue(model: AeroActForCausalLM, processor: AeroActProcessor, next_logits: torch.Tensor,
-                     cache: Any, max_new_tokens: int) -> str:
-    eos, generated = processor.tokenizer.eos_token_id, []
+                     cache: Any, max_new_tokens: int, place: Callable[[str], str | None] | None = None) -> str:
+    tokenizer = processor.tokenizer
+    eos, generated = tokenizer.eos_token_id, []
     for _ in range(max_new_tokens):
         token = int(next_logits.argmax())
         if token == eos:
             break
         generated.append(token)
-        out = model(input_ids=torch.tensor([[token]], device=model.device), cache=cache, use_cache=True)
+        step = [token]
+        if place is not None:
+            said = tokenizer.decode(generated, skip_special_tokens=True)
+            if said.endswith(" is"):  # the landmark is named: the rest of the sight is `place`'s
+                name = said.removesuffix(" is").strip().removeprefix(DONE).strip()
+                sight, place = place(name), None
+                if sight is not None:
+                    step += tokenizer(sight.removeprefix(f"{name} is"), add_special_tokens=False)["input_ids"]
+                    generated += step[1:]
+        out = model(input_ids=torch.tensor([step], device=model.device), cache=cache, use_cache=True)
         next_logits, cache = out.logits[0, -1], out.cache
-    return processor.tokenizer.decode(generated, skip_special_tokens=True)
+    return tokenizer.decode(generated, skip_special_tokens=True)
+
+
+@torch.inference_mode()
+def placed_generate(model: AeroActForCausalLM, processor: AeroActProcessor, frames: Sequence[np.ndarray],
+                    instruction: str, place: Callable[[str], str | None], max_new_tokens: int = 16,
+                    caches: DecodeCaches | None = None, previous: Sequence[str] = (), part: int = 0) -> str:
+    """Free greedy decoding of a sight answer whose sentence another reader writes: once the model
+    has written a landmark's name and " is", `place(name)` gives the whole sight sentence (None: the
+    model goes on itself), its rest is forced in the same pass, and the model writes on (the action)."""
+    model.eval()
+    logits, cache = _prefill(model, processor, frames, instruction, caches=caches, previous=previous, part=part)
+    return _greedy_continue(model, processor, logits[-1], cache, max_new_tokens, place)
 
 
 @torch.inference_mode()

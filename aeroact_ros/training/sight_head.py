@@ -12,6 +12,7 @@ the sentences that state one) and the whole sentence. The head is saved beside t
 from __future__ import annotations
 
 import argparse
+import json
 import time
 import zlib
 from collections.abc import Sequence
@@ -21,9 +22,11 @@ import numpy as np
 import torch
 from tqdm import tqdm
 
+from aeroact_ros.policy import PROVENANCE
 from aeroact_ros.policy.sight_head import SightHead, landmark_words, sight_labels
 from aeroact_ros.prompts import parse_sight
 from aeroact_ros.training.dataset import FrameStore, mirror_text
+from aeroact_ros.training.train import git_commit
 
 
 def held_out(episode_id: str, share: float = 0.1) -> bool:
@@ -120,9 +123,18 @@ def main(argv: Sequence[str] | None = None) -> int:
     out = Path(args.out or args.policy)
     out.mkdir(parents=True, exist_ok=True)
     head.save(out)
+    record_provenance(out, {"data_dir": str(args.data), "steps": args.steps, "lr": args.lr, "held_out": scores,
+                            "wall_time_s": round(time.time() - start, 1), "git_commit": git_commit()})
     print(f"saved {out}: held out " + ", ".join(f"{k} {v:.1f} %" for k, v in scores.items()) +
           f" ({time.time() - start:.0f} s)")
     return 0
+
+
+def record_provenance(directory: Path, entry: dict) -> None:
+    """Add how the head was trained to the checkpoint's PROVENANCE.json (`sight_head`), if it has one."""
+    path = directory / PROVENANCE
+    if path.is_file():
+        path.write_text(json.dumps({**json.loads(path.read_text()), "sight_head": entry}, indent=2))
 
 
 if __name__ == "__main__":
