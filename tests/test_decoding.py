@@ -137,25 +137,19 @@ def test_grammar_greedy_follows_the_likeliest_token_not_the_likeliest_text():
     assert grammar_greedy(seqs, lps) in (0, 1)  # greedy: "move", as free decoding would
 
 
-def test_constrained_equals_free_greedy_whenever_free_is_valid_on_the_shipped_model():
-    from sim_bridge.env import NavEnv
-    from sim_bridge.episodes import generate_episodes
+def test_constrained_equals_free_greedy_whenever_free_is_valid_on_a_trained_model():
+    # The shipped checkpoint writes a sight before its action, so it decodes free: a model fitted
+    # to write labels shows the property instead.
+    from tiny_model import fitted_model
 
-    constrained = load_policy("embedded", num_threads=1)
-    free = load_policy("embedded", constrained=False, num_threads=1)
-    episode = generate_episodes("val_unseen", 1, seed=5)[0]
-    env = NavEnv(split="val_unseen", image_size=96)
-    history = [env.reset(episode).rgb]
-    valid = 0
-    for name in episode.actions[:40:4]:
-        free_text = free.decide(history[-8:], episode.instruction)
-        text = constrained.decide(history[-8:], episode.instruction)
-        assert parse_action(text)
-        if free_text in action_candidates():
-            valid += 1
-            assert text == free_text
-        history.append(env.step(name).rgb)
-    assert valid >= 5  # the trained model mostly writes valid labels on its own
+    labels = action_candidates()
+    answers = dict(zip(("turn left at the blue building", "fly up to the roof", "go ahead to the bridge",
+                        "stop at the park"), labels[::max(1, len(labels) // 4)]))
+    model, proc, frames = fitted_model(answers, steps=120)
+    for instruction, label in answers.items():
+        free = generate(model, proc, frames, instruction, max_new_tokens=16)
+        assert free == label
+        assert generate(model, proc, frames, instruction, max_new_tokens=16, constrained=True) == free
 
 
 def test_answer_to_the_navigation_prompt_is_free_greedy_decoding(tiny):

@@ -97,37 +97,13 @@ PLACED = "The park is straight ahead, about 30 metres away."
 FITTED = "Turn left to face the park."
 
 
-def fitted_model():
-    """A tiny sight model fitted to write ANSWER to FITTED over two random frames."""
-    from tiny_model import random_frames
-
-    from aeroact_ros.policy.configuration import config_for_tokenizer
-    from aeroact_ros.policy.modeling import AeroActForCausalLM
-    from aeroact_ros.policy.processing import AeroActProcessor
-    from aeroact_ros.policy.tokenizer import build_tokenizer
-    from aeroact_ros.prompts import navigation_prompt
-
-    torch.manual_seed(0)
-    tok = build_tokenizer([navigation_prompt(FITTED, 2), ANSWER, PLACED] * 3, vocab_size=400)
-    config = config_for_tokenizer(tok, "tiny")
-    model, proc = AeroActForCausalLM(config), AeroActProcessor.for_config(tok, config)
-    proc.sight = True
-    frames = random_frames(2, config.vision_config.image_size, config.vision_config.image_size)
-    batch = proc.collate([proc(proc.navigation_prompt(FITTED, 2), frames, ANSWER)])
-    opt = torch.optim.Adam(model.parameters(), 3e-3)
-    for _ in range(80):
-        loss = model(**batch).loss
-        opt.zero_grad()
-        loss.backward()
-        opt.step()
-    return model.eval(), proc, frames
-
-
 def test_placed_decoding_hands_the_place_to_the_reader_once_the_landmark_is_named(tmp_path):
+    from tiny_model import fitted_model
+
     from aeroact_ros.policy import AeroActPolicy
     from aeroact_ros.policy.decoding import greedy_generate, placed_generate
 
-    model, proc, frames = fitted_model()
+    model, proc, frames = fitted_model({FITTED: ANSWER}, sight=True)
     assert greedy_generate(model, proc, frames, FITTED, 40) == ANSWER
     names = []
     said = placed_generate(model, proc, frames, FITTED, lambda name: names.append(name) or PLACED, 40)

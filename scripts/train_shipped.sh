@@ -1,0 +1,57 @@
+#!/usr/bin/env bash
+# The shipped embedded model's recipe, stage by stage, in the background with one log.
+#
+# Each stage starts from the one before (train.init_from); a stage whose checkpoint exists is
+# skipped, so after an interruption run it again and it goes on from the last finished stage.
+# On this 2-core machine the stages took 2 564 + 1 283 + 803 + 1 378 + 1 798 + 899 s (about 2.4 h),
+# plus the export (~4 min), its sights (~2 min) and the tower's dense pre-training (~7 min).
+# Every stage writes PROVENANCE.json beside its checkpoint; the last one is what ships:
+#   cp runs/shipped/sight/* aeroact_ros/policy/embedded/
+#
+#   scripts/train_shipped.sh            # log: runs/train_shipped.log
+#   tail -f runs/train_shipped.log
+set -euo pipefail
+cd "$(dirname "$0")/.."
+PY=${PY:-.venv/bin/python}
+LOG=${LOG:-runs/train_shipped.log}
+R=${RUNS:-runs/shipped}
+mkdir -p "$R" "$(dirname "$LOG")"
+export OMP_NUM_THREADS=${OMP_NUM_THREADS:-2} TOKENIZERS_PARALLELISM=false
+
+stage() {  # stage NAME COMMAND...: run COMMAND unless runs/shipped/NAME holds a checkpoint
+  local name=$1; shift
+  if [ -f "$R/$name/model.safetensors" ]; then echo "== $name: done, skipped"; return; fi
+  echo "== $name: $(date -u +%FT%TZ)"; "$@"
+}
+train() {  # train NAME CONFIG OVERRIDES...
+  local name=$1 config=$2; shift 2
+  stage "$name" "$PY" -m aeroact_ros.training.train --config "$config" "$@" \
+    --set train.output_dir="$R/$name" --set train.work_dir="$R/${name}_work"
+}
+
+run() {
+  # 1. The history-prompt recipe from scratch, quoting the part of the instruction being flown.
+  train parts config/train_embedded.yaml --set data.parts=true --set train.max_steps=1700
+  # 2. The "Done." answers weighted 5x, so the pointer moves.
+  train done config/train_embedded.yaml --set data.parts=true --set data.done_weight=5 \
+    --set train.init_from="$R/parts" --set train.max_steps=1200
+  # 3. The LM reads "left" and "right": the turn words alone, then navigation with them and the mirror.
+  stage turnwarm "$PY" scripts/learnability.py --task turns --init "$R/done" --save "$R/turnwarm" \
+    --steps 600 --every 300 --mirror
+  train turns config/train_embedded_turns_warm.yaml --set data.parts=true --set data.done_weight=5 \
+    --set train.init_from="$R/turnwarm"
+  # 4. Each answer first says what the frame shows of the landmark flown to (the sights of the export).
+  [ -f data/sim_train_v4/sights.json ] || "$PY" -m sim_bridge.export --split train --episodes 800 --seed 2028 \
+    --out data/sim_train_v4 --sights-only
+  train sight config/train_embedded_turns_warm.yaml --set data.parts=true --set data.done_weight=5 \
+    --set data.sight=true --set data.transition_weight=3 --set train.init_from="$R/turns" --set train.max_steps=1500
+  # 5. The sight head: where the named landmark is in the current frame, from the frozen tower.
+  if [ -f "$R/sight/sight_head.safetensors" ]; then echo "== sight head: done, skipped"; else
+    echo "== sight head: $(date -u +%FT%TZ)"
+    "$PY" -m aeroact_ros.training.sight_head --policy "$R/sight" --data data/sim_train_v4
+  fi
+  echo "== finished $(date -u +%FT%TZ): $R/sight is the shipped checkpoint"
+}
+
+run >"$LOG" 2>&1 &
+echo "the shipped recipe is running in the background (pid $!); log: $LOG"
