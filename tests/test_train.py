@@ -161,12 +161,16 @@ def test_a_sight_and_climb_note_run_saves_a_processor_that_decodes_them(tmp_path
     assert saved.sight and saved.climb_note == "clause" and not saved.parts
 
 
-def test_a_parts_run_saves_its_pointer_format_and_weighs_the_done_answers(tmp_path, capsys):
+def test_a_parts_run_saves_its_pointer_format_and_weighs_the_done_answers(tmp_path, capsys, monkeypatch):
     from aeroact_ros.policy.processing import AeroActProcessor
+    from aeroact_ros.training import train as train_module
 
     recipe = tiny_recipe(tmp_path, 2, max_steps=10, logging_steps=5, save_steps=100)
     recipe["data"].update(parts=True, done_weight=3.0, action_history=2, prompt_style="short")
+    commits = iter(["at-start", "at-end"])  # a commit made while a run trains is not the code it ran
+    monkeypatch.setattr(train_module, "git_commit", lambda: next(commits))
     provenance = train(RunConfig.from_dict(recipe))
+    assert provenance["git_commit"] == "at-start"
     assert AeroActProcessor.from_pretrained(tmp_path / "model").parts
     share = provenance["done_share"]
     assert 0 < share["samples"] < share["weight"] < 1  # each "Done." weighs 3 times another answer

@@ -118,13 +118,13 @@ def main(argv: Sequence[str] | None = None) -> int:
     p.add_argument("--lr", type=float, default=2e-3)
     p.add_argument("--out", help="where to save the head (default: the checkpoint directory)")
     args = p.parse_args(argv)
-    start = time.time()
+    start, commit = time.time(), git_commit()  # the code this run runs
     head, scores = train_sight_head(args.policy, args.data, args.steps, lr=args.lr)
     out = Path(args.out or args.policy)
     out.mkdir(parents=True, exist_ok=True)
     head.save(out)
     record_provenance(out, {"data_dir": str(args.data), "steps": args.steps, "lr": args.lr, "held_out": scores,
-                            "wall_time_s": round(time.time() - start, 1), "git_commit": git_commit()})
+                            "wall_time_s": round(time.time() - start, 1), "git_commit": commit})
     print(f"saved {out}: held out " + ", ".join(f"{k} {v:.1f} %" for k, v in scores.items()) +
           f" ({time.time() - start:.0f} s)")
     return 0

@@ -382,7 +382,7 @@ def train(cfg: RunConfig, resume: bool | str = False, config_path: str | None = 
     """
     from transformers import set_seed
 
-    started = time.time()
+    started, commit = time.time(), git_commit()  # the code this run runs, not what HEAD is when it ends
     torch.set_num_threads(cfg.optim.num_threads)
     set_seed(cfg.optim.seed)
     work_dir, out_dir = resolve(cfg.optim.work_dir), resolve(cfg.optim.output_dir)
@@ -448,7 +448,7 @@ def train(cfg: RunConfig, resume: bool | str = False, config_path: str | None = 
         "config_path": config_path,
         "data_dir": str(data_dir),
         "data_seed": cfg.export.seed,
-        "git_commit": git_commit(),
+        "git_commit": commit,
         "samples": built.task_counts,
         "loss_weight_shares": shares,
         "transition_share": {"samples": moved, "weight": moved_weight},
