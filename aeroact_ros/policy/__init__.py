@@ -98,6 +98,8 @@ class AeroActPolicy(Policy):
         """The action text. A checkpoint trained to say what it sees first (`processor.sight`) or
         a climb's height (`processor.climb_note`) decodes free, those words and then the action, and
         `parse_action` reads the action; the grammar of constrained decoding holds actions only.
+        With a sight head (`self.sight_head`) the model names the landmark and the head writes
+        where it is in `frames[-1]` and how far (`decoding.placed_generate`).
 
         A checkpoint trained with parts (`processor.parts`) is told the part of the instruction
         being flown: `part`, or (None) its own pointer, moved on by each executed decision of this
