@@ -101,7 +101,7 @@ def test_demo_bag_through_navigator_with_the_embedded_model(ros_context: Any, ro
     assert probe.states[-1]["decision_latency_ms"] > 0
 
 
-@pytest.mark.timeout(120)
+@pytest.mark.timeout(300)  # record, then replay: on a slow 2-core CI machine 120 s ran out
 def test_record_closed_loop_then_replay_same_actions(ros_context: Any, ros_env: dict[str, str], launch: Any,
                                                      tmp_path: Path) -> None:
     import rclpy
@@ -158,7 +158,8 @@ def test_record_closed_loop_then_replay_same_actions(ros_context: Any, ros_env: 
         probe = TopicProbe(context)
         executor = executor_for(context, nav, probe.node)
         player = subprocess.Popen(
-            bag_command("play", str(bag), "--rate", "2", "--clock", "200", "--delay", "1", "--linger", "5",
+            # real time: at twice the rate a slow machine's replaying navigator lost best-effort frames
+            bag_command("play", str(bag), "--rate", "1", "--clock", "200", "--delay", "1", "--linger", "5",
                         "--topics", "camera/image_raw", "/aeroact/instruction"),
             env=ros_env, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
         try:
