@@ -176,13 +176,16 @@ class PlayClock:
 
 
 def play(bag: Path, rate: float = 1.0, clock_hz: float = 0.0, topics: Sequence[str] = (), delay: float = 1.0,
-         linger: float = 0.0, context: Any = None) -> int:
+         linger: float = 0.0, context: Any = None, wait_for_subscribers: float = 0.0) -> int:
     """Publish the bag's messages at their recorded spacing divided by `rate`.
 
     With `clock_hz` > 0, `/clock` is published at that wall rate with the bag time, never ahead
     of the next message, and for `linger` bag seconds after the last one. A player that cannot keep
     up runs slower rather than in bursts (`PlayClock`). `delay` wall seconds
-    let subscribers discover the publishers first. Returns the number of messages published.
+    let subscribers discover the publishers first; with `wait_for_subscribers` > 0 the player first
+    waits up to that many wall seconds until every played topic has a matched subscriber (on a
+    loaded machine discovery can outlast any fixed delay, and best-effort messages published
+    before it are lost). Returns the number of messages published.
     """
     if rate <= 0:
         raise BagError(f"rate must be positive, got {rate}")
@@ -202,6 +205,8 @@ def play(bag: Path, rate: float = 1.0, clock_hz: float = 0.0, topics: Sequence[s
                 publishers[c.id] = node.create_publisher(message_class(c.msgtype), c.topic,
                                                          qos_profile(reliable, latched))
             clock_pub = node.create_publisher(Clock, "/clock", 10) if clock_hz > 0 else None
+            if wait_for_subscribers > 0:
+                _wait_for_subscribers(node, {c.topic: publishers[c.id] for c in connections}, wait_for_subscribers)
             time.sleep(delay)
             clock = PlayClock(reader.start_time, rate, slack=1.0 / clock_hz if clock_hz > 0 else 0.01)
 
@@ -233,6 +238,21 @@ def play(bag: Path, rate: float = 1.0, clock_hz: float = 0.0, topics: Sequence[s
 
 
 
+def _wait_for_subscribers(node: Node, publishers: dict[str, Any], timeout: float) -> None:
+    """Wait up to `timeout` wall seconds until each publisher has a matched subscription; warn
+    about the topics that have none by then and play anyway."""
+    deadline = time.monotonic() + timeout
+    while True:
+        alone = [topic for topic, pub in publishers.items() if pub.get_subscription_count() == 0]
+        if not alone:
+            return
+        if time.monotonic() > deadline:
+            node.get_logger().warning(f"no subscriber on {alone} after {timeout:.0f} s: playing anyway "
+                                      "(their messages go to no one until a subscriber matches)")
+            return
+        time.sleep(0.05)
+
+
 def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(prog="aeroact-bag", description=__doc__,
                                      formatter_class=argparse.RawDescriptionHelpFormatter)
@@ -253,6 +273,8 @@ def build_parser() -> argparse.ArgumentParser:
     ply.add_argument("--topics", nargs="*", default=(), help="only these topics (default: all)")
     ply.add_argument("--delay", type=float, default=1.0, help="wall seconds to wait for subscribers first")
     ply.add_argument("--linger", type=float, default=0.0, help="bag seconds to keep /clock running after the end")
+    ply.add_argument("--wait-for-subscribers", type=float, default=0.0, metavar="S",
+                     help="first wait up to S wall seconds until every played topic has a subscriber (0 = off)")
     return parser
 
 
@@ -268,7 +290,8 @@ def main(argv: Sequence[str] | None = None) -> int:
                             args.discovery_timeout)
             print(f"recorded {sum(counts.values())} messages to {args.output}: {counts}")
         else:
-            count = play(args.bag, args.rate, args.clock, args.topics, args.delay, args.linger)
+            count = play(args.bag, args.rate, args.clock, args.topics, args.delay, args.linger,
+                         wait_for_subscribers=args.wait_for_subscribers)
             print(f"played {count} messages from {args.bag}")
     except BagError as exc:
         print(f"aeroact-bag: {exc}", file=sys.stderr)

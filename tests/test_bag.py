@@ -51,7 +51,8 @@ def replay_demo_bag(ros_context: Any, ros_env: dict[str, str], policy: Any, done
     probe = TopicProbe(ros_context)
     executor = executor_for(ros_context, nav, probe.node)
     # Rate 2: 12 s of wall time for the 24 s bag, room for the decide-fly-observe cycles on a busy machine.
-    player = subprocess.Popen(bag_command("play", str(DEMO_BAG), "--rate", "2", "--clock", "100", "--delay", "1"),
+    player = subprocess.Popen(bag_command("play", str(DEMO_BAG), "--rate", "2", "--clock", "100", "--delay", "1",
+                                          "--wait-for-subscribers", "30"),
                               env=ros_env, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
     try:
         spin_until(executor, lambda: done(probe) or player.poll() is not None, 60, "the replay")
@@ -160,7 +161,7 @@ def test_record_closed_loop_then_replay_same_actions(ros_context: Any, ros_env: 
         player = subprocess.Popen(
             # real time: at twice the rate a slow machine's replaying navigator lost best-effort frames
             bag_command("play", str(bag), "--rate", "1", "--clock", "200", "--delay", "1", "--linger", "5",
-                        "--topics", "camera/image_raw", "/aeroact/instruction"),
+                        "--wait-for-subscribers", "30", "--topics", "camera/image_raw", "/aeroact/instruction"),
             env=ros_env, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
         try:
             spin_until(executor, lambda: probe.state == "STOPPED", 120, "the replayed episode's stop")
@@ -223,3 +224,37 @@ def test_a_late_player_slips_bag_time_instead_of_bursting() -> None:
     assert clock.now() == 5_500_000_000  # bag time went on from 5 s, not from 7.6 s
     wall[0] = 3.84  # within the slack: played on time, no slip
     assert clock.reach(5_550_000_000) == 5_550_000_000 and clock.now() == 5_580_000_000
+
+
+@pytest.mark.timeout(90)
+def test_a_player_told_to_wait_for_subscribers_plays_to_one_that_comes_late(ros_context: Any) -> None:
+    """--wait-for-subscribers: the camera frames of a bag played into no one wait for the subscriber
+    that comes 3 s later (a fixed 0.5 s delay alone would have played most of them to no one)."""
+    import threading
+
+    from rclpy.node import Node
+    from rclpy.qos import QoSProfile, ReliabilityPolicy
+    from sensor_msgs.msg import CompressedImage
+
+    from aeroact_ros.bag import play
+
+    topic = "camera/image_raw/compressed"
+    played: list[int] = []
+    player = threading.Thread(target=lambda: played.append(play(DEMO_BAG, rate=8.0, topics=[topic], delay=0.5,
+                                                                 context=ros_context, wait_for_subscribers=60)))
+    player.start()
+    time.sleep(3.0)  # the 24 s bag at rate 8 lasts 3 s
+    node = Node("late_subscriber", context=ros_context)
+    got: list[Any] = []
+    node.create_subscription(CompressedImage, topic, got.append,
+                             QoSProfile(depth=500, reliability=ReliabilityPolicy.BEST_EFFORT))  # as the camera's
+    executor = executor_for(ros_context, node)
+    try:
+        spin_until(executor, lambda: not player.is_alive(), 60, "the player")
+        until = time.monotonic() + 1.0
+        spin_until(executor, lambda: time.monotonic() > until, 5, "the last frames")
+    finally:
+        executor.shutdown()
+        node.destroy_node()
+    frames = len(read_topic(DEMO_BAG, topic))
+    assert played == [frames] and len(got) >= frames - 2, (len(got), frames)

@@ -87,6 +87,27 @@ def test_visual_cache_is_bounded_lru(tiny):
     assert cache.misses == before + 1
 
 
+def test_the_tower_patches_of_the_frames_just_encoded_are_kept(tiny, monkeypatch):
+    from aeroact_ros.policy.cache import RECENT_PATCHES
+    from aeroact_ros.policy.processing import preprocess_frames
+
+    model, proc = tiny
+    cache = VisualTokenCache(model, proc.image_size)
+    frames = [np.full((48, 48, 3), v, np.uint8) for v in range(RECENT_PATCHES + 1)]
+    cache.tokens(frames)
+    with torch.no_grad():
+        direct = model.vision_tower(pixel_values=preprocess_frames(frames[-1:], proc.image_size)).last_hidden_state[0]
+    calls = []
+    forward = model.vision_tower.forward
+    monkeypatch.setattr(model.vision_tower, "forward", lambda *a, **kw: calls.append(1) or forward(*a, **kw))
+    assert torch.allclose(cache.patch_tokens(frames[-1]), direct, atol=1e-6) and not calls  # kept: no tower pass
+    assert torch.allclose(cache.patch_tokens(frames[0]), cache._tower(frames[:1])[0]) and calls  # forgotten: computed
+    cache.clear()
+    calls.clear()
+    cache.patch_tokens(frames[-1])
+    assert calls
+
+
 def test_frame_key_is_content_not_identity():
     a = np.zeros((4, 4, 3), np.uint8)
     b = a.copy()

@@ -81,6 +81,14 @@ def test_the_head_learns_where_a_named_landmark_lies_among_the_patches():
     assert (where.argmax(-1) == test_labels[:, 2]).float().mean() > 0.9  # chance: 0.25
 
 
+def test_the_names_an_answer_may_open_with_are_the_instructions_landmarks_the_head_knows():
+    head = SightHead(8, 6, COLOURS, KINDS, METRES)
+    said = "Take off, pass the tall red tower and The Blue park, then the green tower, the river and the park again."
+    # "the green tower": a colour this head never saw, so it cannot place it
+    assert head.names_in(said) == ["The tall red tower", "The blue park", "The river", "The park"]
+    assert head.names_in("Fly to the stadium, then land.") == []
+
+
 def test_a_saved_head_loads_and_writes_a_sentence(tmp_path):
     head = SightHead(8, 6, COLOURS, KINDS, METRES).eval()
     head.save(tmp_path)
@@ -94,6 +102,7 @@ def test_a_saved_head_loads_and_writes_a_sentence(tmp_path):
 
 ANSWER = "The park is not in view. The next action is ascend 2 units."
 PLACED = "The park is straight ahead, about 30 metres away."
+RIVER = "The river is to your left, about 10 metres away."
 FITTED = "Turn left to face the park."
 
 
@@ -101,7 +110,7 @@ def test_placed_decoding_hands_the_place_to_the_reader_once_the_landmark_is_name
     from tiny_model import fitted_model
 
     from aeroact_ros.policy import AeroActPolicy
-    from aeroact_ros.policy.decoding import greedy_generate, placed_generate
+    from aeroact_ros.policy.decoding import action_candidates, greedy_generate, placed_generate
 
     model, proc, frames = fitted_model({FITTED: ANSWER}, sight=True)
     assert greedy_generate(model, proc, frames, FITTED, 40) == ANSWER
@@ -110,6 +119,25 @@ def test_placed_decoding_hands_the_place_to_the_reader_once_the_landmark_is_name
     # the same as decoding with the reader's sentence forced from the start, in one pass
     assert names == ["The park"] and said == greedy_generate(model, proc, frames, FITTED, 20, answer_prefix=PLACED)
     assert placed_generate(model, proc, frames, FITTED, lambda name: None, 40) == ANSWER  # cannot place it: its own
+    # After the sentence, constrained to action texts: free decoding's own when it is one of them
+    # (the fitted model's is), else the one greedy decoding restricted to them picks.
+    labels = action_candidates()
+    assert said.removeprefix(PLACED).strip() in labels
+    assert placed_generate(model, proc, frames, FITTED, lambda name: PLACED, 40, candidates=labels) == said
+    others = [text for text in labels if text != said.removeprefix(PLACED).strip()]
+    forced = placed_generate(model, proc, frames, FITTED, lambda name: PLACED, 40, candidates=others)
+    assert forced.startswith(PLACED + " ") and forced.removeprefix(PLACED + " ") in others
+    # Its opening picked among names too: its own when it is one of them, else one of them (placed).
+    both = ["The river is", "The park is", "Done. The park is"]
+    assert placed_generate(model, proc, frames, FITTED, lambda name: PLACED, 40, candidates=labels,
+                           openings=both) == said
+    names.clear()
+    river = placed_generate(model, proc, frames, FITTED, lambda name: names.append(name) or RIVER, 40,
+                            candidates=labels, openings=["The river is", "Done. The river is"])
+    assert names == ["The river"] and river.removeprefix("Done. ").startswith(RIVER + " ")
+    assert river.removeprefix("Done. ").removeprefix(RIVER + " ") in labels
+    assert placed_generate(model, proc, frames, FITTED, lambda name: None, 40, openings=["The river is"]).startswith(
+        "The river is")  # a name the reader cannot place: the model writes on free
 
     # A checkpoint with a head saved beside it decodes so, the head reading the current frame.
     model.save_pretrained(tmp_path)
@@ -117,10 +145,12 @@ def test_placed_decoding_hands_the_place_to_the_reader_once_the_landmark_is_name
     vision = model.config.vision_config
     patches = (vision.image_size // vision.patch_size) ** 2
     SightHead(vision.hidden_size, patches, COLOURS, KINDS, METRES).save(tmp_path)
-    policy = AeroActPolicy(tmp_path)
     read = []
-    policy.sight_head.read = lambda tokens, name: read.append((tuple(tokens.shape), name)) or PLACED
-    assert policy.decide(frames, FITTED).startswith(PLACED) and read == [((patches, vision.hidden_size), "The park")]
+    for cache in (True, False):  # the head reads the tower's patches the visual cache kept, or computes them
+        policy = AeroActPolicy(tmp_path, cache=cache)
+        policy.sight_head.read = lambda tokens, name: read.append(tokens) or PLACED
+        assert policy.decide(frames, FITTED) == said
+    assert [tuple(t.shape) for t in read] == [(patches, vision.hidden_size)] * 2 and torch.allclose(*read, atol=1e-5)
     assert AeroActPolicy(tmp_path, sight_head=False).decide(frames, FITTED) == ANSWER
 
 

@@ -127,7 +127,7 @@ class AeroActPolicy(Policy):
         elif self.sight_head is not None:  # the model names the landmark, the head places it
             text = placed_generate(self.model, self.processor, frames, instruction,
                                    lambda name: self.sight_head.read(self._patch_tokens(frames[-1]), name),
-                                   budget, self.caches, previous, part)
+                                   budget, self.caches, previous, part, *self._grammar(instruction))
         else:
             text = generate(self.model, self.processor, frames, instruction, budget,
                             constrained=self.constrained and not (sight or note), space=self.space,
@@ -136,12 +136,27 @@ class AeroActPolicy(Policy):
             self._parts_said[len(previous)] = (part, text.lstrip().startswith(DONE))
         return text
 
+    def _grammar(self, instruction: str) -> tuple[list[str], list[str]]:
+        """Constrained decoding of a sight-head answer: (the action texts, the openings: each
+        landmark name of the instruction the head can place + " is", also after "Done." for a parts
+        model); empty lists when decoding is free. An instruction that names none opens free."""
+        from aeroact_ros.policy.decoding import action_candidates
+
+        if not self.constrained:
+            return [], []
+        names = self.sight_head.names_in(instruction)
+        starts = ["", f"{DONE} "] if self.processor.parts else [""]
+        return action_candidates(self.space), [f"{start}{name} is" for start in starts for name in names]
+
     def _patch_tokens(self, frame: np.ndarray) -> Any:
-        """The vision tower's patch tokens (P, hidden) of one frame, as the sight head reads them."""
+        """The vision tower's patch tokens (P, hidden) of one frame, as the sight head reads them
+        (with the visual cache, those its encoding of the frame for the prompt already made)."""
         import torch
 
         from aeroact_ros.policy.processing import preprocess_frames
 
+        if self.caches is not None:
+            return self.caches.visual.patch_tokens(frame)
         with torch.no_grad():
             return self.model.vision_tower(
                 pixel_values=preprocess_frames([frame], self.processor.image_size)).last_hidden_state[0]

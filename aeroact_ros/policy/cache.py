@@ -98,8 +98,13 @@ class FrozenTowerCache(_LRU):
         return torch.stack([self._items[k] for k in keys])
 
 
+#: Tower patch tokens kept of the most recently encoded frames (the sight head reads the current one).
+RECENT_PATCHES = 8
+
+
 class VisualTokenCache(_LRU):
-    """Visual tokens of the frames `model` has seen, at most `max_entries` frames (LRU).
+    """Visual tokens of the frames `model` has seen, at most `max_entries` frames (LRU), and the
+    vision tower's patch tokens of the last `RECENT_PATCHES` encoded ones (`patch_tokens`).
 
     Bound to one model: its tokens are only valid for those weights (build a new cache after
     changing or quantizing the model).
@@ -110,6 +115,11 @@ class VisualTokenCache(_LRU):
         self.model = model
         self.image_size = image_size
         self._memo: dict[int, tuple[weakref.ref, bytes]] = {}
+        self._patches = _LRU(RECENT_PATCHES)
+
+    def clear(self) -> None:
+        super().clear()
+        self._patches.clear()
 
     def keys_for(self, frames: Sequence[np.ndarray]) -> list[bytes]:
         """Validated content keys of `frames` (raises FrameError on a bad frame)."""
@@ -134,14 +144,27 @@ class VisualTokenCache(_LRU):
         missing = [key for key, value in found.items() if value is None]
         if missing:
             by_key = dict(zip(keys, frames))
-            pixels = preprocess_frames([by_key[key] for key in missing], self.image_size)
-            param = next(self.model.parameters())
+            patches = self._tower([by_key[key] for key in missing])
             with torch.inference_mode():
-                encoded = self.model.encode_images(pixels.to(param.device, param.dtype))
-            for key, value in zip(missing, encoded):
+                encoded = self.model.encode_patches(patches)
+            for key, value, patch in zip(missing, encoded, patches):
                 found[key] = value
                 self.put(key, value)
+                self._patches.put(key, patch)
         return torch.stack([found[key] for key in keys])
+
+    def patch_tokens(self, frame: np.ndarray) -> torch.Tensor:
+        """(P, hidden) vision-tower patch tokens of `frame`: kept from its encoding when it is one of
+        the last frames `tokens` encoded (a decision's current frame), else computed."""
+        key = self._key(check_frame(frame))
+        patch = self._patches.get(key)
+        return self._tower([frame])[0] if patch is None else patch
+
+    def _tower(self, frames: Sequence[np.ndarray]) -> torch.Tensor:
+        param = next(self.model.parameters())
+        pixels = preprocess_frames(frames, self.image_size).to(param.device, param.dtype)
+        with torch.inference_mode():
+            return self.model.vision_tower(pixel_values=pixels).last_hidden_state
 
 
 class PrefixKVCache(_LRU):

@@ -123,8 +123,19 @@ def greedy_generate(model: AeroActForCausalLM, processor: AeroActProcessor, fram
     return answer_prefix + _greedy_continue(model, processor, logits[-1], cache, max_new_tokens)
 
 
+def _extend(model: AeroActForCausalLM, cache: Any, ids: Sequence[int], keep: int) -> tuple[torch.Tensor, Any]:
+    """Feed `ids` after `cache`: (logits of the last `keep` positions, the extended cache)."""
+    out = model(input_ids=torch.tensor([list(ids)], device=model.device), cache=cache, use_cache=True,
+                logits_to_keep=keep)
+    return out.logits[0], out.cache
+
+
 def _greedy_continue(model: AeroActForCausalLM, processor: AeroActProcessor, next_logits: torch.Tensor,
-                     cache: Any, max_new_tokens: int, place: Callable[[str], str | None] | None = None) -> str:
+                     cache: Any, max_new_tokens: int, place: Callable[[str], str | None] | None = None,
+                     then: Sequence[str] = ()) -> str:
+    """Greedy decoding on from `next_logits` and `cache`; with `place`, the sight sentence it
+    gives is forced once the model has named the landmark, and with `then` (candidate texts) what
+    follows that sentence is the one of them greedy decoding restricted to them picks."""
     tokenizer = processor.tokenizer
     eos, generated = tokenizer.eos_token_id, []
     for _ in range(max_new_tokens):
@@ -136,26 +147,74 @@ def _greedy_continue(model: AeroActForCausalLM, processor: AeroActProcessor, nex
         if place is not None:
             said = tokenizer.decode(generated, skip_special_tokens=True)
             if said.endswith(" is"):  # the landmark is named: the rest of the sight is `place`'s
-                name = said.removesuffix(" is").strip().removeprefix(DONE).strip()
-                sight, place = place(name), None
-                if sight is not None:
-                    step += tokenizer(sight.removeprefix(f"{name} is"), add_special_tokens=False)["input_ids"]
-                    generated += step[1:]
-        out = model(input_ids=torch.tensor([step], device=model.device), cache=cache, use_cache=True)
-        next_logits, cache = out.logits[0, -1], out.cache
+                rest, place = _sight_rest(processor, said, place), None
+                if rest is not None:
+                    if then:
+                        return said + rest[0] + _choose(model, processor, step + rest[1], next_logits, cache, then)
+                    step += rest[1]
+                    generated += rest[1]
+        logits, cache = _extend(model, cache, step, 1)
+        next_logits = logits[-1]
     return tokenizer.decode(generated, skip_special_tokens=True)
+
+
+def _sight_rest(processor: AeroActProcessor, said: str, place: Callable[[str], str | None]
+                ) -> tuple[str, list[int]] | None:
+    """The rest of the sight sentence of the landmark `said` (the answer so far, "[Done. ]<name> is")
+    has just named, as `place` writes it: (text, token ids); None when `place` cannot place it."""
+    name = said.removesuffix(" is").strip().removeprefix(DONE).strip()
+    sight = place(name)
+    if sight is None:
+        return None
+    rest = sight.removeprefix(f"{name} is")
+    return rest, processor.tokenizer(rest, add_special_tokens=False)["input_ids"]
+
+
+def _choose(model: AeroActForCausalLM, processor: AeroActProcessor, chain: Sequence[int], logits: torch.Tensor,
+            cache: Any, texts: Sequence[str]) -> str:
+    """" " + the one of `texts` greedy decoding restricted to them picks after the forced tokens
+    `chain` (`logits`: the row that predicts chain[0], given `cache`), all scored in one pass: the
+    chain and the texts as one token trie over the cache. The texts follow after a space, as in the
+    answers trained on."""
+    seqs = [[*chain, *processor.encode_answer(f" {text}")] for text in texts]
+    return f" {texts[grammar_greedy(seqs, _score(model, seqs, logits[None], cache))]}"
 
 
 @torch.inference_mode()
 def placed_generate(model: AeroActForCausalLM, processor: AeroActProcessor, frames: Sequence[np.ndarray],
                     instruction: str, place: Callable[[str], str | None], max_new_tokens: int = 16,
-                    caches: DecodeCaches | None = None, previous: Sequence[str] = (), part: int = 0) -> str:
+                    caches: DecodeCaches | None = None, previous: Sequence[str] = (), part: int = 0,
+                    candidates: Sequence[str] = (), openings: Sequence[str] = ()) -> str:
     """Free greedy decoding of a sight answer whose sentence another reader writes: once the model
     has written a landmark's name and " is", `place(name)` gives the whole sight sentence (None: the
-    model goes on itself), its rest is forced in the same pass, and the model writes on (the action)."""
+    model goes on itself), its rest is forced in the same pass, and the model writes on (the action).
+
+    With `candidates` (action texts), what it writes on is the candidate greedy decoding restricted
+    to them picks, scored in one more pass over a token trie (as `generate(constrained=True)`); with
+    `openings` ("[Done. ]<name> is" texts), the answer's start is so picked among them (one pass):
+    in each case the same text as free decoding whenever that is one of them, in one model call
+    instead of one per token.
+    """
     model.eval()
-    logits, cache = _prefill(model, processor, frames, instruction, caches=caches, previous=previous, part=part)
-    return _greedy_continue(model, processor, logits[-1], cache, max_new_tokens, place)
+    if not openings:
+        logits, cache = _prefill(model, processor, frames, instruction, caches=caches, previous=previous, part=part)
+        return _greedy_continue(model, processor, logits[-1], cache, max_new_tokens, place, candidates)
+    seqs = [processor.encode_answer(text)[:-1] for text in openings]
+    shared = min(_common_prefix(seqs), min(len(s) for s in seqs) - 1)
+    logits, cache = _prefill(model, processor, frames, instruction, seqs[0][:shared], caches, previous, part)
+    past = cache.get_seq_length()
+    pick = grammar_greedy(seqs, _score(model, seqs, logits, cache, shared))
+    if cache.get_seq_length() > past:  # drop the openings' tokens the scoring pass added
+        cache.crop(past - cache.get_seq_length())
+    chain, said = seqs[pick][shared:], openings[pick]
+    rest = _sight_rest(processor, said, place)
+    if rest is not None:
+        said += rest[0]
+        chain = [*chain, *rest[1]]
+        if candidates:
+            return said + _choose(model, processor, chain, logits[-1], cache, candidates)
+    logits, cache = _extend(model, cache, chain, 1)
+    return said + _greedy_continue(model, processor, logits[-1], cache, max_new_tokens)
 
 
 @torch.inference_mode()
@@ -191,13 +250,21 @@ def candidate_token_logprobs(model: AeroActForCausalLM, processor: AeroActProces
     # Keep >= 1 token per candidate out of the shared part so each has a suffix to score.
     shared = min(_common_prefix(seqs), min(len(s) for s in seqs) - 1)
     logits, cache = _prefill(model, processor, frames, instruction, seqs[0][:shared], caches, previous, part)
+    return seqs, _score(model, seqs, logits, cache, shared)
+
+
+def _score(model: AeroActForCausalLM, seqs: Sequence[Sequence[int]], logits: torch.Tensor, cache: Any,
+           shared: int = 0) -> list[torch.Tensor]:
+    """Per candidate token sequence, the log-probability of each of its tokens, given `cache` (the
+    context and the first `shared` tokens all candidates share) and the `logits` of its last
+    `shared` + 1 positions; the rest, packed as a token trie, runs in one pass (`_suffix_logprobs`)."""
     logp = torch.log_softmax(logits.float(), dim=-1)
     shared_lp = logp[torch.arange(shared), torch.tensor(seqs[0][:shared], dtype=torch.long)]
     suffixes = [s[shared:] for s in seqs]
     first = logp[-1, torch.tensor([s[0] for s in suffixes], device=logp.device)]
     rest = (_suffix_logprobs(model, cache, suffixes) if max(len(s) for s in suffixes) > 1
             else [first.new_zeros(0)] * len(suffixes))
-    return seqs, [torch.cat([shared_lp, first[c:c + 1], rest[c]]).cpu() for c in range(len(seqs))]
+    return [torch.cat([shared_lp, first[c:c + 1], rest[c]]).cpu() for c in range(len(seqs))]
 
 
 def candidate_logprobs(model: AeroActForCausalLM, processor: AeroActProcessor, frames: Sequence[np.ndarray],

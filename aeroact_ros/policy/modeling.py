@@ -118,7 +118,12 @@ class AeroActForCausalLM(AeroActPreTrainedModel):
         """(M, 3, H, W) normalised frames -> (M, tokens_per_image, D) visual tokens (Eqs. 1-3)."""
         if self.tower_cache is not None:
             return self.project(self.tower_cache.features(pixel_values))
-        return self.project(self.stc(self.vision_tower(pixel_values=pixel_values).last_hidden_state))
+        return self.encode_patches(self.vision_tower(pixel_values=pixel_values).last_hidden_state)
+
+    def encode_patches(self, patches: torch.Tensor) -> torch.Tensor:
+        """(M, P, hidden) vision-tower patch tokens -> (M, tokens_per_image, D) visual tokens: STC and
+        the projector, for a caller that keeps the patches too (the sight head reads them)."""
+        return self.project(self.stc(patches))
 
     def project(self, features: torch.Tensor) -> torch.Tensor:
         """(M, tokens_per_image, C*g^2) STC features -> visual tokens: the projector, plus the slot

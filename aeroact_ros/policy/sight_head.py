@@ -16,6 +16,7 @@ the place (`SIGHT_WHERE`) and the distance (one of the sentences' rounded distan
 from __future__ import annotations
 
 import json
+import re
 from collections.abc import Sequence
 from pathlib import Path
 
@@ -67,6 +68,15 @@ class SightHead(nn.Module):
         """The (colour, kind) ids of a landmark name, None for a kind this head never saw."""
         colour, kind = landmark_words(name, self.colours[1:])
         return (self.colours.index(colour), self.kinds.index(kind)) if kind in self.kinds else None
+
+    def names_in(self, text: str) -> list[str]:
+        """The landmark names of `text` this head can place, as an answer opens with them, in order
+        of first mention: "Fly past the tall red tower to the river." -> ["The tall red tower", "The river"]."""
+        kinds = "|".join(re.escape(k) for k in sorted(self.kinds, key=len, reverse=True))
+        colours = "|".join(re.escape(c) for c in self.colours[1:])
+        found = re.finditer(rf"\bthe (?:(?:tall|low) )?(?:(?:{colours}) )?(?:{kinds})\b", text, re.IGNORECASE)
+        names = dict.fromkeys("T" + m.group(0).lower()[1:] for m in found)
+        return [name for name in names if self.ids(name) is not None]
 
     @torch.no_grad()
     def read(self, tokens: torch.Tensor, name: str) -> str | None:
