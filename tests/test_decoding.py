@@ -19,6 +19,7 @@ from aeroact_ros.policy.decoding import (
     generate,
     token_trie,
     trie_allowed,
+    trie_greedy,
 )
 from aeroact_ros.policy.processing import IGNORE_INDEX, FrameError
 from aeroact_ros.prompts import navigation_prompt
@@ -85,6 +86,24 @@ def test_generate_greedy_is_deterministic_and_constrained_is_valid(tiny):
     assert parse_action(generate(model, proc, fr, INSTRUCTION, constrained=True, space="openfly"), "openfly")
     with pytest.raises(FrameError):
         generate(model, proc, [], INSTRUCTION)
+
+
+def test_the_trie_walk_picks_what_grammar_greedy_picks_from_every_score(tiny):
+    from aeroact_ros.policy.decoding import _prefill
+
+    model, proc = tiny
+    rng = np.random.default_rng(0)
+    picks = set()
+    for k in range(1, 7):
+        fr = random_frames(k, 40, 56)
+        cands = [c for c in action_candidates() if rng.random() < 0.7]
+        seqs, token_lps = candidate_token_logprobs(model, proc, fr, INSTRUCTION, cands)
+        with torch.no_grad():
+            logits, cache = _prefill(model, proc, fr, INSTRUCTION)
+            walked = trie_greedy(model, seqs, logits[-1], cache)
+        assert walked == grammar_greedy(seqs, token_lps)
+        picks.add(cands[walked])
+    assert len(picks) > 1  # the frames changed the pick: not one branch taken by default
 
 
 def test_greedy_generate_continues_a_forced_answer_start(tiny):

@@ -177,7 +177,7 @@ def _choose(model: AeroActForCausalLM, processor: AeroActProcessor, chain: Seque
     chain and the texts as one token trie over the cache. The texts follow after a space, as in the
     answers trained on."""
     seqs = [[*chain, *processor.encode_answer(f" {text}")] for text in texts]
-    return f" {texts[grammar_greedy(seqs, _score(model, seqs, logits[None], cache))]}"
+    return f" {texts[trie_greedy(model, seqs, logits, cache)]}"
 
 
 @torch.inference_mode()
@@ -203,7 +203,7 @@ def placed_generate(model: AeroActForCausalLM, processor: AeroActProcessor, fram
     shared = min(_common_prefix(seqs), min(len(s) for s in seqs) - 1)
     logits, cache = _prefill(model, processor, frames, instruction, seqs[0][:shared], caches, previous, part)
     past = cache.get_seq_length()
-    pick = grammar_greedy(seqs, _score(model, seqs, logits, cache, shared))
+    pick = trie_greedy(model, [s[shared:] for s in seqs], logits[-1], cache)
     if cache.get_seq_length() > past:  # drop the openings' tokens the scoring pass added
         cache.crop(past - cache.get_seq_length())
     chain, said = seqs[pick][shared:], openings[pick]
@@ -250,21 +250,13 @@ def candidate_token_logprobs(model: AeroActForCausalLM, processor: AeroActProces
     # Keep >= 1 token per candidate out of the shared part so each has a suffix to score.
     shared = min(_common_prefix(seqs), min(len(s) for s in seqs) - 1)
     logits, cache = _prefill(model, processor, frames, instruction, seqs[0][:shared], caches, previous, part)
-    return seqs, _score(model, seqs, logits, cache, shared)
-
-
-def _score(model: AeroActForCausalLM, seqs: Sequence[Sequence[int]], logits: torch.Tensor, cache: Any,
-           shared: int = 0) -> list[torch.Tensor]:
-    """Per candidate token sequence, the log-probability of each of its tokens, given `cache` (the
-    context and the first `shared` tokens all candidates share) and the `logits` of its last
-    `shared` + 1 positions; the rest, packed as a token trie, runs in one pass (`_suffix_logprobs`)."""
     logp = torch.log_softmax(logits.float(), dim=-1)
     shared_lp = logp[torch.arange(shared), torch.tensor(seqs[0][:shared], dtype=torch.long)]
     suffixes = [s[shared:] for s in seqs]
     first = logp[-1, torch.tensor([s[0] for s in suffixes], device=logp.device)]
     rest = (_suffix_logprobs(model, cache, suffixes) if max(len(s) for s in suffixes) > 1
             else [first.new_zeros(0)] * len(suffixes))
-    return [torch.cat([shared_lp, first[c:c + 1], rest[c]]).cpu() for c in range(len(seqs))]
+    return seqs, [torch.cat([shared_lp, first[c:c + 1], rest[c]]).cpu() for c in range(len(seqs))]
 
 
 def candidate_logprobs(model: AeroActForCausalLM, processor: AeroActProcessor, frames: Sequence[np.ndarray],
@@ -292,6 +284,31 @@ def grammar_greedy(seqs: Sequence[Sequence[int]], token_lps: Sequence[torch.Tens
         alive = [c for c in alive if pos < len(seqs[c]) and seqs[c][pos] == seqs[best][pos]]
         pos += 1
     return alive[0]
+
+
+def trie_greedy(model: AeroActForCausalLM, seqs: Sequence[Sequence[int]], logits: torch.Tensor, cache: Any) -> int:
+    """Index of the token sequence greedy decoding restricted to `seqs` picks after `cache`
+    (`logits`: the row that predicts their first token): `grammar_greedy`'s pick, for less work.
+
+    Only the choices matter, so only the tokens leading to a branch of their trie are fed, in one
+    pass (`_suffix_logprobs` with a probe per branch): a label's tokens after its last branch
+    (" units." once the count is chosen) are never run.
+    """
+    trie = token_trie(seqs)
+    probes: list[tuple[int, ...]] = []  # (path to a branch below the root, one of its tokens)
+    stack: list[tuple[tuple[int, ...], dict]] = [((), trie)]
+    while stack:
+        path, node = stack.pop()
+        if path and len(node) > 1:
+            probes += [(*path, token) for token in node]
+        stack += [((*path, token), child) for token, child in node.items()]
+    scores = dict(zip(probes, (float(lp[-1]) for lp in _suffix_logprobs(model, cache, probes)))) if probes else {}
+    path, node = (), trie
+    while node:
+        token = next(iter(node)) if len(node) == 1 else max(
+            node, key=lambda t: float(logits[t]) if not path else scores[(*path, t)])
+        path, node = (*path, token), node[token]
+    return [tuple(s) for s in seqs].index(path)
 
 
 def _suffix_logprobs(model: AeroActForCausalLM, cache, suffixes: Sequence[Sequence[int]]) -> list[torch.Tensor]:
