@@ -1,7 +1,7 @@
 # aeroact-eval defaults. For a trained AeroAct checkpoint, num_frames / history /
 # keyframe_selection / blind / deaf / image_size are taken from its PROVENANCE.json so the
 # policy flies with the settings it was trained with; CLI flags override split, episodes,
-# seed, fallback, label_counts, max_steps and quantize.
+# seed, fallback, label_counts, max_steps, quantize and decoding.
 split: val_unseen
 episodes: 20
 seed: 0
@@ -20,6 +20,7 @@ blind: false
 deaf: false
 label_counts: ""        # action-sampling: PROVENANCE.json or {label: count}; empty = the embedded model's
 quantize: null          # int8: CPU dynamic quantization of a model policy (aeroact-eval --quantize int8)
+decoding: null          # a model policy's: constrained | free (null: its default; aeroact-eval --decoding)
 env: sim                # sim: our city | airsim: an AirSim server (AerialVLN), episodes from episodes_file
 episodes_file: ""       # airsim: an AerialVLN episode JSON
 episode_frame: ned      # its coordinates: ned (AerialVLN's files) | enu (aeroact-sim-export's)

@@ -130,6 +130,17 @@ def test_ablation_sweep_writes_table(tmp_path):
                       "--config", str(eval_config), "--out", str(out)]) == 0
     summary = json.loads((out / "metrics.json").read_text())
     assert summary["policy"].endswith("(int8)") and summary["config"]["quantize"] == "int8"
+    # --decoding sets a model policy's decoding (default: its own, constrained for ours).
+    from aeroact_ros.training.evaluate import EvalConfig, EvalError, policy_factory
+
+    model_dir = str(tmp_path / "abl" / "full" / "model")
+    for decoding, constrained in ((None, True), ("free", False), ("constrained", True)):
+        assert policy_factory(model_dir, EvalConfig(decoding=decoding))(None, 0).constrained is constrained
+    with pytest.raises(EvalError, match="decoding"):
+        EvalConfig(decoding="beam")
+    assert eval_main(["--policy", model_dir, "--decoding", "free", "--episodes", "1", "--config", str(eval_config),
+                      "--out", str(out)]) == 0
+    assert json.loads((out / "metrics.json").read_text())["policy"].endswith("(free)")
 
 
 def test_stepwise_accuracy_scores_reference_states(tmp_path, capsys):

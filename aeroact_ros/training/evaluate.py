@@ -41,6 +41,7 @@ from sim_bridge.env import EnvError
 
 FALLBACKS = ("turn_right", "hold")
 ENVS = ("sim", "airsim")
+DECODINGS = ("constrained", "free")
 SIM_T0 = 1.0  # s: the simulated clock of an episode (ROS reads 0 as "unset")
 DEFAULT_CONFIG = Path(__file__).resolve().parents[2] / "config" / "eval.yaml"
 
@@ -77,6 +78,7 @@ class EvalConfig:
     oracle_tower: str = ""  # perception-oracle: read each frame through this saved tower + dense head (tower_sight)
     label_counts: str = ""  # PROVENANCE.json / label-count JSON for "action-sampling"
     quantize: str | None = None  # "int8": CPU dynamic quantization of a model policy
+    decoding: str | None = None  # a model policy's: constrained | free (None: the policy's default)
     env: str = "sim"  # sim: our city | airsim: an AirSim server (AerialVLN), episodes from episodes_file
     episodes_file: str = ""  # airsim: an AerialVLN episode JSON
     episode_frame: str = "ned"  # its coordinates: ned (AerialVLN's, AirSim world) | enu (aeroact-sim-export's)
@@ -104,6 +106,8 @@ class EvalConfig:
             raise EvalError("give oracle_grid (perfect cells) or oracle_tower (a tower's cells), not both")
         if self.env not in ENVS:
             raise EvalError(f"env must be one of {ENVS}, got {self.env!r}")
+        if self.decoding not in (None, *DECODINGS):
+            raise EvalError(f"decoding must be one of {DECODINGS}, got {self.decoding!r}")
         if self.env == "airsim" and not self.episodes_file:
             raise EvalError("--env airsim flies the episodes of an AerialVLN JSON: give --episodes-file")
 
@@ -150,7 +154,10 @@ def policy_factory(spec: str, cfg: EvalConfig) -> PolicyFactory:
             if spec == "action-sampling" else {}
         return lambda env, seed: load_policy(spec, seed=seed, space=cfg.space, **extra)
 
-    policy = load_policy(spec, quantize=cfg.quantize) if cfg.quantize else load_policy(spec)
+    options = {"quantize": cfg.quantize} if cfg.quantize else {}
+    if cfg.decoding is not None:
+        options["constrained"] = cfg.decoding == "constrained"
+    policy = load_policy(spec, **options)
 
     def reuse(env: Any, seed: int) -> Any:
         policy.reset()
@@ -538,7 +545,7 @@ def summarize(spec: str, cfg: EvalConfig, results: Sequence[dict[str, Any]]) -> 
     decisions = sum(r["decisions"] for r in results)
     summary.update(
         episodes=len(results),
-        policy=f"{spec} ({cfg.quantize})" if cfg.quantize else spec,
+        policy=f"{spec} ({', '.join(options)})" if (options := [o for o in (cfg.quantize, cfg.decoding) if o]) else spec,
         split=cfg.split,
         seed=cfg.seed,
         parse_failures=sum(r["parse_failures"] for r in results),
@@ -608,6 +615,9 @@ def build_parser() -> argparse.ArgumentParser:
                                           "or {label: count} JSON; default: the embedded model's)")
     p.add_argument("--max-steps", type=int, help="step budget per episode")
     p.add_argument("--quantize", choices=["int8"], help="quantize a model policy (int8: CPU dynamic, Linear layers)")
+    p.add_argument("--decoding", choices=DECODINGS,
+                   help="a model policy's decoding: constrained (its answers' grammar: the embedded model's "
+                        "default) or free greedy (default: the policy's own)")
     p.add_argument("--blind", action="store_true", help="black out the frames the policy sees (input ablation)")
     p.add_argument("--deaf", action="store_true", help=f"replace the instruction with {DEAF_INSTRUCTION!r}")
     p.add_argument("--given-sight", action="store_true",
@@ -651,7 +661,7 @@ def main(argv: Sequence[str] | None = None) -> int:
         cfg = config_from_training(base, read_provenance(args.policy))
         cli = {"split": args.split, "episodes": args.episodes, "seed": args.seed,
                "fallback": args.fallback, "label_counts": args.label_counts, "max_steps": args.max_steps,
-               "quantize": args.quantize, "blind": args.blind or None, "deaf": args.deaf or None,
+               "quantize": args.quantize, "decoding": args.decoding, "blind": args.blind or None, "deaf": args.deaf or None,
                "given_sight": args.given_sight or None,
                "oracle_grid": args.oracle_grid, "oracle_cover": args.oracle_cover, "oracle_tower": args.oracle_tower,
                "env": args.env, "episodes_file": args.episodes_file, "episode_frame": args.episode_frame,
