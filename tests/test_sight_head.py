@@ -153,6 +153,18 @@ def test_placed_decoding_hands_the_place_to_the_reader_once_the_landmark_is_name
     assert [tuple(t.shape) for t in read] == [(patches, vision.hidden_size)] * 2 and torch.allclose(*read, atol=1e-5)
     assert AeroActPolicy(tmp_path, sight_head=False).decide(frames, FITTED) == ANSWER
 
+    # The openings are the names the head can place of what the answer's sight is about: a parts
+    # model's part flown, and after "Done." the next (the parts its prompt quotes).
+    task = "Take off and climb 10 metres. Fly to the red tower. Then pass the river. Land in the blue park."
+    assert policy._grammar(task, 0)[1] == ["The red tower is", "The river is", "The blue park is"]  # no name: all
+    policy.processor.parts = True
+    actions, openings = policy._grammar(task, 1)
+    assert actions == labels and openings == ["The red tower is", "The river is", "Done. The blue park is"]
+    assert policy._grammar(task, 0)[1] == ["The red tower is", "The river is", "The blue park is",
+                                           "Done. The red tower is", "Done. The river is"]
+    assert policy._grammar(task, 2)[1] == ["The blue park is"]  # the last part: no "Done." to open with
+    assert AeroActPolicy(tmp_path, constrained=False)._grammar(task, 1) == ([], [])
+
 
 def test_a_head_trains_on_an_exports_sights_and_is_saved_beside_the_checkpoint(tmp_path):
     from tiny_model import tiny_model

@@ -127,7 +127,7 @@ class AeroActPolicy(Policy):
         elif self.sight_head is not None:  # the model names the landmark, the head places it
             text = placed_generate(self.model, self.processor, frames, instruction,
                                    lambda name: self.sight_head.read(self._patch_tokens(frames[-1]), name),
-                                   budget, self.caches, previous, part, *self._grammar(instruction))
+                                   budget, self.caches, previous, part, *self._grammar(instruction, part))
         else:
             text = generate(self.model, self.processor, frames, instruction, budget,
                             constrained=self.constrained and not (sight or note), space=self.space,
@@ -136,17 +136,25 @@ class AeroActPolicy(Policy):
             self._parts_said[len(previous)] = (part, text.lstrip().startswith(DONE))
         return text
 
-    def _grammar(self, instruction: str) -> tuple[list[str], list[str]]:
-        """Constrained decoding of a sight-head answer: (the action texts, the openings: each
-        landmark name of the instruction the head can place + " is", also after "Done." for a parts
-        model); empty lists when decoding is free. An instruction that names none opens free."""
+    def _grammar(self, instruction: str, part: int) -> tuple[list[str], list[str]]:
+        """Constrained decoding of a sight-head answer: (the action texts, the openings: "<name> is"
+        for each landmark name the head can place of the text the answer's sight is about); empty
+        lists when decoding is free. That text is the instruction, or for a parts model the part
+        flown ("<name> is") and the part after it ("Done. <name> is"), the parts the prompt quotes;
+        a text that names none leaves the whole instruction's names, and no names an opening free."""
         from aeroact_ros.policy.decoding import action_candidates
 
         if not self.constrained:
             return [], []
-        names = self.sight_head.names_in(instruction)
-        starts = ["", f"{DONE} "] if self.processor.parts else [""]
-        return action_candidates(self.space), [f"{start}{name} is" for start in starts for name in names]
+        names = self.sight_head.names_in
+        if not self.processor.parts:
+            return action_candidates(self.space), [f"{name} is" for name in names(instruction)]
+        parts = instruction_parts(instruction)
+        now, after = (names(parts[p]) if p < len(parts) else [] for p in (part, part + 1))
+        everywhere = names(instruction)
+        return action_candidates(self.space), [
+            *(f"{name} is" for name in now or everywhere),
+            *(f"{DONE} {name} is" for name in (after or everywhere) if part + 1 < len(parts))]
 
     def _patch_tokens(self, frame: np.ndarray) -> Any:
         """The vision tower's patch tokens (P, hidden) of one frame, as the sight head reads them
