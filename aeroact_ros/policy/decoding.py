@@ -5,7 +5,8 @@ primitive at 1..max_merge merged steps, plus stop) token by token under the mode
 one greedy decoding restricted to that grammar picks (or, optionally, the most likely whole text),
 so the output always parses. The prompt is encoded once; the tokens every
 candidate shares ("The next action is") extend that KV cache once; then the differing suffixes,
-packed as a token trie, run as one sequence with a tree attention mask over that cache.
+packed as a token trie, run as one sequence with a tree attention mask over that cache (greedy
+selection feeds only the trie's tokens that lead to a branch: `trie_greedy`).
 """
 from __future__ import annotations
 
@@ -200,8 +201,7 @@ def placed_generate(model: AeroActForCausalLM, processor: AeroActProcessor, fram
         logits, cache = _prefill(model, processor, frames, instruction, caches=caches, previous=previous, part=part)
         return _greedy_continue(model, processor, logits[-1], cache, max_new_tokens, place, candidates)
     seqs = [processor.encode_answer(text)[:-1] for text in openings]
-    shared = min(_common_prefix(seqs), min(len(s) for s in seqs) - 1)
-    logits, cache = _prefill(model, processor, frames, instruction, seqs[0][:shared], caches, previous, part)
+    shared, logits, cache = _prefill_shared(model, processor, frames, instruction, seqs, caches, previous, part)
     past = cache.get_seq_length()
     pick = trie_greedy(model, [s[shared:] for s in seqs], logits[-1], cache)
     if cache.get_seq_length() > past:  # drop the openings' tokens the scoring pass added
@@ -229,6 +229,16 @@ def answer(model: AeroActForCausalLM, processor: AeroActProcessor, frames: Seque
     return _greedy_continue(model, processor, out.logits[0, -1], out.cache, max_new_tokens)
 
 
+def _prefill_shared(model: AeroActForCausalLM, processor: AeroActProcessor, frames: Sequence[np.ndarray],
+                    instruction: str, seqs: Sequence[Sequence[int]], caches: DecodeCaches | None,
+                    previous: Sequence[str], part: int) -> tuple[int, torch.Tensor, Any]:
+    """`_prefill` with the tokens all of `seqs` share (keeping >= 1 token of each out of it, so each
+    has a suffix to score): (how many, the logits of those positions and the next, the KV cache)."""
+    shared = min(_common_prefix(seqs), min(len(s) for s in seqs) - 1)
+    logits, cache = _prefill(model, processor, frames, instruction, seqs[0][:shared], caches, previous, part)
+    return shared, logits, cache
+
+
 def _common_prefix(seqs: Sequence[Sequence[int]]) -> int:
     n = min(len(s) for s in seqs)
     for i in range(n):
@@ -247,9 +257,7 @@ def candidate_token_logprobs(model: AeroActForCausalLM, processor: AeroActProces
         raise ValueError("candidate_logprobs needs at least one candidate")
     model.eval()
     seqs = [processor.encode_answer(text) for text in candidates]
-    # Keep >= 1 token per candidate out of the shared part so each has a suffix to score.
-    shared = min(_common_prefix(seqs), min(len(s) for s in seqs) - 1)
-    logits, cache = _prefill(model, processor, frames, instruction, seqs[0][:shared], caches, previous, part)
+    shared, logits, cache = _prefill_shared(model, processor, frames, instruction, seqs, caches, previous, part)
     logp = torch.log_softmax(logits.float(), dim=-1)
     shared_lp = logp[torch.arange(shared), torch.tensor(seqs[0][:shared], dtype=torch.long)]
     suffixes = [s[shared:] for s in seqs]
@@ -359,8 +367,8 @@ def generate(model: AeroActForCausalLM, processor: AeroActProcessor, frames: Seq
 
     constrained=False: greedy free decoding (may produce text `parse_action` rejects).
     constrained=True: a text of `action_candidates(space, max_merge)`, chosen by `selection`:
-      "greedy" — greedy decoding restricted to the grammar (`grammar_greedy`): the same text as
-      free decoding whenever that is valid;
+      "greedy" — greedy decoding restricted to the grammar (`trie_greedy`, which picks what
+      `grammar_greedy` over all the scores picks): the same text as free decoding whenever that is valid;
       "likelihood" — the candidate with the highest total log-probability. This is biased towards
       labels with few siblings in the trie ("move forward 15 units" shares "move" with five
       labels, each "turn" label with five others split two ways), so it under-predicts turns.
@@ -376,8 +384,12 @@ def generate(model: AeroActForCausalLM, processor: AeroActProcessor, frames: Seq
     candidates = action_candidates(space, max_merge)
     if processor.parts:
         candidates += [f"{DONE} {text}" for text in candidates]
-    seqs, token_lps = candidate_token_logprobs(model, processor, frames, instruction, candidates, caches, previous,
-                                               part)
     if selection == "likelihood":
+        _, token_lps = candidate_token_logprobs(model, processor, frames, instruction, candidates, caches, previous,
+                                                part)
         return candidates[int(torch.stack([lp.sum() for lp in token_lps]).argmax())]
-    return candidates[grammar_greedy(seqs, token_lps)]
+    model.eval()
+    seqs = [processor.encode_answer(text) for text in candidates]
+    with torch.inference_mode():
+        shared, logits, cache = _prefill_shared(model, processor, frames, instruction, seqs, caches, previous, part)
+        return candidates[trie_greedy(model, [s[shared:] for s in seqs], logits[-1], cache)]
