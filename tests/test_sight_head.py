@@ -163,6 +163,10 @@ def test_placed_decoding_hands_the_place_to_the_reader_once_the_landmark_is_name
     assert policy._grammar(task, 0)[1] == ["The red tower is", "The river is", "The blue park is",
                                            "Done. The red tower is", "Done. The river is"]
     assert policy._grammar(task, 2)[1] == ["The blue park is"]  # the last part: no "Done." to open with
+    # A climb-note checkpoint's reader: the sight may be followed by its note of the part flown.
+    policy.note_reader = type("Reader", (), {"read": lambda self, text: "Up 10 m." if "climb" in text else ""})()
+    assert policy._grammar(task, 0)[0] == [*labels, *(f"Up 10 m. {a}" for a in labels)]
+    assert policy._grammar(task, 1)[0] == labels
     assert AeroActPolicy(tmp_path, constrained=False)._grammar(task, 1) == ([], [])
 
 

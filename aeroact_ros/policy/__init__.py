@@ -72,6 +72,7 @@ class AeroActPolicy(Policy):
         from aeroact_ros.policy.modeling import AeroActForCausalLM
         from aeroact_ros.policy.processing import AeroActProcessor
         from aeroact_ros.policy.quantize import check_quantize_mode, quantize_model
+        from aeroact_ros.policy.note_reader import NoteReader
         from aeroact_ros.policy.sight_head import SightHead
 
         import torch
@@ -89,6 +90,8 @@ class AeroActPolicy(Policy):
         self.max_new_tokens = max_new_tokens
         self.caches = make_caches(self.model, self.processor, cache, prefix_cache, cache_frames)
         self.sight_head = SightHead.load(path) if sight_head and self.processor.sight else None
+        # A climb-note checkpoint's note reader writes the note its constrained answers may carry.
+        self.note_reader = NoteReader.load(path) if self.processor.climb_note == "height" else None
         # A parts model's pointer: {len(previous): (part quoted, said "Done.")} of this episode's
         # decisions; a retry on the same step replaces its entry, so a refused "Done." moves nothing.
         self._parts_said: dict[int, tuple[int, bool]] = {}
@@ -137,24 +140,29 @@ class AeroActPolicy(Policy):
         return text
 
     def _grammar(self, instruction: str, part: int) -> tuple[list[str], list[str]]:
-        """Constrained decoding of a sight-head answer: (the action texts, the openings: "<name> is"
-        for each landmark name the head can place of the text the answer's sight is about); empty
-        lists when decoding is free. That text is the instruction, or for a parts model the part
-        flown ("<name> is") and the part after it ("Done. <name> is"), the parts the prompt quotes;
-        a text that names none leaves the whole instruction's names, and no names an opening free."""
+        """Constrained decoding of a sight-head answer: (what may follow the sight, the openings:
+        "<name> is" for each landmark name the head can place of the text the answer's sight is
+        about); empty lists when decoding is free. That text is the instruction, or for a parts
+        model the part flown ("<name> is") and the part after it ("Done. <name> is"), the parts the
+        prompt quotes; a text that names none leaves the whole instruction's names, and no names an
+        opening free. What follows the sight is an action, or with a note reader (a climb-note
+        checkpoint) also the reader's note of the part flown and then an action."""
         from aeroact_ros.policy.decoding import action_candidates
 
         if not self.constrained:
             return [], []
         names = self.sight_head.names_in
+        parts = instruction_parts(instruction) if self.processor.parts else [instruction]
+        part = min(part, len(parts) - 1) if self.processor.parts else 0
+        actions = action_candidates(self.space)
+        note = self.note_reader.read(parts[part]) if self.note_reader is not None else ""
+        then = [*actions, *(f"{note} {a}" for a in actions)] if note else actions
         if not self.processor.parts:
-            return action_candidates(self.space), [f"{name} is" for name in names(instruction)]
-        parts = instruction_parts(instruction)
+            return then, [f"{name} is" for name in names(instruction)]
         now, after = (names(parts[p]) if p < len(parts) else [] for p in (part, part + 1))
         everywhere = names(instruction)
-        return action_candidates(self.space), [
-            *(f"{name} is" for name in now or everywhere),
-            *(f"{DONE} {name} is" for name in (after or everywhere) if part + 1 < len(parts))]
+        return then, [*(f"{name} is" for name in now or everywhere),
+                      *(f"{DONE} {name} is" for name in (after or everywhere) if part + 1 < len(parts))]
 
     def _patch_tokens(self, frame: np.ndarray) -> Any:
         """The vision tower's patch tokens (P, hidden) of one frame, as the sight head reads them
