@@ -34,3 +34,27 @@ def test_the_reader_copies_the_stated_height_and_ignores_the_other_numbers(tmp_p
     loaded = NoteReader.load(tmp_path)
     assert all(loaded.read(t) == reader.read(t) for t in unseen[:20])
     assert NoteReader.load(tmp_path / "nothing") is None
+
+
+def test_a_reader_trains_on_an_export_and_a_climb_note_checkpoint_loads_it(tmp_path):
+    import json
+
+    from tiny_model import tiny_model
+
+    from aeroact_ros.policy import AeroActPolicy
+    from aeroact_ros.training.note_reader import main
+    from sim_bridge.export import export
+
+    data = tmp_path / "export"
+    export("train", 12, data, seed=0, image_size=32, progress=False)
+    model, proc = tiny_model("Climb about 10 metres.", 0)
+    model.save_pretrained(tmp_path / "ckpt")
+    proc.climb_note = "height"
+    proc.save_pretrained(tmp_path / "ckpt")
+    assert main(["--policy", str(tmp_path / "ckpt"), "--data", str(data), "--epochs", "2"]) == 0
+    figures = json.loads((tmp_path / "ckpt" / "PROVENANCE.json").read_text())["note_reader"]
+    assert figures["texts"] + figures["held_out_texts"] >= 12 and 0 <= figures["held_out"] <= 100
+    assert AeroActPolicy(tmp_path / "ckpt").note_reader is not None
+    proc.climb_note = ""
+    proc.save_pretrained(tmp_path / "ckpt")
+    assert AeroActPolicy(tmp_path / "ckpt").note_reader is None  # not a climb-note checkpoint: unused

@@ -83,12 +83,12 @@ def train_note_reader(data_dir: str | Path, epochs: int = 4, lr: float = 0.05, s
     return reader, figures
 
 
-def main() -> None:
+def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--policy", required=True, help="the climb-note checkpoint directory to save the reader beside")
     ap.add_argument("--data", required=True, help="the export directory (its train split)")
     ap.add_argument("--epochs", type=int, default=4)
-    args = ap.parse_args()
+    args = ap.parse_args(argv)
     commit, began = git_commit(), time.time()
     reader, figures = train_note_reader(args.data, args.epochs)
     reader.save(args.policy)
@@ -98,7 +98,8 @@ def main() -> None:
                              "seconds": round(time.time() - began, 1), "git_commit": commit}
     provenance.write_text(json.dumps(record, indent=1))
     print(json.dumps(record["note_reader"], indent=1))
+    return 0
 
 
 if __name__ == "__main__":
-    main()
+    raise SystemExit(main())
