@@ -88,7 +88,7 @@ def test_visual_cache_is_bounded_lru(tiny):
 
 
 def test_the_tower_patches_of_the_frames_just_encoded_are_kept(tiny, monkeypatch):
-    from aeroact_ros.policy.cache import RECENT_PATCHES
+    from aeroact_ros.policy.cache import RECENT_PATCHES, tower_patches
     from aeroact_ros.policy.processing import preprocess_frames
 
     model, proc = tiny
@@ -101,7 +101,8 @@ def test_the_tower_patches_of_the_frames_just_encoded_are_kept(tiny, monkeypatch
     forward = model.vision_tower.forward
     monkeypatch.setattr(model.vision_tower, "forward", lambda *a, **kw: calls.append(1) or forward(*a, **kw))
     assert torch.allclose(cache.patch_tokens(frames[-1]), direct, atol=1e-6) and not calls  # kept: no tower pass
-    assert torch.allclose(cache.patch_tokens(frames[0]), cache._tower(frames[:1])[0]) and calls  # forgotten: computed
+    forgotten = cache.patch_tokens(frames[0])  # no longer kept: computed
+    assert calls and torch.allclose(forgotten, tower_patches(model, frames[:1], proc.image_size)[0])
     cache.clear()
     calls.clear()
     cache.patch_tokens(frames[-1])

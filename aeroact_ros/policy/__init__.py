@@ -153,29 +153,24 @@ class AeroActPolicy(Policy):
             return [], []
         names = self.sight_head.names_in
         parts = instruction_parts(instruction) if self.processor.parts else [instruction]
-        part = min(part, len(parts) - 1) if self.processor.parts else 0
+        part = min(part, len(parts) - 1)
         actions = action_candidates(self.space)
         note = self.note_reader.read(parts[part]) if self.note_reader is not None else ""
         then = [*actions, *(f"{note} {a}" for a in actions)] if note else actions
-        if not self.processor.parts:
-            return then, [f"{name} is" for name in names(instruction)]
-        now, after = (names(parts[p]) if p < len(parts) else [] for p in (part, part + 1))
         everywhere = names(instruction)
-        return then, [*(f"{name} is" for name in now or everywhere),
-                      *(f"{DONE} {name} is" for name in (after or everywhere) if part + 1 < len(parts))]
+        openings = [f"{name} is" for name in names(parts[part]) or everywhere]
+        if part + 1 < len(parts):  # a parts model's "Done." moves on to the part after it
+            openings += [f"{DONE} {name} is" for name in names(parts[part + 1]) or everywhere]
+        return then, openings
 
     def _patch_tokens(self, frame: np.ndarray) -> Any:
         """The vision tower's patch tokens (P, hidden) of one frame, as the sight head reads them
         (with the visual cache, those its encoding of the frame for the prompt already made)."""
-        import torch
-
-        from aeroact_ros.policy.processing import preprocess_frames
+        from aeroact_ros.policy.cache import tower_patches
 
         if self.caches is not None:
             return self.caches.visual.patch_tokens(frame)
-        with torch.no_grad():
-            return self.model.vision_tower(
-                pixel_values=preprocess_frames([frame], self.processor.image_size)).last_hidden_state[0]
+        return tower_patches(self.model, [frame], self.processor.image_size)[0]
 
     def pointer(self, step: int) -> int:
         """The part of the instruction the decision after `step` executed actions is told of: the

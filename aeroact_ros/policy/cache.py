@@ -98,6 +98,14 @@ class FrozenTowerCache(_LRU):
         return torch.stack([self._items[k] for k in keys])
 
 
+def tower_patches(model: Any, frames: Sequence[np.ndarray], image_size: int) -> torch.Tensor:
+    """(N, P, hidden) vision-tower patch tokens of `frames`, on the model's device and dtype."""
+    param = next(model.parameters())
+    pixels = preprocess_frames(frames, image_size).to(param.device, param.dtype)
+    with torch.inference_mode():
+        return model.vision_tower(pixel_values=pixels).last_hidden_state
+
+
 #: Tower patch tokens kept of the most recently encoded frames (the sight head reads the current one).
 RECENT_PATCHES = 8
 
@@ -144,7 +152,7 @@ class VisualTokenCache(_LRU):
         missing = [key for key, value in found.items() if value is None]
         if missing:
             by_key = dict(zip(keys, frames))
-            patches = self._tower([by_key[key] for key in missing])
+            patches = tower_patches(self.model, [by_key[key] for key in missing], self.image_size)
             with torch.inference_mode():
                 encoded = self.model.encode_patches(patches)
             for key, value, patch in zip(missing, encoded, patches):
@@ -158,13 +166,7 @@ class VisualTokenCache(_LRU):
         the last frames `tokens` encoded (a decision's current frame), else computed."""
         key = self._key(check_frame(frame))
         patch = self._patches.get(key)
-        return self._tower([frame])[0] if patch is None else patch
-
-    def _tower(self, frames: Sequence[np.ndarray]) -> torch.Tensor:
-        param = next(self.model.parameters())
-        pixels = preprocess_frames(frames, self.image_size).to(param.device, param.dtype)
-        with torch.inference_mode():
-            return self.model.vision_tower(pixel_values=pixels).last_hidden_state
+        return tower_patches(self.model, [frame], self.image_size)[0] if patch is None else patch
 
 
 class PrefixKVCache(_LRU):

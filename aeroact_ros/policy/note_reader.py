@@ -16,6 +16,7 @@ import json
 import re
 import zlib
 from collections.abc import Sequence
+from itertools import accumulate
 from pathlib import Path
 
 import torch
@@ -65,7 +66,7 @@ class NoteReader(nn.Module):
         if not at:
             return kind, at, torch.zeros(0)
         feats = [number_features(words, i, self.buckets) for i in at]
-        offsets = torch.tensor([0, *torch.tensor([len(f) for f in feats]).cumsum(0)[:-1].tolist()])
+        offsets = torch.tensor([0, *accumulate(len(f) for f in feats[:-1])])
         scores = self.number(torch.tensor([x for f in feats for x in f]), offsets)[:, 0]
         return kind, at, scores
 
