@@ -7,7 +7,7 @@ from __future__ import annotations
 
 import math
 import re
-from collections.abc import Iterable, Mapping, Sequence
+from collections.abc import Collection, Iterable, Mapping, Sequence
 from dataclasses import dataclass
 
 #: Primitive names, in AirVLN's integer-id order (0 = stop ... 7 = right), see `AIRVLN_ACTION_IDS`.
@@ -249,11 +249,12 @@ class MergedAction:
 
 
 def merge_actions(
-    names: Sequence[str], max_merge: int = 3, space: str | ActionSpace = "aerialvln"
+    names: Sequence[str], max_merge: int = 3, space: str | ActionSpace = "aerialvln", breaks: Collection[int] = ()
 ) -> list[MergedAction]:
     """Merge runs of identical primitives into segments of at most `max_merge` (7 forwards -> 3, 3, 1).
 
-    Stop never merges: each stop is its own segment.
+    Stop never merges: each stop is its own segment. A segment never runs on into a primitive
+    index in `breaks` (where a recovery flight's injected primitives start or end).
     """
     _require_positive_int(max_merge, "max_merge")
     spec = get_space(space)
@@ -265,7 +266,7 @@ def merge_actions(
             raise ValueError(f"primitive {name!r} at index {i} is not in the {spec.name} action space")
         limit = 1 if name == "stop" else max_merge
         j = i + 1
-        while j < len(names) and j - i < limit and names[j] == name:
+        while j < len(names) and j - i < limit and names[j] == name and j not in breaks:
             j += 1
         merged.append(MergedAction(name, j - i, i, action_text(name, j - i, spec)))
         i = j

@@ -11,6 +11,8 @@ Layout of DIR (AerialVLN's episode JSON + AeroAct's frame and segment files):
   DIR/sights.json             {"source": "pixels", "episodes": {episode_id: [per frame: what it shows of
                                the segment's landmark]}} (ours, `sights.sight_text`: the answers' first
                                sentence with `data.sight`)
+A recovery export (`--recovery N`, `sim_bridge.recovery`) holds N noise-injected flights of each
+episode instead, with ids "<id>-r<k>", a per-primitive `noise` list in their JSON and no spatial QA.
 Positions are ENU metres of the simulated city.
 """
 from __future__ import annotations
@@ -30,6 +32,7 @@ from aeroact_ros.actions import AIRVLN_ACTION_IDS, merge_actions, names_from_air
 from aeroact_ros.training.dataset import DatasetError
 from msg_adapters.frames import quaternion_to_yaw, yaw_to_quaternion
 from sim_bridge.episodes import Episode, SubInstruction, generate_episode, scene_for
+from sim_bridge.recovery import recovery_flight
 from sim_bridge.render import Camera, Renderer
 from sim_bridge.sights import episode_sights
 from sim_bridge.world import SPLITS
@@ -120,14 +123,26 @@ class _Job:
     out: Path
     image_size: int
     space: str
+    recovery: int = 0  # > 0: that many recovery flights of the episode instead of it
 
 
-def _export_one(job: _Job) -> tuple[dict, list[dict], list[dict], tuple[int, int], list[str]]:
+_Exported = tuple[dict, list[dict], list[dict], tuple[int, int], list[str]]
+
+
+def _export_one(job: _Job) -> list[_Exported]:
     ep = generate_episode(job.split, job.seed, job.index, job.space)
+    if job.recovery:
+        flown = (recovery_flight(ep, k) for k in range(job.recovery))
+        return [_written(f, job, {"noise": noise}) for f, noise in filter(None, flown)]
+    return [_written(ep, job)]
+
+
+def _written(ep: Episode, job: _Job, extra: dict | None = None) -> _Exported:
+    """Write `ep`'s frames; its JSON record (plus `extra`), segments, QA, ambiguity and sights."""
     ambiguity = ambiguous_steps(ep, write_frames(ep, job.out, job.image_size))
     qa = [{"episode_id": ep.episode_id, **q} for q in ep.qa]
     sights = episode_sights(renderer_for(ep.scene_seed, job.image_size), scene_for(ep.scene_seed), ep)
-    return episode_record(ep), labeled_segments(ep), qa, ambiguity, sights
+    return {**episode_record(ep), **(extra or {})}, labeled_segments(ep), qa, ambiguity, sights
 
 
 def _sights_one(job: _Job) -> tuple[str, list[str]]:
@@ -174,14 +189,16 @@ def export_sights(split: str, n: int, out: str | Path, seed: int = 0, workers: i
 
 
 def export(split: str, n: int, out: str | Path, seed: int = 0, workers: int = 1,
-           image_size: int = 224, space: str = "aerialvln", progress: bool = True) -> Path:
-    """Generate and write `n` episodes; returns the path of DIR/<split>.json."""
+           image_size: int = 224, space: str = "aerialvln", progress: bool = True, recovery: int = 0) -> Path:
+    """Generate and write `n` episodes (with `recovery` > 0, that many recovery flights of each
+    instead: a flight that would collide is left out); returns the path of DIR/<split>.json."""
     if split not in SPLITS:
         raise DatasetError(f"unknown split {split!r}; expected one of {sorted(SPLITS)}")
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
-    jobs = [_Job(split, seed, i, out, image_size, space) for i in range(n)]
-    results = _run(_export_one, jobs, workers, dict(total=n, desc=f"export {split}", unit="ep", disable=not progress))
+    jobs = [_Job(split, seed, i, out, image_size, space, recovery) for i in range(n)]
+    results = [r for rs in _run(_export_one, jobs, workers, dict(total=n, desc=f"export {split}", unit="ep",
+                                                                  disable=not progress)) for r in rs]
     episodes = [r[0] for r in results]
     segments = {r[0]["episode_id"]: r[1] for r in results}
     qa = [q for r in results for q in r[2]]
@@ -221,6 +238,7 @@ class DatasetRecord:
     keyframes: list[list[int]] = field(default_factory=list)  # keyimstep per segment
     qa: list[dict[str, Any]] = field(default_factory=list)
     sights: list[str] = field(default_factory=list)  # per frame (DIR/sights.json; empty without it)
+    noise: list[bool] = field(default_factory=list)  # per primitive: injected (a recovery flight's; else empty)
 
 
 def _read_json(path: Path) -> Any:
@@ -302,7 +320,7 @@ def _record(root: Path, e: dict, segments: dict, qa: dict, sights: dict, single:
         reference_path=[point(p) for p in e.get("reference_path", [])], goal=point(goals[0].get("position")),
         start_position=point(e.get("start_position")), start_yaw=None if rot is None else quaternion_to_yaw(rot),
         scene_id=e.get("scene_id"), sub_instructions=subs, keyframes=keys, qa=qa.get(eid, []),
-        sights=[str(t) for t in sights.get(eid, [])],
+        sights=[str(t) for t in sights.get(eid, [])], noise=[bool(v) for v in e.get("noise", [])],
     )
 
 
@@ -320,12 +338,15 @@ def main(argv: Sequence[str] | None = None) -> int:
     parser.add_argument("--image-size", type=int, default=224, help="square frame size in pixels (default 224)")
     parser.add_argument("--space", default="aerialvln", choices=("aerialvln", "openfly"),
                         help="action space of the reference actions (default aerialvln)")
+    parser.add_argument("--recovery", type=int, default=0, metavar="N",
+                        help="write N recovery flights of each episode instead (the expert's route with injected "
+                             "overshoots and its way back, sim_bridge.recovery; default 0: the episodes themselves)")
     parser.add_argument("--sights-only", action="store_true",
                         help="only (re)write sights.json for the episodes an earlier export of the same "
                              "--split/--episodes/--seed wrote to --out (no frames written)")
     args = parser.parse_args(argv)
-    if args.episodes < 1 or args.workers < 1 or args.image_size < 8:
-        parser.error("--episodes and --workers must be >= 1 and --image-size >= 8")
+    if args.episodes < 1 or args.workers < 1 or args.image_size < 8 or args.recovery < 0:
+        parser.error("--episodes and --workers must be >= 1, --image-size >= 8 and --recovery >= 0")
     if args.sights_only:
         try:
             path = export_sights(args.split, args.episodes, args.out, args.seed, args.workers, args.space)
@@ -333,8 +354,9 @@ def main(argv: Sequence[str] | None = None) -> int:
             raise SystemExit(f"aeroact-sim-export: {exc}") from exc
         print(f"wrote the sights of {args.episodes} episodes to {path}")
         return 0
-    path = export(args.split, args.episodes, args.out, args.seed, args.workers, args.image_size, args.space)
-    print(f"wrote {args.episodes} episodes to {path}")
+    path = export(args.split, args.episodes, args.out, args.seed, args.workers, args.image_size, args.space,
+                  recovery=args.recovery)
+    print(f"wrote {len(_read_json(path)['episodes'])} episodes to {path}")
     return 0
 
 

@@ -118,6 +118,24 @@ def test_export_is_reused_only_with_matching_settings(tmp_path):
         ensure_export(ExportConfig(dir=str(tmp_path), episodes=1, seed=5, image_size=16))
 
 
+def test_recovery_flights_are_exported_beside_the_export_and_train_navigation(tmp_path):
+    from aeroact_ros.training.train import build_training_set, recovery_dir
+
+    data = tmp_path / "data"
+    cfg = RunConfig.from_dict({**tiny_recipe(tmp_path, 2), "export": {"dir": str(data), "episodes": 2, "seed": 4,
+                                                                       "image_size": 16, "workers": 1, "recovery": 1}})
+    data_dir, records, built = build_training_set(cfg)
+    flights = [r for r in records if r.noise]
+    assert data_dir == data and (data / "train.json").is_file() and len(flights) >= 1
+    assert recovery_dir(cfg.export) == f"{data}-recovery"
+    assert {r.episode_id for r in flights} <= {f"{r.episode_id}-r0" for r in records if not r.noise}
+    # The demonstrations' export is the one a run without recovery flights reuses (same marker).
+    assert json.loads((data / "EXPORT.json").read_text())["train"].get("recovery") is None
+    assert json.loads((tmp_path / "data-recovery" / "EXPORT.json").read_text())["train"]["recovery"] == 1
+    assert any(s.episode_id.endswith("-r0") for s in built.samples if s.task == "nav")
+    assert not any(s.episode_id.endswith("-r0") for s in built.samples if s.task != "nav")
+
+
 def test_vision_pretraining_runs_first_and_freezes_the_tower(tmp_path):
     cfg = RunConfig.from_dict({**tiny_recipe(tmp_path, 2, max_steps=4, logging_steps=2, save_steps=4),
                                "vision": {"frames": 120, "steps": 30, "batch_size": 16, "learning_rate": 3e-3,

@@ -234,11 +234,25 @@ def sides(cfg: DataConfig) -> list[tuple[bool, Callable[[str], str]]]:
     return [(False, str), (True, mirror_text)] if cfg.mirror else [(False, str)]
 
 
+def flown_merge(record: EpisodeRecord, cfg: DataConfig) -> list[MergedAction]:
+    """The record's primitives merged (AM), a merged step never spanning the start or end of a
+    recovery flight's injected run (`sim_bridge.recovery`)."""
+    noise = list(getattr(record, "noise", ()))
+    breaks = {i for i in range(1, len(noise)) if noise[i] != noise[i - 1]}
+    return merge_actions(list(record.actions), max_merge=cfg.max_merge, breaks=breaks)
+
+
+def injected(record: EpisodeRecord, step: MergedAction) -> bool:
+    """Whether `step` is a recovery flight's injected mistake: flown, in later steps' history, never a label."""
+    noise = getattr(record, "noise", ())
+    return bool(noise) and noise[step.start]
+
+
 def _flown_steps(record: EpisodeRecord, cfg: DataConfig) -> Iterator[tuple[bool, Callable[[str], str], list[int],
                                                                          list[str], MergedAction]]:
     """(mirrored, how text reads there, keyframes, merged actions flown before, merged step) of
     each navigation step, as flown and, with `cfg.mirror`, in the mirror-image city."""
-    merged = merge_actions(list(record.actions), max_merge=cfg.max_merge)
+    merged = flown_merge(record, cfg)
     boundaries = [m.start for m in merged]
     for mirrored, text in sides(cfg):
         for t, step in enumerate(merged):
@@ -264,14 +278,14 @@ def navigation_samples(record: EpisodeRecord, cfg: DataConfig) -> list[Sample]:
     if cfg.sight:
         _need_sights(record, "data.sight")
     notes = climb_notes(record, cfg) if cfg.climb_note else {}
-    merged = merge_actions(list(record.actions), max_merge=cfg.max_merge)
+    merged = flown_merge(record, cfg)
     pointers = part_pointers(record, merged) if cfg.parts else [(None, False)] * len(merged)
     return [Sample("nav", record.episode_id, tuple(frames),
                    nav_prompt(text(instruction), len(frames), previous, cfg, pointers[len(previous)][0]),
                    text(step.text), mirrored=mirrored, transition=changes_action(previous, step.text),
                    sight=text(record.sights[step.start]) if cfg.sight else "", note=notes.get(len(previous), ""),
                    done=pointers[len(previous)][1])
-            for mirrored, text, frames, previous, step in _flown_steps(record, cfg)]
+            for mirrored, text, frames, previous, step in _flown_steps(record, cfg) if not injected(record, step)]
 
 
 def sight_parts(sight: str) -> tuple[str, str] | None:
@@ -339,7 +353,7 @@ def climb_notes(record: EpisodeRecord, cfg: DataConfig) -> dict[int, str]:
     from the sub-instruction the climb starts in (`DataConfig.climb_note`)."""
     from sim_bridge.episodes import segment_at
 
-    merged = merge_actions(list(record.actions), max_merge=cfg.max_merge)
+    merged = flown_merge(record, cfg)
     notes: dict[int, str] = {}
     for t, step in enumerate(merged):
         run = _run_before(merged, t)
@@ -356,7 +370,7 @@ def climb_notes(record: EpisodeRecord, cfg: DataConfig) -> dict[int, str]:
 def climb_samples(record: EpisodeRecord, cfg: DataConfig) -> list[Sample]:
     """Text-only climb-word samples of one episode (`DataConfig.climbs`): each vertical step and
     the step after a vertical run, plus that step's states `cfg.overshoot` primitives past it."""
-    merged = merge_actions(list(record.actions), max_merge=cfg.max_merge)
+    merged = flown_merge(record, cfg)
     instruction = instruction_for(record, cfg)
     notes = climb_notes(record, cfg) if cfg.climb_note else {}
     out = []
@@ -499,16 +513,17 @@ def build_samples(records: Sequence[EpisodeRecord], cfg: DataConfig) -> BuiltDat
         mean = sum(weights[a] * n for a, n in counts.items()) / sum(counts.values())
         weights = {a: w / mean for a, w in weights.items()}
     samples = reweight(nav, weights, cfg.transition_weight, cfg.done_weight)
+    demonstrated = [r for r in records if not getattr(r, "noise", ())]  # recovery flights teach navigation only
     if cfg.spatial:
-        samples += _subsample([s for r in records for s in spatial_samples(r, cfg.lambda_sp)], cfg.sp_fraction, 1)
+        samples += _subsample([s for r in demonstrated for s in spatial_samples(r, cfg.lambda_sp)], cfg.sp_fraction, 1)
     if cfg.trajectory:
-        samples += _subsample([s for r in records for s in trajectory_samples(r, cfg)], cfg.tr_fraction, 2)
+        samples += _subsample([s for r in demonstrated for s in trajectory_samples(r, cfg)], cfg.tr_fraction, 2)
     if cfg.turns and not cfg.deaf:
-        samples += [s for r in records for s in turn_samples(r, cfg)]
+        samples += [s for r in demonstrated for s in turn_samples(r, cfg)]
     if cfg.landmarks and not cfg.deaf:
-        samples += [s for r in records for s in landmark_samples(r, cfg)]
+        samples += [s for r in demonstrated for s in landmark_samples(r, cfg)]
     if cfg.climbs and not cfg.deaf:
-        samples += [s for r in records for s in climb_samples(r, cfg)]
+        samples += [s for r in demonstrated for s in climb_samples(r, cfg)]
     n_frames = {r.episode_id: len(r.frames) for r in records}
     for s in samples:
         if s.frames and (max(s.frames) >= n_frames[s.episode_id] or min(s.frames) < 0):

@@ -62,6 +62,7 @@ class ExportConfig:
     seed: int = 0
     image_size: int = 96
     workers: int = 2  # export processes
+    recovery: int = 0  # > 0: also train on that many recovery flights per episode, exported to <dir>-recovery
 
 
 @dataclass(frozen=True)
@@ -195,7 +196,8 @@ def ensure_export(cfg: ExportConfig, sights: bool = False) -> Path:
     """
     out = resolve(cfg.dir)
     marker = out / EXPORT_MARKER
-    settings = {k: v for k, v in asdict(cfg).items() if k not in ("dir", "workers")}
+    # recovery 0 is left out: exports made before it existed stay valid.
+    settings = {k: v for k, v in asdict(cfg).items() if k not in ("dir", "workers") and (k != "recovery" or v)}
     if (out / f"{cfg.split}.json").is_file():
         if marker.is_file() and json.loads(marker.read_text()).get(cfg.split) != settings:
             raise TrainConfigError(f"{out} was exported with {marker.read_text().strip()}, not {settings}; "
@@ -208,7 +210,8 @@ def ensure_export(cfg: ExportConfig, sights: bool = False) -> Path:
         return out
     from sim_bridge.export import export
 
-    export(cfg.split, cfg.episodes, out, seed=cfg.seed, workers=cfg.workers, image_size=cfg.image_size)
+    export(cfg.split, cfg.episodes, out, seed=cfg.seed, workers=cfg.workers, image_size=cfg.image_size,
+           recovery=cfg.recovery)
     previous = json.loads(marker.read_text()) if marker.is_file() else {}
     marker.write_text(json.dumps({**previous, cfg.split: settings}, indent=2) + "\n")
     return out
@@ -224,11 +227,20 @@ def build_training_set(cfg: RunConfig) -> tuple[Path, list[Any], BuiltDataset]:
     """The export directory, its episode records and the sample mixture built from them."""
     from sim_bridge.export import load_dataset
 
-    data_dir = ensure_export(cfg.export, sights=cfg.data.sight or cfg.data.landmarks)
+    sights = cfg.data.sight or cfg.data.landmarks
+    data_dir = ensure_export(replace(cfg.export, recovery=0), sights=sights)
     records = load_dataset(data_dir, cfg.export.split)
     if not records:
         raise TrainConfigError(f"{data_dir} holds no {cfg.export.split} episodes")
+    if cfg.export.recovery:  # navigation samples of the expert's way back from injected mistakes
+        records += load_dataset(ensure_export(replace(cfg.export, dir=recovery_dir(cfg.export)), sights=sights),
+                                cfg.export.split)
     return data_dir, records, build_samples(records, cfg.data)
+
+
+def recovery_dir(cfg: ExportConfig) -> str:
+    """Where an export's recovery flights go: beside it."""
+    return f"{cfg.dir.rstrip('/')}-recovery"
 
 
 def corpus(built: BuiltDataset) -> list[str]:
