@@ -2,12 +2,14 @@
 from __future__ import annotations
 
 import json
+from dataclasses import replace
 
 import numpy as np
 import pytest
 
 from aeroact_ros.policy.baselines import ActionSamplingPolicy, BaselineError, RandomPolicy
-from aeroact_ros.training.evaluate import EvalConfig, EvalError, evaluate, main, policy_factory, run_episode
+from aeroact_ros.training.evaluate import (EvalConfig, EvalError, evaluate, flying_factory, main, policy_factory,
+                                          run_episode)
 
 
 def test_expert_policy_succeeds_and_writes_metrics(tmp_path):
@@ -237,6 +239,32 @@ def test_flying_with_given_sight_tells_the_sight_of_its_own_frame_of_its_parts_l
     assert policy.sights[0] == sight_text(renderer_for(episode.scene_seed, 96), scene_for(episode.scene_seed),
                                           np.array(episode.reference_path[0]), episode.reference_yaw[0],
                                           episode.sub_instructions[0].landmark)
+
+
+class FliesForward:
+    """A policy that always flies forward 15 m."""
+
+    def decide(self, frames, instruction, previous=()):
+        return "The road is straight ahead. The next action is move forward 15 units."
+
+    def reset(self):
+        pass
+
+
+def test_given_clearance_flies_an_ascend_instead_of_a_forward_move_into_an_obstacle(tmp_path):
+    from aeroact_ros.policy import register_policy
+
+    register_policy("forward-flier", lambda **_: FliesForward())
+    cfg = EvalConfig(split="val_seen", episodes=6, seed=0, image_size=96, max_steps=120)  # depth at 32 px misses poles
+    bare = evaluate("forward-flier", cfg, tmp_path / "bare")
+    assert bare["endings"]["collision"] >= 1
+    reflex = evaluate("forward-flier", replace(cfg, given_clearance=True), tmp_path / "reflex")
+    assert reflex["endings"]["collision"] == 0
+    texts = [a["text"] for p in (tmp_path / "reflex" / "episodes").glob("*.json") for a in json.loads(p.read_text())["actions"]]
+    assert "The road is straight ahead. The next action is ascend 2 units." in texts  # the sentence kept
+    assert "The road is straight ahead. The next action is move forward 15 units." in texts  # clear ahead: as it said
+    with pytest.raises(EvalError, match="--env sim"):
+        flying_factory("forward-flier", replace(cfg, given_clearance=True, env="airsim", episodes_file="x.json"))
 
 
 def test_a_worker_that_cannot_build_its_policy_ends_the_evaluation_with_the_reason(tmp_path):

@@ -13,6 +13,7 @@ Episodes run in parallel worker processes (spawn-safe: each worker builds its ow
 from __future__ import annotations
 
 import argparse
+import itertools
 import json
 import multiprocessing as mp
 from collections import Counter
@@ -25,7 +26,7 @@ import numpy as np
 import yaml
 from tqdm import tqdm
 
-from aeroact_ros.actions import ACTION_SPACES, ActionParseError, parse_action
+from aeroact_ros.actions import ACTION_SPACES, LABEL_PREFIX, ActionParseError, action_text, parse_action
 from aeroact_ros.episode import POLICY_STOP, Decision, EpisodeController, EpisodeSettings, episode_settings
 from aeroact_ros.metrics import aggregate, aggregate_by_difficulty
 from aeroact_ros.keyframes import select_history
@@ -73,6 +74,9 @@ class EvalConfig:
     # A sight checkpoint told what the frame shows: --stepwise, the reference's sight (its action after it
     # is scored); closed loop, a parts one, the sight of its own frame of the landmark of the part it is at.
     given_sight: bool = False
+    # Closed loop: a forward move into what the true depth shows within its distance is flown as one
+    # ascend instead (the perception oracle's rule): what a perfect obstacle reflex would add.
+    given_clearance: bool = False
     oracle_grid: int = 0  # perception-oracle: read each frame as G x G cells, as a vision tower's patches (0: pixels)
     oracle_cover: float = 0.5  # a cell shows a landmark covering this share of it (0: any pixel; oracle_grid only)
     oracle_tower: str = ""  # perception-oracle: read each frame through this saved tower + dense head (tower_sight)
@@ -167,7 +171,17 @@ def policy_factory(spec: str, cfg: EvalConfig) -> PolicyFactory:
 
 
 def flying_factory(spec: str, cfg: EvalConfig) -> PolicyFactory:
-    """`policy_factory` for closed loop: with `cfg.given_sight`, each policy is a `PerfectSight`."""
+    """`policy_factory` for closed loop: with `cfg.given_sight`, each policy is a `PerfectSight`;
+    with `cfg.given_clearance`, wrapped in a `PerfectClearance`."""
+    factory = sighted_factory(spec, cfg)
+    if not cfg.given_clearance:
+        return factory
+    if cfg.env != "sim":
+        raise EvalError("--given-clearance reads our simulator's depth: fly it with --env sim")
+    return lambda env, seed: PerfectClearance(factory(env, seed), env)
+
+
+def sighted_factory(spec: str, cfg: EvalConfig) -> PolicyFactory:
     factory = policy_factory(spec, cfg)
     if not cfg.given_sight:
         return factory
@@ -198,6 +212,35 @@ class PerfectSight:
         segment = episode.sub_instructions[min(part, len(episode.sub_instructions) - 1)]
         return sight_text(renderer_for(episode.scene_seed, self.policy.processor.image_size), self.env.scene,
                           np.array(state.position), state.yaw, segment.landmark)
+
+    def reset(self) -> None:
+        self.policy.reset()
+
+
+class PerfectClearance:
+    """A policy whose forward moves into an obstacle are flown as one ascend instead: the
+    simulator's depth at the drone's true pose says whether anything is within the move's
+    distance ahead (`sim_bridge.oracle.perceive`, the perception oracle's test). A bound on what
+    avoiding obstacles by sight would add, not a policy."""
+
+    def __init__(self, policy: Any, env: Any) -> None:
+        self.policy, self.env = policy, env
+
+    def decide(self, frames: Sequence[np.ndarray], instruction: str, previous: Sequence[str] = ()) -> str:
+        from sim_bridge.oracle import perceive
+
+        text = self.policy.decide(frames, instruction, previous)
+        try:
+            primitives = parse_action(text, self.env.space)
+        except ActionParseError:
+            return text  # the episode loop's fallback handles it, as without the reflex
+        ahead = sum(p.amount for p in itertools.takewhile(lambda p: p.name == "forward", primitives))
+        if not ahead:
+            return text
+        episode, state = self.env.episode, self.env.uav.state
+        seen = perceive(self.env.renderer(episode.scene_seed), self.env.scene, np.array(state.position), state.yaw,
+                        (), ahead)
+        return text.rpartition(LABEL_PREFIX)[0] + action_text("ascend", 1, self.env.space) if seen.blocked else text
 
     def reset(self) -> None:
         self.policy.reset()
@@ -625,6 +668,9 @@ def build_parser() -> argparse.ArgumentParser:
                         "scored with perfect perception. With --stepwise the reference's sight starts its answer; "
                         "flying (a data.parts checkpoint too), the sight of its own frame of the landmark of the "
                         "part its pointer is at")
+    p.add_argument("--given-clearance", action="store_true",
+                   help="closed loop, our simulator: a forward move into an obstacle the true depth shows within its "
+                        "distance is flown as one ascend instead (a bound on avoiding obstacles by sight)")
     p.add_argument("--oracle-grid", type=int, metavar="G",
                    help="perception-oracle: see each frame as G x G cells, one point each and one per named landmark shown, as a "
                         "vision tower's patch tokens at best (6: the embedded model's 16 px patches of 96 px)")
@@ -662,7 +708,7 @@ def main(argv: Sequence[str] | None = None) -> int:
         cli = {"split": args.split, "episodes": args.episodes, "seed": args.seed,
                "fallback": args.fallback, "label_counts": args.label_counts, "max_steps": args.max_steps,
                "quantize": args.quantize, "decoding": args.decoding, "blind": args.blind or None, "deaf": args.deaf or None,
-               "given_sight": args.given_sight or None,
+               "given_sight": args.given_sight or None, "given_clearance": args.given_clearance or None,
                "oracle_grid": args.oracle_grid, "oracle_cover": args.oracle_cover, "oracle_tower": args.oracle_tower,
                "env": args.env, "episodes_file": args.episodes_file, "episode_frame": args.episode_frame,
                "scene_id": args.scene_id, "airsim": args.airsim, "airsim_vehicle": args.airsim_vehicle,
