@@ -177,16 +177,18 @@ def test_a_head_trains_on_an_exports_sights_and_is_saved_beside_the_checkpoint(t
     from aeroact_ros.training.sight_head import main
     from sim_bridge.export import export
 
-    data = tmp_path / "export"
+    data, flights = tmp_path / "export", tmp_path / "export-recovery"
     export("train", 3, data, seed=0, image_size=32, progress=False)
+    export("train", 3, flights, seed=0, image_size=32, progress=False, recovery=1)  # off-route frames too
     model, proc = tiny_model("Turn left to face the park.", 0)
     model.save_pretrained(tmp_path / "ckpt")
     proc.sight = True
     proc.save_pretrained(tmp_path / "ckpt")
     (tmp_path / "ckpt" / "PROVENANCE.json").write_text(json.dumps({"steps": 7}))
-    assert main(["--policy", str(tmp_path / "ckpt"), "--data", str(data), "--steps", "20"]) == 0
+    assert main(["--policy", str(tmp_path / "ckpt"), "--data", str(data), str(flights), "--steps", "20"]) == 0
     head = AeroActPolicy(tmp_path / "ckpt").sight_head
     assert head is not None and "river" in head.kinds and head.metres == sorted(head.metres)
     provenance = json.loads((tmp_path / "ckpt" / "PROVENANCE.json").read_text())
     assert provenance["steps"] == 7 and provenance["sight_head"]["steps"] == 20
+    assert provenance["sight_head"]["data_dir"] == f"{data} {flights}"
     assert set(provenance["sight_head"]["held_out"]) == {"place", "distance", "sentence"}

@@ -13,6 +13,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import re
 import time
 import zlib
 from collections.abc import Sequence
@@ -56,9 +57,10 @@ def accuracy(head: SightHead, tokens: torch.Tensor, labels: torch.Tensor) -> dic
             "sentence": 100.0 * whole.float().mean().item()}
 
 
-def train_sight_head(policy_dir: str | Path, data_dir: str | Path, steps: int = 3000, batch: int = 512,
+def train_sight_head(policy_dir: str | Path, data_dirs: Sequence[str | Path], steps: int = 3000, batch: int = 512,
                      lr: float = 2e-3, seed: int = 0) -> tuple[SightHead, dict[str, float]]:
-    """Fit the head on `data_dir`'s train-split sights; returns it and its held-out accuracy."""
+    """Fit the head on the train-split sights of `data_dirs` (an export, and its recovery flights'
+    too, whose frames are off the route); returns it and its held-out accuracy."""
     from aeroact_ros.policy.modeling import AeroActForCausalLM
     from sim_bridge.export import load_dataset
     from sim_bridge.world import PALETTE
@@ -66,10 +68,10 @@ def train_sight_head(policy_dir: str | Path, data_dir: str | Path, steps: int = 
     torch.manual_seed(seed)
     model = AeroActForCausalLM.from_pretrained(policy_dir)
     vision = model.config.vision_config
-    records = [r for r in load_dataset(data_dir, "train") if r.sights]
+    records = [r for d in data_dirs for r in load_dataset(d, "train") if r.sights]
     if not records:
-        raise SystemExit(f"{data_dir} has no sights.json of its train split: run aeroact-sim-export --sights-only "
-                         "with the export's --split/--episodes/--seed/--out")
+        raise SystemExit(f"{', '.join(map(str, data_dirs))}: no sights.json of a train split: run aeroact-sim-export "
+                         "--sights-only with the export's --split/--episodes/--seed/--out")
     colours = sorted(PALETTE)
     sentences = {(r.episode_id, i, m): mirror_text(s) if m else s
                  for r in records for i, s in enumerate(r.sights[:len(r.frames)]) for m in (False, True)}
@@ -81,7 +83,8 @@ def train_sight_head(policy_dir: str | Path, data_dir: str | Path, steps: int = 
     frames = [store.get(*k) for k in tqdm(keys, desc="frames", unit="frame")]
     tokens = patch_tokens(model.vision_tower.eval(), frames, vision.image_size)
     labels = torch.tensor([sight_labels(sentences[k], head) for k in keys])
-    held = {r.episode_id for r in records if held_out(r.episode_id)} or {records[-1].episode_id}  # never none
+    # A recovery flight ("<id>-r<k>") is held out with its episode: the same route is not seen in training.
+    held = {r.episode_id for r in records if held_out(re.sub(r"-r\d+$", "", r.episode_id))} or {records[-1].episode_id}
     test = torch.tensor([k[0] in held for k in keys])
     train_idx, test_idx = torch.nonzero(~test)[:, 0], torch.nonzero(test)[:, 0]
     print(f"sight head: {len(train_idx)} training and {len(test_idx)} held-out frames (mirrored too), "
@@ -113,7 +116,9 @@ def main(argv: Sequence[str] | None = None) -> int:
         description="Fit a sight checkpoint's sight head (where the named landmark is in the current frame and how "
                     "far, read from the frozen tower) on an export's sights.json, and save it beside the checkpoint.")
     p.add_argument("--policy", required=True, help="the sight checkpoint (data.sight) whose tower the head reads")
-    p.add_argument("--data", required=True, help="an aeroact-sim-export directory with sights.json")
+    p.add_argument("--data", required=True, nargs="+", metavar="DIR",
+                   help="aeroact-sim-export directories with sights.json (an export, and its recovery flights' "
+                        "beside it: <dir>-recovery)")
     p.add_argument("--steps", type=int, default=3000, help="training steps (batch 512)")
     p.add_argument("--lr", type=float, default=2e-3)
     p.add_argument("--out", help="where to save the head (default: the checkpoint directory)")
@@ -123,7 +128,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     out = Path(args.out or args.policy)
     out.mkdir(parents=True, exist_ok=True)
     head.save(out)
-    record_provenance(out, {"data_dir": str(args.data), "steps": args.steps, "lr": args.lr, "held_out": scores,
+    record_provenance(out, {"data_dir": " ".join(args.data), "steps": args.steps, "lr": args.lr, "held_out": scores,
                             "wall_time_s": round(time.time() - start, 1), "git_commit": commit})
     print(f"saved {out}: held out " + ", ".join(f"{k} {v:.1f} %" for k, v in scores.items()) +
           f" ({time.time() - start:.0f} s)")
