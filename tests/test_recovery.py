@@ -11,7 +11,7 @@ from aeroact_ros.training.dataset import DataConfig, build_samples, flown_merge,
 from sim_bridge.episodes import RADIUS, generate_episodes, scene_for
 from sim_bridge.expert import reached
 from sim_bridge.export import load_dataset, main
-from sim_bridge.recovery import RUNS, recovery_flight
+from sim_bridge.recovery import OVERSHOT, RUNS, recovery_flight
 from sim_bridge.uav import UAV, UAVState
 
 EPISODES = generate_episodes("train", 6, 3)
@@ -31,7 +31,7 @@ def test_a_recovery_flight_injects_mistakes_and_the_expert_flies_back_to_the_goa
         assert len(noise) == len(flown.actions) == len(flown.reference_path) == len(flown.reference_yaw)
         assert flown.actions[-1] == "stop" and not noise[-1]
         injected += sum(noise)
-        assert all(flown.actions[i] in RUNS for i in range(len(noise)) if noise[i])
+        assert all(flown.actions[i] in OVERSHOT for i in range(len(noise)) if noise[i])
         # Flown again from the start, the primitives never collide and end at the goal.
         uav = UAV(scene_for(ep.scene_seed), UAVState(np.array(ep.start_position), ep.start_yaw), RADIUS)
         for i, name in enumerate(flown.actions[:-1]):
@@ -53,6 +53,9 @@ def test_recovery_flights_are_deterministic_and_differ_by_k():
     assert recovery_flight(ep, 0, overshoot=0.0, random=0.0)[0].actions == ep.actions  # no noise: the reference
     others = [recovery_flight(ep, k) for k in range(1, 4)]
     assert any(o is not None and o[1] != a[1] for o in others)
+    # Climbs overshot too, and random injections: the first attempt's noise (docs/learner.md).
+    noisy = [f for f in (recovery_flight(e, 0, random=0.05, overshot=RUNS) for e in EPISODES) if f is not None]
+    assert any({n for n, i in zip(f[0].actions, f[1]) if i} & {"ascend", "descend"} for f in noisy)
 
 
 def test_merging_never_spans_an_injected_run():
