@@ -164,11 +164,14 @@ def test_stepwise_accuracy_scores_reference_states(tmp_path, capsys):
     assert random["kind_accuracy"] < 60.0 and random["deaf"] is True
 
 
-class SaysItSeesAPagoda:
-    """Says a sight (of a landmark no scene has) before always climbing."""
+class Says:
+    """A policy that always answers `text`."""
+
+    def __init__(self, text):
+        self.text = text
 
     def decide(self, frames, instruction, previous=()):
-        return "The golden pagoda is not in view. The next action is ascend 2 units."
+        return self.text
 
     def reset(self):
         pass
@@ -177,7 +180,8 @@ class SaysItSeesAPagoda:
 def test_stepwise_scores_a_sight_policy_on_the_action_after_its_sight(tmp_path):
     from aeroact_ros.policy import register_policy
 
-    register_policy("pagoda-sayer", lambda **_: SaysItSeesAPagoda())
+    # A sight of a landmark no scene has, before always climbing.
+    register_policy("pagoda-sayer", lambda **_: Says("The golden pagoda is not in view. The next action is ascend 2 units."))
     assert main(["--policy", "pagoda-sayer", "--stepwise", "--split", "val_seen", "--episodes", "1",
                  "--out", str(tmp_path)]) == 0
     report = json.loads((tmp_path / "stepwise.json").read_text())
@@ -241,20 +245,10 @@ def test_flying_with_given_sight_tells_the_sight_of_its_own_frame_of_its_parts_l
                                           episode.sub_instructions[0].landmark)
 
 
-class FliesForward:
-    """A policy that always flies forward 15 m."""
-
-    def decide(self, frames, instruction, previous=()):
-        return "The road is straight ahead. The next action is move forward 15 units."
-
-    def reset(self):
-        pass
-
-
 def test_given_clearance_flies_an_ascend_instead_of_a_forward_move_into_an_obstacle(tmp_path):
     from aeroact_ros.policy import register_policy
 
-    register_policy("forward-flier", lambda **_: FliesForward())
+    register_policy("forward-flier", lambda **_: Says("The road is straight ahead. The next action is move forward 15 units."))
     cfg = EvalConfig(split="val_seen", episodes=6, seed=0, image_size=96, max_steps=120)  # depth at 32 px misses poles
     bare = evaluate("forward-flier", cfg, tmp_path / "bare")
     assert bare["endings"]["collision"] >= 1
