@@ -147,10 +147,12 @@ def test_hung_policy_holds_counts_and_never_piles_up_threads(harness: Any) -> No
             return super().decide(frames, instruction)
 
     policy = Hung(STOP, STOP)
+    # An earlier test's worker thread may still be on its way out: count only the ones this node starts.
+    before = {t for t in threading.enumerate() if t.name == "aeroact-policy"}
     h = harness(policy, decision_timeout=0.3, max_decision_retries=20)
     h.instruct("go")
     h.until(lambda: h.probe.states and last_state(h)["counters"]["decision_timeouts"] >= 3, "repeated timeouts")
-    assert sum(t.name == "aeroact-policy" for t in threading.enumerate()) == 1
+    assert sum(t.name == "aeroact-policy" and t not in before for t in threading.enumerate()) == 1
     assert policy.calls == 1  # no decide was started while the hung one held the thread
     assert last_state(h)["state"] == "HOLDING" and "decision_timeout" in last_state(h)["reason"]
     release.set()
