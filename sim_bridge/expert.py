@@ -101,14 +101,15 @@ def current_leg(nodes: np.ndarray, position: np.ndarray, space: ActionSpace) -> 
     return k
 
 
-def _collides(scene: CollisionWorld, state: UAVState, name: str, space: ActionSpace, radius: float) -> bool:
+def collides(scene: CollisionWorld, state: UAVState, name: str, space: ActionSpace, radius: float) -> bool:
+    """Whether primitive `name` from `state` would collide (the state itself is not moved)."""
     return UAV(scene, state, radius).apply(space.primitive(name))
 
 
 def safe_action(scene: CollisionWorld, state: UAVState, name: str, space: ActionSpace, radius: float) -> str:
     """`name`, or the first of ascend / turn_left that does not collide (climbing clears most obstacles)."""
     for candidate in (name, "ascend", "turn_left"):
-        if not _collides(scene, state, candidate, space, radius):
+        if not collides(scene, state, candidate, space, radius):
             return candidate
     return name
 

@@ -11,6 +11,7 @@ them, and they are never trained as labels (`aeroact_ros.training.dataset`).
 """
 from __future__ import annotations
 
+import re
 import zlib
 from dataclasses import replace
 
@@ -18,7 +19,7 @@ import numpy as np
 
 from aeroact_ros.actions import ACTION_SPACES
 from sim_bridge.episodes import MAX_STEPS, RADIUS, Episode, scene_for
-from sim_bridge.expert import greedy_action
+from sim_bridge.expert import collides, greedy_action
 from sim_bridge.uav import UAV, UAVState
 
 OVERSHOOT = 0.5  # the chance that a run of `OVERSHOT` the expert ends goes on for 1-3 primitives more
@@ -28,6 +29,11 @@ OVERSHOOT = 0.5  # the chance that a run of `OVERSHOT` the expert ends goes on f
 # the frame (the landmark is on the other side), a climb gone past a stated height does not.
 OVERSHOT = ("turn_left", "turn_right")
 RUNS = ("turn_left", "turn_right", "ascend", "descend")  # what a random injection flies
+
+
+def demonstration_of(episode_id: str) -> str:
+    """The id of the episode a recovery flight's id "<id>-r<k>" flies (any other id: itself)."""
+    return re.sub(r"-r\d+$", "", episode_id)
 
 
 def recovery_flight(episode: Episode, k: int, overshoot: float = OVERSHOOT, random: float = 0.0,
@@ -45,7 +51,7 @@ def recovery_flight(episode: Episode, k: int, overshoot: float = OVERSHOOT, rand
 
     def fly(name: str, injected: bool) -> bool:
         """Fly `name` unless it would collide; whether it was flown."""
-        if UAV(scene, uav.state, RADIUS).apply(space.primitive(name)):
+        if collides(scene, uav.state, name, space, RADIUS):
             return False
         states.append(uav.state.copy())
         uav.apply(space.primitive(name))

@@ -11,7 +11,7 @@ from aeroact_ros.training.dataset import DataConfig, build_samples, flown_merge,
 from sim_bridge.episodes import RADIUS, generate_episodes, scene_for
 from sim_bridge.expert import reached
 from sim_bridge.export import load_dataset, main
-from sim_bridge.recovery import OVERSHOT, RUNS, recovery_flight
+from sim_bridge.recovery import OVERSHOT, RUNS, demonstration_of, recovery_flight
 from sim_bridge.uav import UAV, UAVState
 
 EPISODES = generate_episodes("train", 6, 3)
@@ -28,6 +28,7 @@ def test_a_recovery_flight_injects_mistakes_and_the_expert_flies_back_to_the_goa
     for ep, (flown, noise) in flights:
         space = ACTION_SPACES[ep.space]
         assert flown.episode_id == f"{ep.episode_id}-r0" and flown.instruction == ep.instruction
+        assert demonstration_of(flown.episode_id) == demonstration_of(ep.episode_id) == ep.episode_id
         assert len(noise) == len(flown.actions) == len(flown.reference_path) == len(flown.reference_yaw)
         assert flown.actions[-1] == "stop" and not noise[-1]
         injected += sum(noise)

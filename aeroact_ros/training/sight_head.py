@@ -13,7 +13,6 @@ from __future__ import annotations
 
 import argparse
 import json
-import re
 import time
 import zlib
 from collections.abc import Sequence
@@ -63,6 +62,7 @@ def train_sight_head(policy_dir: str | Path, data_dirs: Sequence[str | Path], st
     too, whose frames are off the route); returns it and its held-out accuracy."""
     from aeroact_ros.policy.modeling import AeroActForCausalLM
     from sim_bridge.export import load_dataset
+    from sim_bridge.recovery import demonstration_of
     from sim_bridge.world import PALETTE
 
     torch.manual_seed(seed)
@@ -84,7 +84,7 @@ def train_sight_head(policy_dir: str | Path, data_dirs: Sequence[str | Path], st
     tokens = patch_tokens(model.vision_tower.eval(), frames, vision.image_size)
     labels = torch.tensor([sight_labels(sentences[k], head) for k in keys])
     # A recovery flight ("<id>-r<k>") is held out with its episode: the same route is not seen in training.
-    held = {r.episode_id for r in records if held_out(re.sub(r"-r\d+$", "", r.episode_id))} or {records[-1].episode_id}
+    held = {r.episode_id for r in records if held_out(demonstration_of(r.episode_id))} or {records[-1].episode_id}
     test = torch.tensor([k[0] in held for k in keys])
     train_idx, test_idx = torch.nonzero(~test)[:, 0], torch.nonzero(test)[:, 0]
     print(f"sight head: {len(train_idx)} training and {len(test_idx)} held-out frames (mirrored too), "
