@@ -8,11 +8,13 @@ Layout of DIR (AerialVLN's episode JSON + AeroAct's frame and segment files):
                                (the last frame, before "stop", is the final view)
   DIR/labeled_segments.json   {episode_id: [{seg_id, keyimstep, sub_instruction}]}
   DIR/spatial_qa.json         [{episode_id, frame, kind, question, answer}]
-  DIR/sights.json             {"source": "pixels", "episodes": {episode_id: [per frame: what it shows of
+  DIR/sights.json             {"source": SIGHTS_SOURCE, "episodes": {episode_id: [per frame: what it shows of
                                the segment's landmark]}} (ours, `sights.sight_text`: the answers' first
                                sentence with `data.sight`)
 A recovery export (`--recovery N`, `sim_bridge.recovery`) holds N noise-injected flights of each
 episode instead, with ids "<id>-r<k>", a per-primitive `noise` list in their JSON and no spatial QA.
+A teacher export (`--teacher`, `sim_bridge.teacher`) holds the sight teacher's successful flight of
+each episode instead, with id "<id>-t" and no spatial QA.
 Positions are ENU metres of the simulated city.
 """
 from __future__ import annotations
@@ -35,14 +37,16 @@ from sim_bridge.episodes import Episode, SubInstruction, generate_episode, scene
 from sim_bridge.recovery import recovery_flight
 from sim_bridge.render import Camera, Renderer
 from sim_bridge.sights import episode_sights
+from sim_bridge.teacher import teacher_flight
 from sim_bridge.world import SPLITS
 
 FRAME_DIR = "rgb"
 SEGMENTS_FILE = "labeled_segments.json"
 QA_FILE = "spatial_qa.json"
 SIGHTS_FILE = "sights.json"
-#: What sights.json's sentences are read from; an older file (geometric visibility) is rewritten.
-SIGHTS_SOURCE = "pixels"
+#: What sights.json's sentences are read from; an older file (geometric visibility, or pixels at
+#: the former 0.5 % share) is rewritten.
+SIGHTS_SOURCE = "pixels-0.001"
 
 
 def frame_name(i: int) -> str:
@@ -124,6 +128,7 @@ class _Job:
     image_size: int
     space: str
     recovery: int = 0  # > 0: that many recovery flights of the episode instead of it
+    teacher: bool = False  # the sight teacher's flight of the episode instead of it (none if it fails)
 
 
 _Exported = tuple[dict, list[dict], list[dict], tuple[int, int], list[str]]
@@ -134,6 +139,9 @@ def _export_one(job: _Job) -> list[_Exported]:
     if job.recovery:
         flown = (recovery_flight(ep, k) for k in range(job.recovery))
         return [_written(f, job, {"noise": noise}) for f, noise in filter(None, flown)]
+    if job.teacher:
+        taught = teacher_flight(ep, renderer_for(ep.scene_seed, job.image_size))
+        return [] if taught is None else [_written(taught, job)]
     return [_written(ep, job)]
 
 
@@ -189,14 +197,18 @@ def export_sights(split: str, n: int, out: str | Path, seed: int = 0, workers: i
 
 
 def export(split: str, n: int, out: str | Path, seed: int = 0, workers: int = 1,
-           image_size: int = 224, space: str = "aerialvln", progress: bool = True, recovery: int = 0) -> Path:
+           image_size: int = 224, space: str = "aerialvln", progress: bool = True, recovery: int = 0,
+           teacher: bool = False) -> Path:
     """Generate and write `n` episodes (with `recovery` > 0, that many recovery flights of each
-    instead: a flight that would collide is left out); returns the path of DIR/<split>.json."""
+    instead: a flight that would collide is left out; with `teacher`, the sight teacher's flight of
+    each that reaches its goal); returns the path of DIR/<split>.json."""
+    if recovery and teacher:
+        raise DatasetError("an export holds recovery flights or teacher flights, not both")
     if split not in SPLITS:
         raise DatasetError(f"unknown split {split!r}; expected one of {sorted(SPLITS)}")
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
-    jobs = [_Job(split, seed, i, out, image_size, space, recovery) for i in range(n)]
+    jobs = [_Job(split, seed, i, out, image_size, space, recovery, teacher) for i in range(n)]
     results = [r for rs in _run(_export_one, jobs, workers, dict(total=n, desc=f"export {split}", unit="ep",
                                                                   disable=not progress)) for r in rs]
     episodes = [r[0] for r in results]
@@ -341,12 +353,20 @@ def main(argv: Sequence[str] | None = None) -> int:
     parser.add_argument("--recovery", type=int, default=0, metavar="N",
                         help="write N recovery flights of each episode instead (the expert's route with injected "
                              "overshoots and its way back, sim_bridge.recovery; default 0: the episodes themselves)")
+    parser.add_argument("--teacher", action="store_true",
+                        help="write the sight teacher's flight of each episode instead, where it reaches the goal "
+                             "(sim_bridge.teacher: a rule on the learner's own inputs, so its labels can be copied)")
     parser.add_argument("--sights-only", action="store_true",
                         help="only (re)write sights.json for the episodes an earlier export of the same "
                              "--split/--episodes/--seed wrote to --out (no frames written)")
     args = parser.parse_args(argv)
     if args.episodes < 1 or args.workers < 1 or args.image_size < 8 or args.recovery < 0:
         parser.error("--episodes and --workers must be >= 1, --image-size >= 8 and --recovery >= 0")
+    if args.recovery and args.teacher:
+        parser.error("give --recovery N or --teacher, not both")
+    if args.sights_only and (args.recovery or args.teacher):
+        parser.error("--sights-only rereads the episodes themselves; a flights export (--recovery, --teacher) "
+                     "gets its sights when it is written: export it again")
     if args.sights_only:
         try:
             path = export_sights(args.split, args.episodes, args.out, args.seed, args.workers, args.space)
@@ -355,7 +375,7 @@ def main(argv: Sequence[str] | None = None) -> int:
         print(f"wrote the sights of {args.episodes} episodes to {path}")
         return 0
     path = export(args.split, args.episodes, args.out, args.seed, args.workers, args.image_size, args.space,
-                  recovery=args.recovery)
+                  recovery=args.recovery, teacher=args.teacher)
     print(f"wrote {len(_read_json(path)['episodes'])} episodes to {path}")
     return 0
 

@@ -21,9 +21,12 @@ from sim_bridge.oracle import named_landmarks, perceive
 from sim_bridge.render import Renderer
 from sim_bridge.world import Scene
 
-#: A landmark is in view when its pixels cover this share of the frame (a few pixels of a distant
-#: tower are, at 96 px; a stray pixel is not).
-MIN_SHARE = 0.005
+#: A landmark is in view when its pixels cover this share of the frame: at 96 px, 3 of the 2 304
+#: points `perceive` reads, about 10 pixels (a distant bridge or tower is; a stray pixel is not).
+#: At 0.005 (12 points) a landmark 80 m away was "not in view", and the sight teacher reading the
+#: sentences reached SR 35 on val_unseen against 66 (docs/learner.md, "A teacher that sees what
+#: the learner sees").
+MIN_SHARE = 0.001
 _STRIDE = 2  # `perceive` reads every 2nd row and column
 
 
@@ -38,7 +41,8 @@ def pixel_bearing(renderer: Renderer, scene: Scene, position: np.ndarray, yaw: f
     return math.degrees(math.atan2(float(points[:, 1].mean()), float(points[:, 0].mean())))
 
 
-def sight_text(renderer: Renderer, scene: Scene, position: np.ndarray, yaw: float, name: str) -> str:
+def sight_text(renderer: Renderer, scene: Scene, position: np.ndarray, yaw: float, name: str,
+               min_share: float = MIN_SHARE) -> str:
     """What the frame at the pose shows of the landmark `name` means near `position`: below the
     drone, or where its pixels are in the view (as the spatial QA's `where_answer`) and how far its
     nearest edge is, or not in view."""
@@ -49,7 +53,7 @@ def sight_text(renderer: Renderer, scene: Scene, position: np.ndarray, yaw: floa
     gap = float(np.linalg.norm(np.clip(position[:2], lo, hi) - position[:2]))
     if gap == 0.0:
         return sight_sentence(name, "below you")
-    bearing = pixel_bearing(renderer, scene, position, yaw, name)
+    bearing = pixel_bearing(renderer, scene, position, yaw, name, min_share)
     return sight_sentence(name, where_words(bearing), ins.round_metres(gap))
 
 

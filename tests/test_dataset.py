@@ -65,6 +65,12 @@ def test_navigation_tuples_follow_merged_boundaries():
         assert rec.instruction in s.prompt
 
 
+def test_turns_can_be_left_unmerged_while_the_rest_merges():
+    answers = [s.answer for s in navigation_samples(_record(6), DataConfig(merge_turns=False, mirror=False))]
+    assert answers == ["The next action is ascend 4 units."] + ["The next action is turn left 15 degrees."] * 4 + [
+        "The next action is move forward 15 units."] * 2 + ["The next action is stop."]
+
+
 def test_real_aerialvln_triples_are_reproduced():
     """Merging the primitives behind AeroAct's released triples gives back their timesteps and labels."""
     triples = json.loads((DEMO / "train_merged_triple.json").read_text())

@@ -82,7 +82,7 @@ def test_injected_steps_are_history_never_labels(tmp_path):
         for sample, step in zip(samples, labels):  # each prompt's history is every step flown before, mistakes too
             before = [m.text for m in merged if m.start < step.start]
             assert sample.prompt == nav_prompt(record.instruction, len(sample.frames), before, cfg)
-    built = build_samples(records, DataConfig(mirror=False, sp_fraction=1.0))
+    built = build_samples([], DataConfig(mirror=False, sp_fraction=1.0), flown=records)
     assert set(built.task_counts) == {"nav"}  # the auxiliary tasks come from the demonstrations only
     assert any(n for r in records for n in r.noise)
 

@@ -119,7 +119,7 @@ def test_export_is_reused_only_with_matching_settings(tmp_path):
 
 
 def test_recovery_flights_are_exported_beside_the_export_and_train_navigation(tmp_path):
-    from aeroact_ros.training.train import build_training_set, recovery_dir
+    from aeroact_ros.training.train import build_training_set, flights_dir
 
     data = tmp_path / "data"
     cfg = RunConfig.from_dict({**tiny_recipe(tmp_path, 2), "export": {"dir": str(data), "episodes": 2, "seed": 4,
@@ -127,13 +127,35 @@ def test_recovery_flights_are_exported_beside_the_export_and_train_navigation(tm
     data_dir, records, built = build_training_set(cfg)
     flights = [r for r in records if r.noise]
     assert data_dir == data and (data / "train.json").is_file() and len(flights) >= 1
-    assert recovery_dir(cfg.export) == f"{data}-recovery"
+    assert flights_dir(cfg.export, "recovery") == f"{data}-recovery"
     assert {r.episode_id for r in flights} <= {f"{r.episode_id}-r0" for r in records if not r.noise}
     # The demonstrations' export is the one a run without recovery flights reuses (same marker).
     assert json.loads((data / "EXPORT.json").read_text())["train"].get("recovery") is None
     assert json.loads((tmp_path / "data-recovery" / "EXPORT.json").read_text())["train"]["recovery"] == 1
     assert any(s.episode_id.endswith("-r0") for s in built.samples if s.task == "nav")
     assert not any(s.episode_id.endswith("-r0") for s in built.samples if s.task != "nav")
+
+
+def test_teacher_flights_replace_the_demonstrations_navigation_and_keep_their_auxiliary_tasks(tmp_path):
+    from aeroact_ros.training.train import build_training_set, flights_dir
+
+    data = tmp_path / "data"
+    recipe = tiny_recipe(tmp_path, 4)
+    cfg = RunConfig.from_dict({**recipe, "data": {**recipe["data"], "sight": True},
+                               "export": {"dir": str(data), "episodes": 4, "seed": 4, "image_size": 32, "workers": 1,
+                                          "teacher": True}})
+    data_dir, records, built = build_training_set(cfg)
+    taught = [r for r in records if r.episode_id.endswith("-t")]
+    assert data_dir == data and flights_dir(cfg.export, "teacher") == f"{data}-teacher" and taught
+    assert json.loads((data / "EXPORT.json").read_text())["train"].get("teacher") is None
+    assert json.loads((tmp_path / "data-teacher" / "EXPORT.json").read_text())["train"]["teacher"] is True
+    nav = {s.episode_id for s in built.samples if s.task == "nav"}
+    assert nav == {r.episode_id for r in taught}  # the expert's labels are not trained
+    assert {s.episode_id for s in built.samples if s.task != "nav"} <= {r.episode_id for r in records
+                                                                          if not r.episode_id.endswith("-t")}
+    with pytest.raises(TrainConfigError, match="sights"):  # a flights export's sights are written with it
+        (tmp_path / "data-teacher" / "sights.json").unlink()
+        build_training_set(cfg)
 
 
 def test_vision_pretraining_runs_first_and_freezes_the_tower(tmp_path):

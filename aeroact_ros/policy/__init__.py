@@ -275,6 +275,11 @@ def load_policy(spec: str, **kw: Any) -> Policy:
         from sim_bridge.oracle import PerceptionOraclePolicy
 
         return PerceptionOraclePolicy(**kw)
+    if spec == "sight-teacher":
+        # Simulator-only: decides from a sight sentence, the part's stated spec and its own odometry.
+        from sim_bridge.teacher import SightTeacherPolicy
+
+        return SightTeacherPolicy(**kw)
     if spec in BASELINES:
         from aeroact_ros.policy import baselines
 
@@ -287,7 +292,7 @@ def load_policy(spec: str, **kw: Any) -> Policy:
         return AeroActPolicy(EMBEDDED_DIR, **kw)
     directory = Path(spec).expanduser()
     if not directory.is_dir():
-        known = ["embedded", "expert", "perception-oracle", *BASELINES, *sorted(_REGISTRY)]
+        known = ["embedded", "expert", "perception-oracle", "sight-teacher", *BASELINES, *sorted(_REGISTRY)]
         raise FileNotFoundError(f"policy spec {spec!r} is neither a registered name {known} nor a directory")
     model_type = _model_type(directory)
     if model_type is None:

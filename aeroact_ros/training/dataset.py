@@ -77,6 +77,10 @@ class DataConfig:
     """Dataset switches; each ablation of the paper is one field."""
 
     max_merge: int = 3  # AM: 1 = no action merging
+    # False: every turn primitive is its own step. A sight says on which side the landmark is, not
+    # how far ("to your left" is anything past 22.5 degrees), so a merged "turn left 45 degrees"
+    # is a guess the sight teacher never makes: it turns 15 degrees and looks again.
+    merge_turns: bool = True
     keyframe_selection: bool = True  # KS: history from merged boundaries, else every frame
     reweight: bool = True  # LR: w(a_t) from label frequencies, else 1
     history: str = "uniform"  # uniform (K sampled) | fifo (last K) | current (only x_t)
@@ -236,9 +240,11 @@ def sides(cfg: DataConfig) -> list[tuple[bool, Callable[[str], str]]]:
 
 def flown_merge(record: EpisodeRecord, cfg: DataConfig) -> list[MergedAction]:
     """The record's primitives merged (AM), a merged step never spanning the start or end of a
-    recovery flight's injected run (`sim_bridge.recovery`)."""
+    recovery flight's injected run (`sim_bridge.recovery`), nor (`cfg.merge_turns` False) a turn."""
     noise = list(getattr(record, "noise", ()))
     breaks = {i for i in range(1, len(noise)) if noise[i] != noise[i - 1]}
+    if not cfg.merge_turns:
+        breaks |= {i for i, name in enumerate(record.actions) if name in ("turn_left", "turn_right")}
     return merge_actions(list(record.actions), max_merge=cfg.max_merge, breaks=breaks)
 
 
@@ -504,16 +510,19 @@ def _subsample(samples: list[Sample], fraction: float, seed: int) -> list[Sample
     return [s for s, k in zip(samples, keep) if k]
 
 
-def build_samples(records: Sequence[EpisodeRecord], cfg: DataConfig) -> BuiltDataset:
-    """The full multi-task mixture of `records`; every sample's frames exist in its record."""
-    nav = [s for r in records for s in navigation_samples(r, cfg)]
+def build_samples(records: Sequence[EpisodeRecord], cfg: DataConfig, flown: Sequence[EpisodeRecord] = (),
+                  navigate: bool = True) -> BuiltDataset:
+    """The full multi-task mixture of the demonstrations `records` and the `flown` recovery or
+    teacher flights (navigation samples only); `navigate` False: the demonstrations give only the
+    auxiliary tasks. Every sample's frames exist in its record."""
+    nav = [s for r in [*(records if navigate else ()), *flown] for s in navigation_samples(r, cfg)]
     counts = label_counts(nav)
     weights = action_weights(counts) if cfg.reweight and counts else {}
     if weights and cfg.normalize_weights:  # the paper's relative weights, averaging 1 per sample
         mean = sum(weights[a] * n for a, n in counts.items()) / sum(counts.values())
         weights = {a: w / mean for a, w in weights.items()}
     samples = reweight(nav, weights, cfg.transition_weight, cfg.done_weight)
-    demonstrated = [r for r in records if not getattr(r, "noise", ())]  # recovery flights teach navigation only
+    demonstrated = records
     if cfg.spatial:
         samples += _subsample([s for r in demonstrated for s in spatial_samples(r, cfg.lambda_sp)], cfg.sp_fraction, 1)
     if cfg.trajectory:
@@ -524,7 +533,7 @@ def build_samples(records: Sequence[EpisodeRecord], cfg: DataConfig) -> BuiltDat
         samples += [s for r in demonstrated for s in landmark_samples(r, cfg)]
     if cfg.climbs and not cfg.deaf:
         samples += [s for r in demonstrated for s in climb_samples(r, cfg)]
-    n_frames = {r.episode_id: len(r.frames) for r in records}
+    n_frames = {r.episode_id: len(r.frames) for r in [*records, *flown]}
     for s in samples:
         if s.frames and (max(s.frames) >= n_frames[s.episode_id] or min(s.frames) < 0):
             raise DatasetError(f"{s.task} sample of {s.episode_id} uses frame {max(s.frames)} but the "

@@ -80,6 +80,7 @@ class EvalConfig:
     oracle_grid: int = 0  # perception-oracle: read each frame as G x G cells, as a vision tower's patches (0: pixels)
     oracle_cover: float = 0.5  # a cell shows a landmark covering this share of it (0: any pixel; oracle_grid only)
     oracle_tower: str = ""  # perception-oracle: read each frame through this saved tower + dense head (tower_sight)
+    teacher_sight: str = ""  # sight-teacher: read each frame's sight with this checkpoint's sight head ("": the true one)
     label_counts: str = ""  # PROVENANCE.json / label-count JSON for "action-sampling"
     quantize: str | None = None  # "int8": CPU dynamic quantization of a model policy
     decoding: str | None = None  # a model policy's: constrained | free (None: the policy's default)
@@ -137,7 +138,7 @@ def policy_factory(spec: str, cfg: EvalConfig) -> PolicyFactory:
     if (cfg.oracle_grid or cfg.oracle_tower or cfg.oracle_cover != EvalConfig.oracle_cover) and spec != "perception-oracle":
         raise EvalError(f"--oracle-grid, --oracle-cover and --oracle-tower set what the perception-oracle sees; "
                         f"{spec} does not read them: drop them, or fly --policy perception-oracle")
-    if spec in ("expert", "perception-oracle") and cfg.env != "sim":
+    if spec in ("expert", "perception-oracle", "sight-teacher") and cfg.env != "sim":
         raise EvalError(f"{spec} reads our simulator's ground truth; it cannot fly --env {cfg.env}")
     if spec == "expert":
         return lambda env, seed: load_policy(
@@ -151,6 +152,13 @@ def policy_factory(spec: str, cfg: EvalConfig) -> PolicyFactory:
         return lambda env, seed: load_policy(
             spec, situation=lambda: (env.renderer(env.episode.scene_seed), env.scene, env.episode, env.uav.state),
             space=cfg.space, grid=cfg.oracle_grid, reader=reader, cover=cfg.oracle_cover)
+    if cfg.teacher_sight and spec != "sight-teacher":
+        raise EvalError(f"--teacher-sight says how the sight-teacher reads its frames; {spec} does not: drop it")
+    if spec == "sight-teacher":
+        sight = head_reader(cfg.teacher_sight) if cfg.teacher_sight else None  # loaded once per worker
+        return lambda env, seed: load_policy(
+            spec, situation=lambda: (env.renderer(env.episode.scene_seed), env.scene, env.episode, env.uav.state),
+            space=cfg.space, sight=sight)
     if spec in BASELINES:  # seeded per episode: results do not depend on the worker count
         from aeroact_ros.policy.baselines import load_label_counts
 
@@ -168,6 +176,24 @@ def policy_factory(spec: str, cfg: EvalConfig) -> PolicyFactory:
         return policy
 
     return reuse
+
+
+def head_reader(checkpoint: str) -> Callable[[np.ndarray, str], str]:
+    """(frame, landmark name) -> the sentence the sight head saved beside `checkpoint` writes of it."""
+    from aeroact_ros.policy import load_policy
+
+    policy = load_policy(checkpoint)
+    head = getattr(policy, "sight_head", None)
+    if head is None:
+        raise EvalError(f"{checkpoint} has no sight head beside it (sight_head.safetensors): give a sight checkpoint "
+                        "with its head, e.g. embedded")
+    import torch
+
+    def read(frame: np.ndarray, name: str) -> str:
+        with torch.inference_mode():
+            return head.read(policy._patch_tokens(frame), name) or f"{name} is not in view."
+
+    return read
 
 
 def flying_factory(spec: str, cfg: EvalConfig) -> PolicyFactory:
@@ -680,6 +706,9 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--oracle-tower", metavar="HEAD",
                    help="perception-oracle: see each frame through a trained tower's patch tokens, read by the dense "
                         "head saved with `python -m aeroact_ros.training.vision_pretrain --save-head HEAD`")
+    p.add_argument("--teacher-sight", metavar="DIR",
+                   help="sight-teacher: read each frame's sight with the sight head saved beside checkpoint DIR "
+                        "(e.g. embedded) instead of the true sentence: how far the rule gets on a learnt head's sights")
     p.add_argument("--env", choices=ENVS, help="sim: our city (default) | airsim: an AirSim server such as "
                                                "AerialVLN's, flying the episodes of --episodes-file")
     p.add_argument("--episodes-file", help="--env airsim: an AerialVLN episode JSON ({'episodes': [...]})")
@@ -710,6 +739,7 @@ def main(argv: Sequence[str] | None = None) -> int:
                "quantize": args.quantize, "decoding": args.decoding, "blind": args.blind or None, "deaf": args.deaf or None,
                "given_sight": args.given_sight or None, "given_clearance": args.given_clearance or None,
                "oracle_grid": args.oracle_grid, "oracle_cover": args.oracle_cover, "oracle_tower": args.oracle_tower,
+               "teacher_sight": args.teacher_sight,
                "env": args.env, "episodes_file": args.episodes_file, "episode_frame": args.episode_frame,
                "scene_id": args.scene_id, "airsim": args.airsim, "airsim_vehicle": args.airsim_vehicle,
                "airsim_camera": args.airsim_camera,

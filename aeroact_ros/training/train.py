@@ -63,6 +63,10 @@ class ExportConfig:
     image_size: int = 96
     workers: int = 2  # export processes
     recovery: int = 0  # > 0: also train on that many recovery flights per episode, exported to <dir>-recovery
+    # Navigate like the sight teacher: navigation samples come from its flights (<dir>-teacher), not
+    # the expert's demonstrations, whose labels the learner's inputs do not decide; the auxiliary
+    # tasks still come from the demonstrations.
+    teacher: bool = False
 
 
 @dataclass(frozen=True)
@@ -196,8 +200,9 @@ def ensure_export(cfg: ExportConfig, sights: bool = False) -> Path:
     """
     out = resolve(cfg.dir)
     marker = out / EXPORT_MARKER
-    # recovery 0 is left out: exports made before it existed stay valid.
-    settings = {k: v for k, v in asdict(cfg).items() if k not in ("dir", "workers") and (k != "recovery" or v)}
+    # recovery 0 and teacher False are left out: exports made before they existed stay valid.
+    settings = {k: v for k, v in asdict(cfg).items()
+                if k not in ("dir", "workers") and (k not in ("recovery", "teacher") or v)}
     if (out / f"{cfg.split}.json").is_file():
         if marker.is_file() and json.loads(marker.read_text()).get(cfg.split) != settings:
             raise TrainConfigError(f"{out} was exported with {marker.read_text().strip()}, not {settings}; "
@@ -205,13 +210,16 @@ def ensure_export(cfg: ExportConfig, sights: bool = False) -> Path:
         if sights and marker.is_file():
             from sim_bridge.export import export_sights, read_sights
 
+            if not read_sights(out) and (cfg.recovery or cfg.teacher):
+                raise TrainConfigError(f"{out} holds flights whose sights are missing or of an older source; "
+                                       "they are written with the flights: delete it to export it again")
             if not read_sights(out):
                 export_sights(cfg.split, cfg.episodes, out, seed=cfg.seed, workers=cfg.workers)
         return out
     from sim_bridge.export import export
 
     export(cfg.split, cfg.episodes, out, seed=cfg.seed, workers=cfg.workers, image_size=cfg.image_size,
-           recovery=cfg.recovery)
+           recovery=cfg.recovery, teacher=cfg.teacher)
     previous = json.loads(marker.read_text()) if marker.is_file() else {}
     marker.write_text(json.dumps({**previous, cfg.split: settings}, indent=2) + "\n")
     return out
@@ -228,19 +236,23 @@ def build_training_set(cfg: RunConfig) -> tuple[Path, list[Any], BuiltDataset]:
     from sim_bridge.export import load_dataset
 
     sights = cfg.data.sight or cfg.data.landmarks
-    data_dir = ensure_export(replace(cfg.export, recovery=0), sights=sights)
+    data_dir = ensure_export(replace(cfg.export, recovery=0, teacher=False), sights=sights)
     records = load_dataset(data_dir, cfg.export.split)
     if not records:
         raise TrainConfigError(f"{data_dir} holds no {cfg.export.split} episodes")
+    flown = []
     if cfg.export.recovery:  # navigation samples of the expert's way back from injected mistakes
-        records += load_dataset(ensure_export(replace(cfg.export, dir=recovery_dir(cfg.export)), sights=sights),
-                                cfg.export.split)
-    return data_dir, records, build_samples(records, cfg.data)
+        flown += load_dataset(ensure_export(replace(cfg.export, dir=flights_dir(cfg.export, "recovery"), teacher=False),
+                                            sights=sights), cfg.export.split)
+    if cfg.export.teacher:  # navigation samples of the sight teacher's flights instead of the expert's
+        flown += load_dataset(ensure_export(replace(cfg.export, dir=flights_dir(cfg.export, "teacher"), recovery=0),
+                                            sights=sights), cfg.export.split)
+    return data_dir, records + flown, build_samples(records, cfg.data, flown, navigate=not cfg.export.teacher)
 
 
-def recovery_dir(cfg: ExportConfig) -> str:
-    """Where an export's recovery flights go: beside it."""
-    return f"{cfg.dir.rstrip('/')}-recovery"
+def flights_dir(cfg: ExportConfig, kind: str) -> str:
+    """Where an export's recovery or teacher flights go: beside it, as <dir>-<kind>."""
+    return f"{cfg.dir.rstrip('/')}-{kind}"
 
 
 def corpus(built: BuiltDataset) -> list[str]:
