@@ -192,3 +192,18 @@ def test_a_head_trains_on_an_exports_sights_and_is_saved_beside_the_checkpoint(t
     assert provenance["steps"] == 7 and provenance["sight_head"]["steps"] == 20
     assert provenance["sight_head"]["data_dir"] == f"{data} {flights}"
     assert set(provenance["sight_head"]["held_out"]) == {"place", "distance", "sentence"}
+
+    # The sight teacher can read its frames with that head (`aeroact-eval --teacher-sight`).
+    from aeroact_ros.training.evaluate import EvalConfig, EvalError, evaluate, head_reader, policy_factory
+
+    read = head_reader(str(tmp_path / "ckpt"))
+    assert read(np.zeros((32, 32, 3), np.uint8), "the river").startswith("The river is ")
+    cfg = EvalConfig(split="val_seen", episodes=1, seed=0, image_size=32, max_steps=30,
+                     teacher_sight=str(tmp_path / "ckpt"))
+    assert evaluate("sight-teacher", cfg, tmp_path / "taught")["episodes"] == 1
+    with pytest.raises(EvalError, match="teacher-sight"):
+        policy_factory("random", cfg)
+    model.save_pretrained(tmp_path / "bare")
+    proc.save_pretrained(tmp_path / "bare")
+    with pytest.raises(EvalError, match="no sight head"):
+        head_reader(str(tmp_path / "bare"))
