@@ -110,7 +110,8 @@ def task_text(instruction: str, part: int | None) -> str:
 
 
 def navigation_prompt(instruction: str, num_frames: int, previous: Sequence[str] | None = None,
-                      style: str = "paper", history: int = 6, part: int | None = None) -> str:
+                      style: str = "paper", history: int = 6, part: int | None = None,
+                      part_odometry: bool = False) -> str:
     """Embodied-navigation prompt: the model answers "The next action is ...".
 
     style "paper" is AeroAct's prompt; "short" drops its constant boilerplate (76 of ~216 tokens).
@@ -118,11 +119,12 @@ def navigation_prompt(instruction: str, num_frames: int, previous: Sequence[str]
     merged actions executed so far this episode, oldest first; the prompt then states the last
     `history` of them and the odometry they add up to (`progress_text`), which a drone knows
     without any extra sensor. `part` (None: the whole instruction, as the paper) quotes only the
-    part being flown and the next one (`task_text`).
+    part being flown and the next one (`task_text`); `part_odometry`, the height gained in that
+    part too (`progress_text`).
     """
     if style not in PROMPT_STYLES:
         raise PromptError(f"prompt style must be one of {PROMPT_STYLES}, got {style!r}")
-    progress = "" if previous is None else progress_text(previous, history) + " "
+    progress = "" if previous is None else progress_text(previous, history, part_odometry) + " "
     task = task_text(instruction, part)
     if style == "short":
         return f"Frames {_observations(num_frames)}. Task: {task}. {progress}Next action?"
@@ -135,26 +137,40 @@ def navigation_prompt(instruction: str, num_frames: int, previous: Sequence[str]
     )
 
 
+def mark_part_starts(previous: Sequence[str], starts: Sequence[bool]) -> list[str]:
+    """`previous` with each action that began a part of the instruction (the answer said "Done.",
+    `starts[i]`) written "Done. <action>", as `progress_text(part_odometry=True)` reads them."""
+    return [f"{DONE} {text}" if start else text for text, start in zip(previous, starts)]
+
+
 def odometry(previous: Sequence[str]) -> tuple[float, float]:
     """(height gained since take-off, metres forward since the last turn or climb) of the merged
     actions `previous`, oldest first."""
     climbed = straight = 0.0
     for text in previous:
-        for p in parse_action(text):
+        for p in parse_action(text.removeprefix(DONE).strip()):
             climbed += p.amount if p.name == "ascend" else -p.amount if p.name == "descend" else 0.0
             straight = straight + p.amount if p.name == "forward" else 0.0
     return climbed, straight
 
 
-def progress_text(previous: Sequence[str], history: int) -> str:
+def progress_text(previous: Sequence[str], history: int, part_odometry: bool = False) -> str:
     """What the drone has done: its last `history` merged actions (newest last), the height it has
-    gained since take-off and the distance flown since its last turn or climb."""
+    gained since take-off and the distance flown since its last turn or climb. `part_odometry`:
+    also the height gained since the part being flown began (its first action is marked by
+    `mark_part_starts`; none marked: the first part), which "climb about 10 metres" is counted from."""
     if not previous:
         return "You have not moved yet."
     climbed, straight = odometry(previous)
-    last = "; ".join(t.removeprefix(LABEL_PREFIX).rstrip(".") for t in previous[-history:]) if history > 0 else ""
+    plain = [t.removeprefix(DONE).strip() for t in previous]
+    last = "; ".join(t.removeprefix(LABEL_PREFIX).rstrip(".") for t in plain[-history:]) if history > 0 else ""
     done = f"Last actions: {last}. " if last else ""
-    return f"{done}Climbed {climbed:g} m; {straight:g} m forward since the last turn or climb."
+    if part_odometry:
+        start = max([i for i, t in enumerate(previous) if t.startswith(DONE)], default=0)
+        climbed_text = f"Climbed {climbed:g} m, {odometry(previous[start:])[0]:g} m of it in this part"
+    else:
+        climbed_text = f"Climbed {climbed:g} m"
+    return f"{done}{climbed_text}; {straight:g} m forward since the last turn or climb."
 
 
 def spatial_prompt(question: str) -> str:

@@ -429,6 +429,12 @@ def test_parts_point_at_the_segment_flown_and_say_done_when_it_ends():
     late = replace(rec, sub_instructions=[subs[0], replace(subs[1], end=8), replace(subs[2], start=8)])
     assert part_pointers(late, merged)[3:6] == [(0, True), (1, True), (2, False)]
     assert part_pointers(late, merge_actions(actions, max_merge=1))[8:10] == [(1, True), (2, False)]
+    # part_odometry: the climb since the part began, its first action marked as the policy marks it
+    counted = [s for s in navigation_samples(rec, replace(cfg, part_odometry=True)) if not s.mirrored]
+    assert "Climbed 8 m, 8 m of it in this part;" in counted[2].prompt
+    assert "Climbed 8 m, 0 m of it in this part;" in counted[4].prompt
+    assert "Last actions: ascend 6 units; ascend 2 units; turn left 30 degrees; move forward 15 units." in counted[4].prompt
+    assert [s.target for s in counted] == [s.target for s in nav]
     mirrored = [s for s in navigation_samples(rec, cfg) if s.mirrored]
     assert 'Task: "Take off and climb about 8 metres, then turn right.".' in mirrored[0].prompt
     assert not any(s.done for s in navigation_samples(rec, replace(cfg, parts=False)))

@@ -219,6 +219,18 @@ def test_a_parts_checkpoint_keeps_its_pointer_and_its_grammar_holds_done(tiny, t
     policy.decide(frames(2), text, [a, b, b, b])  # a new episode starts at part 0
     assert parts == [0, 1, 1, 1, 1, 0, 0]
 
+    # A part-odometry checkpoint is given its history with the actions that began a part marked,
+    # as training marks them (its prompt then counts the climb since that part began).
+    seen = []
+    replies = iter(["Done. The next action is ascend 6 units.", "The next action is turn left 15 degrees."])
+    monkeypatch.setattr(decoding, "generate", lambda *a, **k: seen.append(k["previous"]) or next(replies))
+    policy.processor.part_odometry = True
+    policy.reset()
+    policy.decide(frames(2), text, [])
+    policy.decide(frames(2), text, [a])
+    assert seen == [[], ["Done. " + a]]
+    assert "Climbed 6 m, 6 m of it in this part" in policy.processor.navigation_prompt(text, 2, seen[1], 1)
+
 
 def test_a_sight_checkpoint_told_its_sight_says_its_done_first_and_writes_the_action_after(tiny, tmp_path, monkeypatch):
     from aeroact_ros.policy import AeroActPolicy

@@ -114,3 +114,18 @@ def test_navigation_prompt_quotes_the_part_being_flown_and_the_next():
     for bad in (-1, True, 1.5):
         with pytest.raises(PromptError, match="part"):
             navigation_prompt(text, 2, previous, "short", part=bad)
+
+
+def test_part_odometry_counts_the_climb_since_the_marked_start_of_the_part():
+    from aeroact_ros.prompts import mark_part_starts, progress_text
+
+    previous = ["The next action is ascend 6 units.", "The next action is turn left 15 degrees.",
+                "The next action is ascend 4 units.", "The next action is ascend 2 units."]
+    marked = mark_part_starts(previous, [False, False, True, False])
+    assert marked[2] == "Done. The next action is ascend 4 units."
+    text = progress_text(marked, 2, part_odometry=True)
+    assert text == ("Last actions: ascend 4 units; ascend 2 units. Climbed 12 m, 6 m of it in this part; "
+                    "0 m forward since the last turn or climb.")
+    assert progress_text(previous, 2, part_odometry=True).startswith("Last actions: ascend 4 units; ascend 2 units. "
+                                                                     "Climbed 12 m, 12 m of it in this part")
+    assert progress_text(marked, 2) == progress_text(previous, 2)  # without it, the marks change nothing

@@ -206,12 +206,13 @@ def test_a_parts_run_saves_its_pointer_format_and_weighs_the_done_answers(tmp_pa
     from aeroact_ros.training import train as train_module
 
     recipe = tiny_recipe(tmp_path, 2, max_steps=10, logging_steps=5, save_steps=100)
-    recipe["data"].update(parts=True, done_weight=3.0, action_history=2, prompt_style="short")
+    recipe["data"].update(parts=True, done_weight=3.0, action_history=2, prompt_style="short", part_odometry=True)
     commits = iter(["at-start", "at-end"])  # a commit made while a run trains is not the code it ran
     monkeypatch.setattr(train_module, "git_commit", lambda: next(commits))
     provenance = train(RunConfig.from_dict(recipe))
     assert provenance["git_commit"] == "at-start"
     assert AeroActProcessor.from_pretrained(tmp_path / "model").parts
+    assert AeroActProcessor.from_pretrained(tmp_path / "model").part_odometry
     share = provenance["done_share"]
     assert 0 < share["samples"] < share["weight"] < 1  # each "Done." weighs 3 times another answer
     assert 'answers that say "Done."' in capsys.readouterr().out

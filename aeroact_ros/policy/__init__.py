@@ -18,7 +18,7 @@ from typing import Any
 
 import numpy as np
 
-from aeroact_ros.prompts import DONE, instruction_parts
+from aeroact_ros.prompts import DONE, instruction_parts, mark_part_starts
 
 EMBEDDED_DIR = Path(__file__).resolve().parent / "embedded"
 TRAIN_HINT = "aeroact-train --config config/train_embedded.yaml"
@@ -116,6 +116,8 @@ class AeroActPolicy(Policy):
         tracked = part is None
         if tracked:
             part = self.pointer(len(previous))
+        if self.processor.part_odometry:  # the actions that began a part, as training marks them
+            previous = mark_part_starts(previous, [self._parts_said.get(i, (0, False))[1] for i in range(len(previous))])
         budget = self.max_new_tokens + (SIGHT_TOKENS if sight else 0) + (NOTE_TOKENS if note else 0)
         if told_sight is not None:
             if not sight:

@@ -38,7 +38,7 @@ from PIL import Image
 from aeroact_ros.actions import LABEL_PREFIX, MergedAction, action_weights, changes_action, merge_actions
 from aeroact_ros.keyframes import HISTORY_STRATEGIES, sample_keyframe_indices, select_history
 from aeroact_ros.prompts import (DONE, PROMPT_STYLES, climb_prompt, instruction_parts, landmark_prompt,
-                                 navigation_prompt, spatial_prompt, trajectory_prompt, turns_prompt)
+                                 mark_part_starts, navigation_prompt, spatial_prompt, trajectory_prompt, turns_prompt)
 
 TASKS = ("nav", "sp", "tr", "turns", "landmarks", "climbs")
 CLIMB_NOTES = ("", "height", "clause")
@@ -81,6 +81,10 @@ class DataConfig:
     # how far ("to your left" is anything past 22.5 degrees), so a merged "turn left 45 degrees"
     # is a guess the sight teacher never makes: it turns 15 degrees and looks again.
     merge_turns: bool = True
+    # With parts: the prompt's odometry also says how much the drone has climbed since the part it
+    # flies began ("climb about 10 metres" in a later part counts from there), the part's first
+    # action marked in the history as the policy's "Done." marks it (`prompts.mark_part_starts`).
+    part_odometry: bool = False
     keyframe_selection: bool = True  # KS: history from merged boundaries, else every frame
     reweight: bool = True  # LR: w(a_t) from label frequencies, else 1
     history: str = "uniform"  # uniform (K sampled) | fifo (last K) | current (only x_t)
@@ -199,7 +203,8 @@ def nav_prompt(instruction: str, num_frames: int, previous: Sequence[str], cfg: 
     """The navigation prompt in `cfg`'s format (`AeroActProcessor.navigation_prompt` at run time)."""
     if cfg.action_history is None:
         return navigation_prompt(instruction, num_frames, style=cfg.prompt_style)
-    return navigation_prompt(instruction, num_frames, list(previous), cfg.prompt_style, cfg.action_history, part)
+    return navigation_prompt(instruction, num_frames, list(previous), cfg.prompt_style, cfg.action_history, part,
+                             cfg.part_odometry)
 
 
 def part_pointers(record: EpisodeRecord, merged: Sequence[MergedAction]) -> list[tuple[int, bool]]:
@@ -286,8 +291,10 @@ def navigation_samples(record: EpisodeRecord, cfg: DataConfig) -> list[Sample]:
     notes = climb_notes(record, cfg) if cfg.climb_note else {}
     merged = flown_merge(record, cfg)
     pointers = part_pointers(record, merged) if cfg.parts else [(None, False)] * len(merged)
+    starts = [done for _, done in pointers] if cfg.part_odometry else [False] * len(merged)
     return [Sample("nav", record.episode_id, tuple(frames),
-                   nav_prompt(text(instruction), len(frames), previous, cfg, pointers[len(previous)][0]),
+                   nav_prompt(text(instruction), len(frames), mark_part_starts(previous, starts), cfg,
+                              pointers[len(previous)][0]),
                    text(step.text), mirrored=mirrored, transition=changes_action(previous, step.text),
                    sight=text(record.sights[step.start]) if cfg.sight else "", note=notes.get(len(previous), ""),
                    done=pointers[len(previous)][1])

@@ -123,6 +123,8 @@ class RunConfig:
         if (run.data.sight or run.data.landmarks or run.data.parts) and run.dagger.rounds:
             raise TrainConfigError("data.sight, data.landmarks or data.parts with dagger.rounds >= 1: the relabelled "
                                    "states carry no sights and no part of the route; train with one or the other")
+        if run.data.part_odometry and not run.data.parts:
+            raise TrainConfigError("data.part_odometry counts the climb since the part began: it needs data.parts")
         return run
 
     def to_dict(self) -> dict[str, Any]:
@@ -418,6 +420,7 @@ def train(cfg: RunConfig, resume: bool | str = False, config_path: str | None = 
     processor.prompt_style, processor.action_history = cfg.data.prompt_style, cfg.data.action_history
     processor.trajectory_instruction = cfg.data.tr_instruction
     processor.sight, processor.climb_note, processor.parts = cfg.data.sight, cfg.data.climb_note, cfg.data.parts
+    processor.part_odometry = cfg.data.part_odometry
     shares = built.weight_shares()
     print("loss-weight share per task: " + ", ".join(f"{t} {100 * v:.1f} %" for t, v in shares.items())
           + f" ({built.task_counts})", flush=True)
