@@ -4,9 +4,11 @@
 # Each stage starts from the one before (train.init_from); a stage whose checkpoint exists is
 # skipped, so after an interruption run it again and it goes on from the last finished stage.
 # On this 2-core machine the stages took 2 564 + 1 283 + 803 + 1 378 + 1 798 + 899 s (about 2.4 h),
-# plus the export (~4 min), its sights (~2 min) and the tower's dense pre-training (~7 min).
-# Every stage writes PROVENANCE.json beside its checkpoint; the last one is what ships:
-#   cp runs/shipped/sight/* aeroact_ros/policy/embedded/
+# plus the export (~4 min), its sights (~2 min) and the tower's dense pre-training (~7 min); then
+# the sight teacher's flights (~7 min), the two runs taught on them and the head fitted again,
+# 1 779 + 1 752 + 626 s: about 3.5 h in all. Every stage writes PROVENANCE.json beside its
+# checkpoint; the last one is what ships:
+#   cp runs/shipped/taught2/* aeroact_ros/policy/embedded/
 #
 #   scripts/train_shipped.sh            # log: runs/train_shipped.log
 #   tail -f runs/train_shipped.log
@@ -50,7 +52,22 @@ run() {
     echo "== sight head: $(date -u +%FT%TZ)"
     "$PY" -m aeroact_ros.training.sight_head --policy "$R/sight" --data data/sim_train_v4
   fi
-  echo "== finished $(date -u +%FT%TZ): $R/sight is the shipped checkpoint"
+  # 6. Navigation copied from the sight teacher's flights (a rule on the model's own inputs, so its
+  #    labels follow from the prompt and the sight; the flights are exported by the first run, to
+  #    data/sim_train_v4-teacher), every turn one 15-degree step; then as long again with the climb
+  #    since the part began in the prompt; the head fitted again on the demonstrations' and the
+  #    flights' frames.
+  train taught config/train_embedded_turns_warm.yaml --set data.parts=true --set data.done_weight=5 \
+    --set data.sight=true --set data.transition_weight=3 --set data.merge_turns=false --set export.teacher=true \
+    --set train.init_from="$R/sight" --set train.max_steps=1200
+  train taught2 config/train_embedded_turns_warm.yaml --set data.parts=true --set data.done_weight=5 \
+    --set data.sight=true --set data.transition_weight=3 --set data.merge_turns=false --set export.teacher=true \
+    --set data.part_odometry=true --set train.init_from="$R/taught" --set train.max_steps=1200
+  if [ -f "$R/taught2/sight_head.safetensors" ]; then echo "== taught head: done, skipped"; else
+    echo "== taught head: $(date -u +%FT%TZ)"
+    "$PY" -m aeroact_ros.training.sight_head --policy "$R/taught2" --data data/sim_train_v4 data/sim_train_v4-teacher
+  fi
+  echo "== finished $(date -u +%FT%TZ): $R/taught2 is the shipped checkpoint"
 }
 
 run >"$LOG" 2>&1 &
