@@ -119,11 +119,15 @@ def fastdtw(x: np.ndarray, y: np.ndarray, radius: int = 1) -> float:
     return float(solve(x, y)[0])
 
 
+#: An episode succeeds when it stops within this many metres of the goal (AirVLN's radius).
+SUCCESS_RADIUS = 20.0
+
+
 def episode_metrics(
     path: Iterable[Point],
     reference_path: Iterable[Point],
     goal: Point,
-    success_radius: float = 20.0,
+    success_radius: float = SUCCESS_RADIUS,
     airvln_compat: bool = False,
 ) -> dict[str, float]:
     """Metrics of one episode; `path` is every position the agent visited, start first (ENU m)."""

@@ -16,7 +16,7 @@ from __future__ import annotations
 
 import math
 import zlib
-from dataclasses import asdict, dataclass, field
+from dataclasses import asdict, dataclass, field, replace
 from functools import lru_cache
 from typing import Any, Sequence
 
@@ -493,6 +493,18 @@ def where_words(bearing_deg: float | None) -> str:
 def where_answer(bearing_deg: float | None) -> str:
     """Where a landmark is in the view, at the granularity of the turn primitives (15 degrees)."""
     return f"It is {where_words(bearing_deg)}."
+
+
+def flown_episode(episode: Episode, suffix: str, names: Sequence[str], states: Sequence[UAVState],
+                  starts: Sequence[int]) -> Episode:
+    """`episode` as another flight of its route (a recovery or teacher flight): id "<id>-<suffix>",
+    the primitives `names` as its actions, the `states` (one per primitive) as its reference,
+    segment k from `starts[k]` to the next start, and no spatial QA."""
+    ends = [*starts[1:], len(names)]
+    return replace(episode, episode_id=f"{episode.episode_id}-{suffix}", actions=list(names),
+                   reference_path=[tuple(float(v) for v in s.position) for s in states],
+                   reference_yaw=[s.yaw for s in states], qa=[],
+                   sub_instructions=[replace(s, start=a, end=b) for s, a, b in zip(episode.sub_instructions, starts, ends)])
 
 
 def episode_from_id(episode_id: str, space: str = "aerialvln") -> Episode:

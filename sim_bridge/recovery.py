@@ -13,12 +13,11 @@ from __future__ import annotations
 
 import re
 import zlib
-from dataclasses import replace
 
 import numpy as np
 
 from aeroact_ros.actions import ACTION_SPACES
-from sim_bridge.episodes import MAX_STEPS, RADIUS, Episode, scene_for
+from sim_bridge.episodes import MAX_STEPS, RADIUS, Episode, flown_episode, scene_for
 from sim_bridge.expert import collides, greedy_action
 from sim_bridge.uav import UAV, UAVState
 
@@ -80,9 +79,4 @@ def recovery_flight(episode: Episode, k: int, overshoot: float = OVERSHOOT, rand
     states.append(uav.state.copy())
     names.append("stop")
     noise.append(False)
-    ends = [*starts[1:], len(names)]
-    flown = replace(episode, episode_id=f"{episode.episode_id}-r{k}", actions=names,
-                    reference_path=[tuple(float(v) for v in s.position) for s in states],
-                    reference_yaw=[s.yaw for s in states], qa=[],
-                    sub_instructions=[replace(s, start=a, end=b) for s, a, b in zip(episode.sub_instructions, starts, ends)])
-    return flown, noise
+    return flown_episode(episode, f"r{k}", names, states, starts), noise

@@ -131,7 +131,7 @@ class AeroActPolicy(Policy):
                                    self.caches, previous, answer_prefix=prefix, part=part)
         elif self.sight_head is not None:  # the model names the landmark, the head places it
             text = placed_generate(self.model, self.processor, frames, instruction,
-                                   lambda name: self.sight_head.read(self._patch_tokens(frames[-1]), name),
+                                   lambda name: self.head_sight(frames[-1], name),
                                    budget, self.caches, previous, part, *self._grammar(instruction, part))
         else:
             text = generate(self.model, self.processor, frames, instruction, budget,
@@ -173,6 +173,13 @@ class AeroActPolicy(Policy):
         if self.caches is not None:
             return self.caches.visual.patch_tokens(frame)
         return tower_patches(self.model, [frame], self.processor.image_size)[0]
+
+    def head_sight(self, frame: np.ndarray, name: str) -> str | None:
+        """The sight head's sentence of the landmark `name` in `frame` (None: a kind it does not know)."""
+        import torch
+
+        with torch.inference_mode():
+            return self.sight_head.read(self._patch_tokens(frame), name)
 
     def pointer(self, step: int) -> int:
         """The part of the instruction the decision after `step` executed actions is told of: the

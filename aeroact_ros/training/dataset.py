@@ -529,17 +529,16 @@ def build_samples(records: Sequence[EpisodeRecord], cfg: DataConfig, flown: Sequ
         mean = sum(weights[a] * n for a, n in counts.items()) / sum(counts.values())
         weights = {a: w / mean for a, w in weights.items()}
     samples = reweight(nav, weights, cfg.transition_weight, cfg.done_weight)
-    demonstrated = records
     if cfg.spatial:
-        samples += _subsample([s for r in demonstrated for s in spatial_samples(r, cfg.lambda_sp)], cfg.sp_fraction, 1)
+        samples += _subsample([s for r in records for s in spatial_samples(r, cfg.lambda_sp)], cfg.sp_fraction, 1)
     if cfg.trajectory:
-        samples += _subsample([s for r in demonstrated for s in trajectory_samples(r, cfg)], cfg.tr_fraction, 2)
+        samples += _subsample([s for r in records for s in trajectory_samples(r, cfg)], cfg.tr_fraction, 2)
     if cfg.turns and not cfg.deaf:
-        samples += [s for r in demonstrated for s in turn_samples(r, cfg)]
+        samples += [s for r in records for s in turn_samples(r, cfg)]
     if cfg.landmarks and not cfg.deaf:
-        samples += [s for r in demonstrated for s in landmark_samples(r, cfg)]
+        samples += [s for r in records for s in landmark_samples(r, cfg)]
     if cfg.climbs and not cfg.deaf:
-        samples += [s for r in demonstrated for s in climb_samples(r, cfg)]
+        samples += [s for r in records for s in climb_samples(r, cfg)]
     n_frames = {r.episode_id: len(r.frames) for r in [*records, *flown]}
     for s in samples:
         if s.frames and (max(s.frames) >= n_frames[s.episode_id] or min(s.frames) < 0):

@@ -34,7 +34,7 @@ from aeroact_ros.policy import checkpoint_dir, read_provenance
 from aeroact_ros.policy.baselines import BaselineError
 from aeroact_ros.safety import Pose
 from aeroact_ros.state import Phase
-from aeroact_ros.prompts import DONE
+from aeroact_ros.prompts import DONE, sight_sentence
 from aeroact_ros.training.dataset import DEAF_INSTRUCTION, NOTE, config_from_dict, part_pointers, sight_parts
 from aeroact_ros.worker import InlineDecider
 from msg_adapters.airsim import CHANNEL_ORDERS, EPISODE_FRAMES
@@ -183,17 +183,10 @@ def head_reader(checkpoint: str) -> Callable[[np.ndarray, str], str]:
     from aeroact_ros.policy import load_policy
 
     policy = load_policy(checkpoint)
-    head = getattr(policy, "sight_head", None)
-    if head is None:
+    if getattr(policy, "sight_head", None) is None:
         raise EvalError(f"{checkpoint} has no sight head beside it (sight_head.safetensors): give a sight checkpoint "
                         "with its head, e.g. embedded")
-    import torch
-
-    def read(frame: np.ndarray, name: str) -> str:
-        with torch.inference_mode():
-            return head.read(policy._patch_tokens(frame), name) or f"{name} is not in view."
-
-    return read
+    return lambda frame, name: policy.head_sight(frame, name) or sight_sentence(name, "not in view")
 
 
 def flying_factory(spec: str, cfg: EvalConfig) -> PolicyFactory:

@@ -212,10 +212,10 @@ def ensure_export(cfg: ExportConfig, sights: bool = False) -> Path:
         if sights and marker.is_file():
             from sim_bridge.export import export_sights, read_sights
 
-            if not read_sights(out) and (cfg.recovery or cfg.teacher):
-                raise TrainConfigError(f"{out} holds flights whose sights are missing or of an older source; "
-                                       "they are written with the flights: delete it to export it again")
             if not read_sights(out):
+                if cfg.recovery or cfg.teacher:
+                    raise TrainConfigError(f"{out} holds flights whose sights are missing or of an older source; "
+                                           "they are written with the flights: delete it to export it again")
                 export_sights(cfg.split, cfg.episodes, out, seed=cfg.seed, workers=cfg.workers)
         return out
     from sim_bridge.export import export
@@ -242,19 +242,24 @@ def build_training_set(cfg: RunConfig) -> tuple[Path, list[Any], BuiltDataset]:
     records = load_dataset(data_dir, cfg.export.split)
     if not records:
         raise TrainConfigError(f"{data_dir} holds no {cfg.export.split} episodes")
+    # Navigation samples of the expert's way back from injected mistakes, and of the sight
+    # teacher's flights (instead of the expert's), each exported beside the demonstrations.
     flown = []
-    if cfg.export.recovery:  # navigation samples of the expert's way back from injected mistakes
-        flown += load_dataset(ensure_export(replace(cfg.export, dir=flights_dir(cfg.export, "recovery"), teacher=False),
-                                            sights=sights), cfg.export.split)
-    if cfg.export.teacher:  # navigation samples of the sight teacher's flights instead of the expert's
-        flown += load_dataset(ensure_export(replace(cfg.export, dir=flights_dir(cfg.export, "teacher"), recovery=0),
-                                            sights=sights), cfg.export.split)
+    for kind, wanted in (("recovery", cfg.export.recovery), ("teacher", cfg.export.teacher)):
+        if wanted:
+            flown += load_dataset(ensure_export(flights_export(cfg.export, kind), sights=sights), cfg.export.split)
     return data_dir, records + flown, build_samples(records, cfg.data, flown, navigate=not cfg.export.teacher)
 
 
 def flights_dir(cfg: ExportConfig, kind: str) -> str:
     """Where an export's recovery or teacher flights go: beside it, as <dir>-<kind>."""
     return f"{cfg.dir.rstrip('/')}-{kind}"
+
+
+def flights_export(cfg: ExportConfig, kind: str) -> ExportConfig:
+    """The export of `cfg`'s flights of `kind` ("recovery" or "teacher"): in `flights_dir`, that kind only."""
+    return replace(cfg, dir=flights_dir(cfg, kind), recovery=cfg.recovery if kind == "recovery" else 0,
+                   teacher=kind == "teacher")
 
 
 def corpus(built: BuiltDataset) -> list[str]:
