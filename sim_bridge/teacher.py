@@ -18,6 +18,7 @@ it can give: with true sights, and with the sight head's.
 """
 from __future__ import annotations
 
+import copy
 from collections.abc import Callable, Sequence
 from typing import Any
 
@@ -60,18 +61,14 @@ class SightTeacherPolicy(Policy):
         self._straight = 0.0  # metres forward since the part began
         self._faced = False  # the landmark has been straight ahead this part
         self._last = ""  # the primitive flown last
+        self.sentence = ""  # the sight sentence read last
 
     def decide(self, frames: Sequence[np.ndarray], instruction: str, previous: Sequence[str] = ()) -> str:
         return action_text(self.choose(frames), 1, self._space)
 
     def choose(self, frames: Sequence[np.ndarray]) -> str:
         """The next primitive's name (the frames are read only by a `sight` reader)."""
-        known = self._situation()
-        if known is None:
-            raise RuntimeError("sight teacher has no camera pose yet")
-        renderer, scene, episode, state = known
-        if self._z is None:
-            self._z = self._part_z = float(state.position[2])
+        renderer, scene, episode, state = self._known()
         subs = episode.sub_instructions
         while True:
             spec = subs[self.part].spec
@@ -92,7 +89,55 @@ class SightTeacherPolicy(Policy):
         self._apply(name)
         return name
 
+    def label(self, max_merge: int = 1) -> tuple[bool, str, str]:
+        """What the teacher would answer at the drone's pose now, flying nothing: (whether the part is
+        done, the sight sentence it read last, the action text). A forward or vertical step is merged
+        (up to `max_merge`) while the teacher would choose it again from where it leads, as its own
+        flights are merged. Following another pilot (`follow`), its labels are DAgger's."""
+        self._known()
+        probe = self._probe()
+        name = probe.choose(())
+        done, sight = probe.part > self.part, probe.sentence
+        count = 1
+        if name in ("forward", "ascend", "descend"):
+            renderer, scene, episode, state = self._known()
+            uav = UAV(scene, state.copy(), RADIUS)
+            probe._situation = lambda: (renderer, scene, episode, uav.state)
+            part = probe.part
+            while count < max_merge and not uav.apply(self._space.primitive(name)) \
+                    and probe.choose(()) == name and probe.part == part:
+                count += 1
+        if not done:
+            self._faced = self._faced or probe._faced
+        return done, sight, action_text(name, count, self._space)
+
+    def follow(self, said_done: bool, names: Sequence[str]) -> None:
+        """Another pilot flew `names` after an answer that said "Done." or not: the teacher's part moves
+        as that pilot's pointer does, and its dead reckoning counts what was flown."""
+        if self._z is None:
+            raise RuntimeError("follow() before the first label(): the teacher has no take-off altitude")
+        if said_done:  # past the last part the prompt still quotes the last one, its climb counted afresh
+            self.part = min(self.part + 1, len(self._situation()[2].sub_instructions) - 1)
+            self._part_z, self._straight, self._faced = self._z, 0.0, False
+        for name in names:
+            self._apply(name)
+
     # ------------------------------------------------------------------ internals
+
+    def _known(self) -> tuple[Renderer, Any, Episode, UAVState]:
+        """The situation; the first one's altitude is the dead reckoning's take-off altitude."""
+        known = self._situation()
+        if known is None:
+            raise RuntimeError("sight teacher has no camera pose yet")
+        if self._z is None:
+            self._z = self._part_z = float(known[3].position[2])
+        return known
+
+    def _probe(self) -> SightTeacherPolicy:
+        """A copy whose decisions change nothing of this one."""
+        probe = copy.copy(self)
+        probe.parts = []
+        return probe
 
     def _blocked(self, renderer: Renderer, scene: Any, state: UAVState) -> bool:
         """Whether the depth shows something within a forward step ahead."""
@@ -103,6 +148,7 @@ class SightTeacherPolicy(Policy):
             sentence = self._sight(frames[-1], name)
         else:
             sentence = sight_text(renderer, scene, np.array(state.position), state.yaw, name, self._min_share)
+        self.sentence = sentence
         parsed = parse_sight(sentence)
         return ("not in view", None) if parsed is None else parsed[1:]
 

@@ -7,26 +7,34 @@ decision what it would do from there (`expert_label`, merged like the demonstrat
 those (history, instruction, expert action) samples to the training mixture. With probability
 `beta ** round` the expert's action is flown instead of the learner's, so early rounds stay near
 the route while later ones see the learner's own mistakes.
+
+`dagger.teacher: sight` relabels with the sight teacher instead (`sim_bridge.teacher`, the rule
+that decides from a sight model's own inputs): for a model trained with `data.sight` and
+`data.parts`, which the expert's labels cannot teach. The teacher rides along in the part the
+learner's pointer is in, counts what the learner flew, and answers what it would from there: "Done."
+or not, the true sight sentence, the merged action (`TeacherPilot`).
 """
 from __future__ import annotations
 
 import json
 import multiprocessing as mp
 import zlib
-from dataclasses import asdict, dataclass
+from dataclasses import asdict, dataclass, replace
 from pathlib import Path
-from typing import Any, Sequence
+from typing import Any, Callable, Sequence
 
 import numpy as np
 from PIL import Image
 from tqdm import tqdm
 
-from aeroact_ros.actions import ACTION_SPACES, action_text, changes_action
+from aeroact_ros.actions import ACTION_SPACES, action_text, changes_action, parse_action
+from aeroact_ros.prompts import DONE, mark_part_starts
 from aeroact_ros.training.dataset import DataConfig, Sample, instruction_for, nav_prompt, reweight, sides
 from sim_bridge.export import FRAME_DIR, frame_name
 
 DAGGER_FILE = "dagger.json"
 SELECTIONS = ("last", "val_seen")
+TEACHERS = ("expert", "sight")
 
 
 @dataclass(frozen=True)
@@ -44,6 +52,7 @@ class DaggerConfig:
     workers: int = 2
     select: str = "last"  # which round's model to ship: "last", or "val_seen" (best closed loop there)
     select_episodes: int = 20  # val_seen episodes per round for select: val_seen
+    teacher: str = "expert"  # who relabels: the expert, or "sight": the sight teacher (`TeacherPilot`)
 
     def __post_init__(self) -> None:
         if self.rounds < 0 or self.episodes < 1 or self.steps < 1 or self.workers < 1 or self.select_episodes < 1:
@@ -52,6 +61,11 @@ class DaggerConfig:
             raise ValueError(f"dagger.beta must be in [0, 1], got {self.beta}")
         if self.select not in SELECTIONS:
             raise ValueError(f"dagger.select must be one of {SELECTIONS}, got {self.select!r}")
+        if self.teacher not in TEACHERS:
+            raise ValueError(f"dagger.teacher must be one of {TEACHERS}, got {self.teacher!r}")
+        if self.teacher == "sight" and self.beta:
+            raise ValueError("dagger.teacher: sight flies the learner only (dagger.beta: 0): the learner's part "
+                             "pointer follows its own answers, so a flown teacher answer would leave it behind")
 
 
 def expert_label(scene: Any, episode: Any, state: Any, max_merge: int = 3, radius: float = 1.0) -> str:
@@ -73,39 +87,102 @@ def expert_label(scene: Any, episode: Any, state: Any, max_merge: int = 3, radiu
     return action_text(first, max(1, count), episode.space)
 
 
-class DaggerPilot:
-    """A `Policy` that records the expert's label at each decision and flies the learner's answer
-    (or, with probability `beta`, the expert's)."""
+class _Pilot:
+    """A `Policy` that flies the learner and relabels each decision: `relabels` and `said` (the
+    learner's answer) map the number of actions executed before a decision to it, so a retried
+    decision replaces its entry."""
+
+    def __init__(self, learner: Any) -> None:
+        self.learner = learner
+        self.relabels: dict[int, Relabel] = {}
+        self.said: dict[int, str] = {}
+        self.expert_flown = 0
+
+    def reset(self) -> None:
+        self.learner.reset()
+        self.relabels.clear()
+        self.said.clear()
+
+
+class DaggerPilot(_Pilot):
+    """Records the expert's label at each decision and flies the learner's answer (or, with
+    probability `beta`, the expert's)."""
 
     def __init__(self, learner: Any, env: Any, beta: float, max_merge: int, rng: np.random.Generator) -> None:
-        self.learner, self.env, self.beta, self.max_merge, self.rng = learner, env, beta, max_merge, rng
-        self.labels: list[str] = []
-        self.learner_texts: list[str] = []
-        self.expert_flown = 0
+        super().__init__(learner)
+        self.env, self.beta, self.max_merge, self.rng = env, beta, max_merge, rng
 
     def decide(self, frames: Sequence[np.ndarray], instruction: str, previous: Sequence[str] = ()) -> str:
         env = self.env
         label = expert_label(env.scene, env.episode, env.uav.state, self.max_merge, env.radius)
         learned = self.learner.decide(frames, instruction, previous)
-        self.labels.append(label)
-        self.learner_texts.append(learned)
+        self.relabels[len(previous)] = Relabel((), label, tuple(previous))
+        self.said[len(previous)] = learned
         if self.rng.random() < self.beta:
             self.expert_flown += 1
             return label
         return learned
 
-    def reset(self) -> None:
-        self.learner.reset()
+
+class TeacherPilot(_Pilot):
+    """Flies the learner (a sight + parts checkpoint) and records at each decision the sight
+    teacher's answer from there (`SightTeacherPolicy.label`), the teacher in the part the learner's
+    pointer is in and counting what the learner flew (`SightTeacherPolicy.follow`)."""
+
+    def __init__(self, learner: Any, env: Any, space: str, max_merge: int) -> None:
+        from sim_bridge.teacher import SightTeacherPolicy
+
+        super().__init__(learner)
+        self.space, self.max_merge = space, max_merge
+        self.teacher = SightTeacherPolicy(
+            lambda: (env.renderer(env.episode.scene_seed), env.scene, env.episode, env.uav.state), space)
+        self._followed = 0  # executed actions the teacher has counted
+
+    def decide(self, frames: Sequence[np.ndarray], instruction: str, previous: Sequence[str] = ()) -> str:
+        n = len(previous)
+        if n == 0:
+            self.teacher.reset()
+            self._followed = 0
+        for k in range(self._followed, n):  # what the learner flew since the last decision
+            self.teacher.follow(self.said[k].lstrip().startswith(DONE),
+                                [p.name for p in parse_action(previous[k], self.space)])
+        self._followed = n
+        part = self.learner.pointer(n)  # as its decide will quote it
+        done, sight, label = self.teacher.label(self.max_merge)
+        learned = self.learner.decide(frames, instruction, previous)
+        starts = tuple(self.said[k].lstrip().startswith(DONE) for k in range(n))
+        self.relabels[n] = Relabel((), label, tuple(previous), part, starts, sight, done)
+        self.said[n] = learned
+        return learned
+
+
+@dataclass(frozen=True)
+class Relabel:
+    """One relabelled decision: the frames shown, the label (an action text), the actions executed
+    before it; for the sight teacher also the part the learner's prompt quoted, which of those
+    actions began a part, the sight sentence and whether the label says "Done."."""
+
+    frames: tuple[int, ...]
+    label: str
+    previous: tuple[str, ...]
+    part: int | None = None
+    starts: tuple[bool, ...] = ()
+    sight: str = ""
+    done: bool = False
+
+    def agrees(self, said: str) -> bool:
+        """Whether the learner's answer `said` is the label: the same action, "Done." as the label."""
+        return said.strip().endswith(self.label.strip()) and said.lstrip().startswith(DONE) == self.done
 
 
 @dataclass
 class DaggerRecord:
-    """One flown episode: its keyframes on disk and, per decision, the frames shown and the label."""
+    """One flown episode: its keyframes on disk and its relabelled decisions."""
 
     episode_id: str
     instruction: str
     frames: list[Path]
-    decisions: list[tuple[tuple[int, ...], str, list[str]]]  # frames shown, label, actions executed before
+    decisions: list[Relabel]
 
 
 @dataclass
@@ -116,26 +193,34 @@ class Collected:
 
 def dagger_samples(records: Sequence[DaggerRecord], weights: dict[str, float], cfg: DataConfig) -> list[Sample]:
     """Navigation samples of relabelled states, weighted w(a) with the demonstrations' label
-    weights; with `cfg.mirror` each also mirrored, as the demonstrations are."""
-    samples = [Sample("nav", rec.episode_id, tuple(frames),
-                      nav_prompt(text(instruction_for(rec, cfg)), len(frames), [text(p) for p in previous], cfg),
-                      text(answer), mirrored=mirrored, transition=changes_action(previous, answer))
-               for mirrored, text in sides(cfg) for rec in records for frames, answer, previous in rec.decisions]
-    return reweight(samples, weights if cfg.reweight else {}, cfg.transition_weight)
+    weights; with `cfg.mirror` each also mirrored, as the demonstrations are. A sight teacher's
+    decisions carry the prompt's part (`cfg.parts`), its part starts (`cfg.part_odometry`), the
+    sight (`cfg.sight`) and "Done.", as `navigation_samples` builds them from a flight."""
+    def history(d: Relabel, text: Callable[[str], str]) -> list[str]:
+        previous = [text(p) for p in d.previous]
+        return mark_part_starts(previous, d.starts) if cfg.part_odometry and d.starts else previous
+
+    samples = [Sample("nav", rec.episode_id, d.frames,
+                      nav_prompt(text(instruction_for(rec, cfg)), len(d.frames), history(d, text), cfg,
+                                 d.part if cfg.parts else None),
+                      text(d.label), mirrored=mirrored, transition=changes_action(d.previous, d.label),
+                      sight=text(d.sight) if cfg.sight else "", done=d.done)
+               for mirrored, text in sides(cfg) for rec in records for d in rec.decisions]
+    return reweight(samples, weights if cfg.reweight else {}, cfg.transition_weight, cfg.done_weight)
 
 
 # Worker state, built once per process by the pool initializer.
 _WORKER: dict[str, Any] = {}
 
 
-def _init_worker(model_dir: str, eval_cfg: Any, out: Path, beta: float, max_merge: int) -> None:
+def _init_worker(model_dir: str, eval_cfg: Any, out: Path, beta: float, max_merge: int, teacher: str) -> None:
     import torch
 
     from aeroact_ros.policy import load_policy
     from sim_bridge.env import NavEnv
 
     torch.set_num_threads(1)
-    _WORKER.update(learner=load_policy(model_dir), cfg=eval_cfg, out=out, beta=beta, max_merge=max_merge,
+    _WORKER.update(learner=load_policy(model_dir), cfg=eval_cfg, out=out, beta=beta, max_merge=max_merge, teacher=teacher,
                    env=NavEnv(split=eval_cfg.split, max_steps=eval_cfg.max_steps,
                               image_size=eval_cfg.image_size, space=eval_cfg.space))
 
@@ -145,8 +230,11 @@ def _fly(job: tuple[int, Any, str]) -> dict[str, Any]:
 
     index, episode, episode_id = job
     w = _WORKER
-    pilot = DaggerPilot(w["learner"], w["env"], w["beta"], w["max_merge"],
-                        np.random.default_rng([index, zlib.crc32(episode_id.encode())]))
+    if w["teacher"] == "sight":
+        pilot: _Pilot = TeacherPilot(w["learner"], w["env"], episode.space, w["max_merge"])
+    else:
+        pilot = DaggerPilot(w["learner"], w["env"], w["beta"], w["max_merge"],
+                            np.random.default_rng([index, zlib.crc32(episode_id.encode())]))
     pilot.reset()
     keyframes: list[np.ndarray] = []
     result = run_episode(episode, pilot, w["env"], w["cfg"], keyframes)
@@ -154,9 +242,11 @@ def _fly(job: tuple[int, Any, str]) -> dict[str, Any]:
     rgb.mkdir(parents=True, exist_ok=True)
     for i, frame in enumerate(keyframes):
         Image.fromarray(frame).save(rgb / frame_name(i), quality=95)
-    agree = [a.strip() == b.strip() for a, b in zip(pilot.learner_texts, pilot.labels)]
+    # The decisions executed, each with its relabel (keyed by the actions executed before it).
+    decisions = [replace(pilot.relabels[len(d["previous"])], frames=tuple(d["frames"])) for d in result["actions"]]
+    agree = [r.agrees(pilot.said[len(r.previous)]) for r in decisions]
     return {"episode_id": episode_id, "instruction": episode.instruction, "frames": len(keyframes),
-            "decisions": [[d["frames"], label, d["previous"]] for d, label in zip(result["actions"], pilot.labels)],
+            "decisions": [asdict(r) for r in decisions],
             "agreement": float(np.mean(agree)) if agree else 0.0, "expert_flown": pilot.expert_flown,
             "success": result.get("success", 0.0), "collision": bool(result.get("collision")),
             "ne": result.get("ne")}
@@ -165,7 +255,8 @@ def _fly(job: tuple[int, Any, str]) -> dict[str, Any]:
 def _records(out: Path, flown: Sequence[dict[str, Any]]) -> list[DaggerRecord]:
     return [DaggerRecord(f["episode_id"], f["instruction"],
                          [out / f["episode_id"] / FRAME_DIR / frame_name(i) for i in range(f["frames"])],
-                         [(tuple(frames), label, list(previous)) for frames, label, previous in f["decisions"]])
+                         [Relabel(tuple(d["frames"]), d["label"], tuple(d["previous"]), d["part"], tuple(d["starts"]),
+                                  d["sight"], d["done"]) for d in f["decisions"]])
             for f in flown]
 
 
@@ -185,7 +276,7 @@ def collect_round(model_dir: Path, r: int, cfg: DaggerConfig, data: DataConfig, 
     episodes = generate_episodes("train", cfg.episodes, cfg.seed + r)
     jobs = [(i, ep, f"dagger{r}-{ep.episode_id}") for i, ep in enumerate(episodes)]
     out.mkdir(parents=True, exist_ok=True)
-    init = (str(model_dir), eval_cfg, out, beta, data.max_merge)
+    init = (str(model_dir), eval_cfg, out, beta, data.max_merge, cfg.teacher)
     bar = dict(total=len(jobs), desc=f"dagger round {r}", unit="ep")
     if cfg.workers <= 1:
         _init_worker(*init)

@@ -31,6 +31,7 @@ import yaml
 
 from aeroact_ros.policy import PROVENANCE
 from aeroact_ros.policy.cache import FrozenTowerCache
+from aeroact_ros.policy.sight_head import HEAD_CONFIG, HEAD_FILE
 from aeroact_ros.policy.tokenizer import TokenizerError
 from aeroact_ros.training.dagger import DaggerConfig, collect_round, dagger_samples, select_round
 from aeroact_ros.training.dataset import (
@@ -120,9 +121,14 @@ class RunConfig:
         )
         if run.optim.max_steps == 0 and not (run.optim.init_from and run.dagger.rounds):
             raise TrainConfigError("train.max_steps: 0 (no behaviour cloning) needs train.init_from and dagger.rounds >= 1")
-        if (run.data.sight or run.data.landmarks or run.data.parts) and run.dagger.rounds:
-            raise TrainConfigError("data.sight, data.landmarks or data.parts with dagger.rounds >= 1: the relabelled "
-                                   "states carry no sights and no part of the route; train with one or the other")
+        sighted = run.data.sight and run.data.parts and not (run.data.landmarks or run.data.climb_note)
+        if run.dagger.rounds and run.dagger.teacher == "sight" and not sighted:
+            raise TrainConfigError("dagger.teacher: sight labels a sight model's parts: it needs data.sight and "
+                                   "data.parts, and writes no landmark words or climb notes (data.landmarks, data.climb_note)")
+        if (run.data.sight or run.data.landmarks or run.data.parts) and run.dagger.rounds and run.dagger.teacher == "expert":
+            raise TrainConfigError("data.sight, data.landmarks or data.parts with dagger.rounds >= 1: the expert's "
+                                   "relabelled states carry no sights and no part of the route; relabel with "
+                                   "dagger.teacher: sight, or train with one or the other")
         if run.data.part_odometry and not run.data.parts:
             raise TrainConfigError("data.part_odometry counts the climb since the part began: it needs data.parts")
         return run
@@ -387,13 +393,16 @@ def _fit(model: Any, dataset: AeroActDataset, o: OptimConfig, work_dir: Path, re
 
 
 def _save_round(trainer: Any, processor: Any, result: Any, directory: Path, summary: dict[str, Any],
-                config: dict[str, Any]) -> dict[str, Any]:
+                config: dict[str, Any], head: Path | None = None) -> dict[str, Any]:
     """Save a round's model and a PROVENANCE.json with the run's config and the round's summary, so
-    `aeroact-eval --policy <round dir>` flies it with its training settings; every rank calls this."""
+    `aeroact-eval --policy <round dir>` flies it with its training settings; every rank calls this.
+    `head`: a checkpoint whose sight head reads this model's frozen tower too, copied beside it."""
     trainer.save_model(str(directory))
     if trainer.is_world_process_zero():
         (directory / "training_args.bin").unlink(missing_ok=True)  # not needed to load, not shipped
         processor.save_pretrained(directory)
+        for name in (HEAD_FILE, HEAD_CONFIG) if head is not None else ():
+            shutil.copyfile(head / name, directory / name)
         losses = [h["loss"] for h in trainer.state.log_history if "loss" in h]
         summary = {**summary, "steps": trainer.state.global_step, "train_loss": result.training_loss if result else None,
                    "first_logged_loss": losses[0] if losses else None,
@@ -443,10 +452,12 @@ def train(cfg: RunConfig, resume: bool | str = False, config_path: str | None = 
     frames = FrameStore(records, processor.image_size, blind=cfg.data.blind)
     rounds: list[dict[str, Any]] = []
     config = cfg.to_dict()
+    # A frozen tower is init_from's, so its sight head still reads it: every round flies (and DAgger collects) with it.
+    head = source if source is not None and cfg.vision.freeze and (source / HEAD_FILE).is_file() else None
     round_dir = work_dir / "round-0"
     trainer, result = _fit(model, AeroActDataset(built.samples, processor, frames), cfg.optim, work_dir, resume)
     rounds.append(_save_round(trainer, processor, result, round_dir,
-                              {"round": 0, "samples": built.task_counts, "wall_time_s": _since(started)}, config))
+                              {"round": 0, "samples": built.task_counts, "wall_time_s": _since(started)}, config, head))
     relabelled: list[Any] = []
     rng = np.random.default_rng(cfg.dagger.seed)
     for r in range(1, cfg.dagger.rounds + 1):
@@ -463,7 +474,8 @@ def train(cfg: RunConfig, resume: bool | str = False, config_path: str | None = 
         trainer, result = _fit(model, AeroActDataset(mixture, processor, frames), o, round_dir / "trainer", resume)
         rounds.append(_save_round(trainer, processor, result, round_dir,
                                   {"round": r, "relabelled_samples": len(relabelled), "replayed_samples": len(replay),
-                                   "collection": collected.summary, "wall_time_s": _since(round_started)}, config))
+                                   "collection": collected.summary, "wall_time_s": _since(round_started)}, config,
+                                  head))
     if not trainer.is_world_process_zero():
         return {}
     round_dirs = [work_dir / f"round-{r}" for r in range(cfg.dagger.rounds + 1)]
