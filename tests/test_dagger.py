@@ -2,17 +2,19 @@
 from __future__ import annotations
 
 import json
+from dataclasses import replace
 
 import numpy as np
 import pytest
 import torch
 
 from aeroact_ros.actions import merge_actions
-from aeroact_ros.training.dagger import DaggerPilot, DaggerRecord, dagger_samples, expert_label
+from aeroact_ros.training.dagger import (DaggerConfig, DaggerPilot, DaggerRecord, Relabel, TeacherPilot,
+                                         dagger_samples, expert_label)
 from aeroact_ros.training.dataset import DataConfig
 from aeroact_ros.training.train import PROVENANCE, RunConfig, TrainConfigError, train
 from sim_bridge.env import NavEnv
-from sim_bridge.episodes import generate_episode, scene_for
+from sim_bridge.episodes import generate_episode, generate_episodes, scene_for
 from sim_bridge.uav import UAVState
 
 torch.set_num_threads(1)
@@ -48,15 +50,76 @@ def test_pilot_records_expert_labels_and_flies_the_learner_when_beta_is_zero():
     learner = _Scripted()
     pilot = DaggerPilot(learner, env, beta=0.0, max_merge=3, rng=np.random.default_rng(0))
     assert pilot.decide([env.observe().rgb], ep.instruction) == "The next action is turn left 15 degrees."
-    assert pilot.labels == [expert_label(env.scene, ep, env.uav.state)] and pilot.expert_flown == 0
+    assert pilot.relabels == {0: Relabel((), expert_label(env.scene, ep, env.uav.state), ())}
+    assert pilot.expert_flown == 0 and not pilot.relabels[0].agrees(pilot.said[0])
     expert = DaggerPilot(learner, env, beta=1.0, max_merge=3, rng=np.random.default_rng(0))
-    assert expert.decide([env.observe().rgb], ep.instruction) == expert.labels[0] and learner.calls == 2
+    assert expert.decide([env.observe().rgb], ep.instruction) == expert.relabels[0].label and learner.calls == 2
+
+
+class _TeacherCopy:
+    """A parts "learner" that answers what its own sight teacher would, as a sight model writes it."""
+
+    def __init__(self, env) -> None:
+        from sim_bridge.teacher import SightTeacherPolicy
+
+        self.teacher = SightTeacherPolicy(
+            lambda: (env.renderer(env.episode.scene_seed), env.scene, env.episode, env.uav.state))
+        self.dones: list[bool] = []
+
+    def pointer(self, step: int) -> int:
+        return sum(self.dones[:step])
+
+    def decide(self, frames, instruction, previous=()):
+        from aeroact_ros.actions import parse_action
+
+        if previous:
+            self.teacher.follow(self.dones[len(previous) - 1], [p.name for p in parse_action(previous[-1])])
+        else:
+            self.teacher.reset()
+        done, sight, text = self.teacher.label(3)
+        self.dones[len(previous):] = [done]
+        return f"{'Done. ' if done else ''}{sight} {text}"
+
+    def reset(self) -> None:
+        self.dones.clear()
+
+
+def test_the_sight_teacher_relabels_in_the_learners_part_and_agrees_with_a_learner_that_copies_it():
+    from aeroact_ros.training.dagger import flight_config
+    from aeroact_ros.training.evaluate import run_episode
+    from sim_bridge.export import renderer_for
+    from sim_bridge.teacher import teacher_flight
+
+    ep = generate_episodes("train", 1, 3)[0]  # the teacher's own flight of it reaches the goal
+    env = NavEnv(split="train", image_size=96)
+    pilot = TeacherPilot(_TeacherCopy(env), env, ep.space, max_merge=3)
+    pilot.reset()
+    result = run_episode(ep, pilot, env, flight_config(DataConfig(), 96, split="train", episodes=1, max_steps=200))
+    # Its labels are its own flight's: the copy flies the teacher's flight and agrees with every label.
+    assert [p for a in result["actions"] for p in a["primitives"]] == list(teacher_flight(
+        ep, renderer_for(ep.scene_seed, 96)).actions)
+    assert result["success"] == 1.0
+    relabels = [pilot.relabels[len(a["previous"])] for a in result["actions"]]
+    assert all(r.agrees(pilot.said[len(r.previous)]) for r in relabels)
+    # Each relabel holds the part the learner's prompt quoted and the part starts before it.
+    dones = [r.done for r in relabels]
+    assert sum(dones) == len(ep.sub_instructions) - 1
+    assert [r.part for r in relabels] == [sum(dones[:k]) for k in range(len(relabels))]
+    assert all(r.starts == tuple(dones[:len(r.previous)]) for r in relabels)
+    assert all(r.sight and " is " in r.sight for r in relabels)
+
+
+def test_sight_teacher_rounds_fly_the_learner_only():
+    with pytest.raises(ValueError, match="beta: 0"):
+        DaggerConfig(teacher="sight", beta=0.5)
+    with pytest.raises(ValueError, match="dagger.teacher"):
+        DaggerConfig(teacher="oracle")
 
 
 def test_dagger_samples_use_the_demonstration_weights(tmp_path):
     rec = DaggerRecord("d-1", "fly to the red tower", [tmp_path / "a.jpg"] * 3,
-                       [((0,), "The next action is ascend 6 units.", []),
-                        ((0, 1, 2), "The next action is stop.", ["The next action is ascend 6 units."])])
+                       [Relabel((0,), "The next action is ascend 6 units.", ()),
+                        Relabel((0, 1, 2), "The next action is stop.", ("The next action is ascend 6 units.",))])
     weights = {"The next action is stop.": 2.5}
     samples = dagger_samples([rec], weights, DataConfig())
     assert [s.weight for s in samples] == [1.0, 2.5]
@@ -70,10 +133,28 @@ def test_dagger_samples_use_the_demonstration_weights(tmp_path):
     assert "not moved yet" in shown[0].prompt and "Last actions: ascend 6 units." in shown[1].prompt
     # Mirrored like the demonstrations: the same states in the mirror-image city, left <-> right.
     turn = DaggerRecord("d-2", "turn left at the tower", [tmp_path / "a.jpg"] * 2,
-                        [((0,), "The next action is turn left 30 degrees.", ["The next action is turn right 15 degrees."])])
+                        [Relabel((0,), "The next action is turn left 30 degrees.",
+                                 ("The next action is turn right 15 degrees.",))])
     plain, mirrored = dagger_samples([turn], {}, DataConfig(mirror=True, action_history=4))
     assert not plain.mirrored and mirrored.mirrored and mirrored.answer == "The next action is turn right 30 degrees."
     assert "turn right at the tower" in mirrored.prompt and "Last actions: turn left 15 degrees." in mirrored.prompt
+
+
+def test_sight_teacher_samples_quote_the_part_mark_its_start_and_say_done_and_the_sight(tmp_path):
+    rec = DaggerRecord("d-3", "Climb about 10 metres. Fly to the red tower on your left.", [tmp_path / "a.jpg"] * 2,
+                       [Relabel((0, 1), "The next action is turn left 15 degrees.", ("The next action is ascend 6 units.",
+                                "The next action is ascend 4 units."), 1, (False, True),
+                                "The red tower is to your left, about 80 metres away.", False)])
+    cfg = DataConfig(parts=True, sight=True, part_odometry=True, action_history=6, prompt_style="short", mirror=True,
+                     done_weight=5.0)
+    plain, mirrored = dagger_samples([rec], {}, cfg)
+    assert plain.prompt.count('"') == 2 and '"Fly to the red tower on your left."' in plain.prompt
+    assert "Climbed 10 m, 4 m of it in this part" in plain.prompt
+    assert plain.target == "The red tower is to your left, about 80 metres away. The next action is turn left 15 degrees."
+    assert mirrored.target == "The red tower is to your right, about 80 metres away. The next action is turn right 15 degrees."
+    done = dagger_samples([DaggerRecord("d-4", rec.instruction, rec.frames, [replace(rec.decisions[0], part=0, done=True)])],
+                          {}, cfg)[0]
+    assert done.target.startswith("Done. The red tower") and '"Climb about 10 metres."' in done.prompt
 
 
 def test_one_dagger_round_collects_relabels_and_fine_tunes(tmp_path):
@@ -96,8 +177,8 @@ def test_one_dagger_round_collects_relabels_and_fine_tunes(tmp_path):
     assert r1["relabelled_samples"] > 0 and r1["collection"]["episodes"] == 2
     collected = json.loads((tmp_path / "run1" / "dagger-1" / "dagger.json").read_text())
     for flown in collected["episodes"]:
-        assert flown["decisions"] and all(label.startswith("The next action is ") for _, label, _ in flown["decisions"])
-        assert all(max(frames) < flown["frames"] for frames, _, _ in flown["decisions"])
+        assert flown["decisions"] and all(d["label"].startswith("The next action is ") for d in flown["decisions"])
+        assert all(max(d["frames"]) < flown["frames"] for d in flown["decisions"])
     assert (tmp_path / "run1" / "round-1" / "model.safetensors").is_file()
     # A round directory is evaluated with the frame size and history it was trained with.
     from aeroact_ros.policy import read_provenance

@@ -8,6 +8,7 @@ import pytest
 import torch
 import yaml
 
+from aeroact_ros.training.dagger import DaggerConfig
 from aeroact_ros.training.train import (
     PROVENANCE,
     RunConfig,
@@ -54,6 +55,14 @@ def test_config_validation_and_overrides(tmp_path):
     for data in ({"sight": True}, {"landmarks": True}, {"parts": True, "action_history": 6}):
         with pytest.raises(TrainConfigError, match="states carry no sights and no part of the route"):
             RunConfig.from_dict({"data": data, "dagger": {"rounds": 1}})
+    # The sight teacher relabels a sight model's parts, and nothing else.
+    sight = {"rounds": 1, "teacher": "sight", "beta": 0}
+    for data in ({"sight": True}, {"parts": True, "action_history": 6},
+                 {"sight": True, "parts": True, "action_history": 6, "landmarks": True}):
+        with pytest.raises(TrainConfigError, match="dagger.teacher: sight labels a sight model's parts"):
+            RunConfig.from_dict({"data": data, "dagger": sight})
+    assert RunConfig.from_dict({"data": {"sight": True, "parts": True, "action_history": 6}, "dagger": sight}).dagger == \
+        DaggerConfig(**sight)
 
 
 TINY_MODEL = {
