@@ -510,6 +510,20 @@ class BuiltDataset:
         return (len(chosen) / (len(nav) or 1), sum(s.weight for s in chosen) / (sum(s.weight for s in nav) or 1.0))
 
 
+def weigh(samples: Sequence[Sample], cfg: DataConfig) -> tuple[list[Sample], dict[str, int], dict[str, float]]:
+    """(`samples` with the navigation ones weighted, their label counts, the label weights w(a)):
+    w(a) from the label frequencies of these navigation samples (with `cfg.normalize_weights`
+    averaging 1 per sample), then `reweight`'s emphasis. A DAgger round weighs its whole mixture
+    again, so a label its relabels make common (the descents of a learner that climbed too far) is
+    not weighted as the rarity it is in the flights."""
+    counts = label_counts([s for s in samples if s.task == "nav"])
+    weights = action_weights(counts) if cfg.reweight and counts else {}
+    if weights and cfg.normalize_weights:  # the paper's relative weights, averaging 1 per sample
+        mean = sum(weights[a] * n for a, n in counts.items()) / sum(counts.values())
+        weights = {a: w / mean for a, w in weights.items()}
+    return reweight(samples, weights, cfg.transition_weight, cfg.done_weight), counts, weights
+
+
 def _subsample(samples: list[Sample], fraction: float, seed: int) -> list[Sample]:
     if fraction >= 1.0:
         return samples
@@ -523,12 +537,7 @@ def build_samples(records: Sequence[EpisodeRecord], cfg: DataConfig, flown: Sequ
     teacher flights (navigation samples only); `navigate` False: the demonstrations give only the
     auxiliary tasks. Every sample's frames exist in its record."""
     nav = [s for r in [*(records if navigate else ()), *flown] for s in navigation_samples(r, cfg)]
-    counts = label_counts(nav)
-    weights = action_weights(counts) if cfg.reweight and counts else {}
-    if weights and cfg.normalize_weights:  # the paper's relative weights, averaging 1 per sample
-        mean = sum(weights[a] * n for a, n in counts.items()) / sum(counts.values())
-        weights = {a: w / mean for a, w in weights.items()}
-    samples = reweight(nav, weights, cfg.transition_weight, cfg.done_weight)
+    samples, counts, weights = weigh(nav, cfg)
     if cfg.spatial:
         samples += _subsample([s for r in records for s in spatial_samples(r, cfg.lambda_sp)], cfg.sp_fraction, 1)
     if cfg.trajectory:

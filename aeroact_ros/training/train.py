@@ -42,6 +42,7 @@ from aeroact_ros.training.dataset import (
     DatasetError,
     build_samples,
     config_from_dict,
+    weigh,
 )
 from aeroact_ros.training.vision_pretrain import VisionConfig, pretrain_vision
 
@@ -466,16 +467,16 @@ def train(cfg: RunConfig, resume: bool | str = False, config_path: str | None = 
         collected = collect_round(previous, r, cfg.dagger, cfg.data, cfg.export.image_size,
                                   work_dir / f"dagger-{r}", resume)
         frames.add(collected.records)
-        relabelled += dagger_samples(collected.records, built.label_weights, cfg.data)
+        relabelled += dagger_samples(collected.records, {}, cfg.data)
         replay = rng.choice(len(built.samples), min(len(built.samples), int(cfg.dagger.replay * len(relabelled))),
                             replace=False)
-        mixture = relabelled + [built.samples[i] for i in replay]
+        mixture, _, round_weights = weigh(relabelled + [built.samples[i] for i in replay], cfg.data)
         o = replace(cfg.optim, max_steps=cfg.dagger.steps, learning_rate=cfg.dagger.learning_rate)
         trainer, result = _fit(model, AeroActDataset(mixture, processor, frames), o, round_dir / "trainer", resume)
         rounds.append(_save_round(trainer, processor, result, round_dir,
                                   {"round": r, "relabelled_samples": len(relabelled), "replayed_samples": len(replay),
-                                   "collection": collected.summary, "wall_time_s": _since(round_started)}, config,
-                                  head))
+                                   "label_weights": round_weights, "collection": collected.summary,
+                                   "wall_time_s": _since(round_started)}, config, head))
     if not trainer.is_world_process_zero():
         return {}
     round_dirs = [work_dir / f"round-{r}" for r in range(cfg.dagger.rounds + 1)]
