@@ -204,3 +204,16 @@ def test_one_dagger_round_collects_relabels_and_fine_tunes(tmp_path):
         (tmp_path / "base" / "model.safetensors").read_bytes()
     with pytest.raises(TrainConfigError, match="max_steps: 0"):
         RunConfig.from_dict(tiny_recipe(tmp_path, 2, max_steps=0))
+
+
+def test_a_round_weighs_its_mixture_by_the_mixtures_own_labels():
+    from aeroact_ros.training.dataset import Sample, weigh
+
+    def nav(answer: str) -> Sample:
+        return Sample("nav", "e", (0,), "p", answer)
+
+    # A relabel made common ("B", as descents) weighs by its frequency in the mixture, not in the flights.
+    weighed, counts, weights = weigh([nav("A")] * 3 + [nav("B"), Sample("sp", "e", (0,), "q", "a", 0.25)],
+                                     DataConfig(normalize_weights=True))
+    assert counts == {"A": 3, "B": 1} and weights["B"] / weights["A"] == pytest.approx(3 ** 0.5)
+    assert sum(s.weight for s in weighed if s.task == "nav") == pytest.approx(4.0) and weighed[-1].weight == 0.25
