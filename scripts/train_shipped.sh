@@ -6,9 +6,10 @@
 # On this 2-core machine the stages took 2 564 + 1 283 + 803 + 1 378 + 1 798 + 899 s (about 2.4 h),
 # plus the export (~4 min), its sights (~2 min) and the tower's dense pre-training (~7 min); then
 # the sight teacher's flights (~7 min), the two runs taught on them and the head fitted again,
-# 1 779 + 1 752 + 626 s: about 3.5 h in all. Every stage writes PROVENANCE.json beside its
+# 1 779 + 1 752 + 626 s; then two DAgger rounds relabelled by the sight teacher, 4 187 s with the
+# val_seen selection: about 4.7 h in all. Every stage writes PROVENANCE.json beside its
 # checkpoint; the last one is what ships:
-#   cp runs/shipped/taught2/* aeroact_ros/policy/embedded/
+#   cp runs/shipped/dagger/* aeroact_ros/policy/embedded/
 #
 #   scripts/train_shipped.sh            # log: runs/train_shipped.log
 #   tail -f runs/train_shipped.log
@@ -67,7 +68,15 @@ run() {
     echo "== taught head: $(date -u +%FT%TZ)"
     "$PY" -m aeroact_ros.training.sight_head --policy "$R/taught2" --data data/sim_train_v4 data/sim_train_v4-teacher
   fi
-  echo "== finished $(date -u +%FT%TZ): $R/taught2 is the shipped checkpoint"
+  # 7. Two DAgger rounds: the model flies 300 new training episodes, the sight teacher relabels every
+  #    state it visits in the model's own part (dagger.teacher: sight); the round that flies best on
+  #    40 val_seen episodes ships (round 1 did). Every round keeps taught2's head (frozen tower).
+  train dagger config/train_embedded_turns_warm.yaml --set data.parts=true --set data.done_weight=5 \
+    --set data.sight=true --set data.transition_weight=3 --set data.merge_turns=false --set export.teacher=true \
+    --set data.part_odometry=true --set train.init_from="$R/taught2" --set train.max_steps=0 \
+    --set dagger.rounds=2 --set dagger.teacher=sight --set dagger.beta=0 --set dagger.episodes=300 \
+    --set dagger.steps=1200 --set dagger.select=val_seen --set dagger.select_episodes=40
+  echo "== finished $(date -u +%FT%TZ): $R/dagger is the shipped checkpoint"
 }
 
 run >"$LOG" 2>&1 &
