@@ -192,8 +192,9 @@ class Collected:
 
 
 def dagger_samples(records: Sequence[DaggerRecord], weights: dict[str, float], cfg: DataConfig) -> list[Sample]:
-    """Navigation samples of relabelled states, weighted w(a) with the demonstrations' label
-    weights; with `cfg.mirror` each also mirrored, as the demonstrations are. A sight teacher's
+    """Navigation samples of relabelled states, weighted w(a) with `weights` (a training round
+    passes none and weighs its whole mixture, `dataset.weigh`); with `cfg.mirror` each also
+    mirrored, as the demonstrations are. A sight teacher's
     decisions carry the prompt's part (`cfg.parts`), its part starts (`cfg.part_odometry`), the
     sight (`cfg.sight`) and "Done.", as `navigation_samples` builds them from a flight."""
     def history(d: Relabel, text: Callable[[str], str]) -> list[str]:
