@@ -87,6 +87,9 @@ def test_the_names_an_answer_may_open_with_are_the_instructions_landmarks_the_he
     # "the green tower": a colour this head never saw, so it cannot place it
     assert head.names_in(said) == ["The tall red tower", "The blue park", "The river", "The park"]
     assert head.names_in("Fly to the stadium, then land.") == []
+    # Without the article, as AerialVLN's annotators write ("proceed towards yellow building").
+    assert head.names_in("turn right and proceed towards red tower, then stop at river.") == ["The red tower", "The river"]
+    assert head.names_in("the parking lot, then the park") == head.names_in("parking lot, then park")
 
 
 def test_a_saved_head_loads_and_writes_a_sentence(tmp_path):

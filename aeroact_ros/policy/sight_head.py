@@ -26,6 +26,7 @@ from torch import nn
 from aeroact_ros.prompts import SIGHT_WHERE, parse_sight, sight_sentence
 
 HEAD_FILE, HEAD_CONFIG = "sight_head.safetensors", "sight_head.json"
+_UNPLACED = re.compile(r"\bthe [a-z]+ $", re.IGNORECASE)  # "the green " before "tower"
 NONE_COLOUR = "none"
 
 
@@ -71,11 +72,15 @@ class SightHead(nn.Module):
 
     def names_in(self, text: str) -> list[str]:
         """The landmark names of `text` this head can place, as an answer opens with them, in order
-        of first mention: "Fly past the tall red tower to the river." -> ["The tall red tower", "The river"]."""
+        of first mention: "Fly past the tall red tower to the river." -> ["The tall red tower", "The river"].
+        The article may be missing, as people write ("proceed towards yellow building" -> "The
+        yellow building"): an instruction that names none leaves the answer's opening undecoded.
+        A name the head cannot place is not cut down to one it can ("the green tower" with no green)."""
         kinds = "|".join(re.escape(k) for k in sorted(self.kinds, key=len, reverse=True))
         colours = "|".join(re.escape(c) for c in self.colours[1:])
-        found = re.finditer(rf"\bthe (?:(?:tall|low) )?(?:(?:{colours}) )?(?:{kinds})\b", text, re.IGNORECASE)
-        names = dict.fromkeys("T" + m.group(0).lower()[1:] for m in found)
+        found = re.finditer(rf"\b(the )?((?:(?:tall|low) )?(?:(?:{colours}) )?(?:{kinds}))\b", text, re.IGNORECASE)
+        names = dict.fromkeys("The " + m.group(2).lower() for m in found
+                              if m.group(1) or not _UNPLACED.search(text, 0, m.start()))
         return [name for name in names if self.ids(name) is not None]
 
     @torch.no_grad()
