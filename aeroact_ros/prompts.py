@@ -137,6 +137,11 @@ def navigation_prompt(instruction: str, num_frames: int, previous: Sequence[str]
     )
 
 
+def says_done(answer: str) -> bool:
+    """Whether a parts model's answer says its part is done (it opens with `DONE`)."""
+    return answer.lstrip().startswith(DONE)
+
+
 def mark_part_starts(previous: Sequence[str], starts: Sequence[bool]) -> list[str]:
     """`previous` with each action that began a part of the instruction (the answer said "Done.",
     `starts[i]`) written "Done. <action>", as `progress_text(part_odometry=True)` reads them."""

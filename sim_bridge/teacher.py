@@ -94,13 +94,12 @@ class SightTeacherPolicy(Policy):
         done, the sight sentence it read last, the action text). A forward or vertical step is merged
         (up to `max_merge`) while the teacher would choose it again from where it leads, as its own
         flights are merged. Following another pilot (`follow`), its labels are DAgger's."""
-        self._known()
+        renderer, scene, episode, state = self._known()
         probe = self._probe()
         name = probe.choose(())
         done, sight = probe.part > self.part, probe.sentence
         count = 1
         if name in ("forward", "ascend", "descend"):
-            renderer, scene, episode, state = self._known()
             uav = UAV(scene, state.copy(), RADIUS)
             probe._situation = lambda: (renderer, scene, episode, uav.state)
             part = probe.part

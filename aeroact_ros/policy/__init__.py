@@ -18,7 +18,7 @@ from typing import Any
 
 import numpy as np
 
-from aeroact_ros.prompts import DONE, instruction_parts, mark_part_starts
+from aeroact_ros.prompts import DONE, instruction_parts, mark_part_starts, says_done
 
 EMBEDDED_DIR = Path(__file__).resolve().parent / "embedded"
 TRAIN_HINT = "aeroact-train --config config/train_embedded.yaml"
@@ -125,7 +125,7 @@ class AeroActPolicy(Policy):
             said = greedy_generate(self.model, self.processor, frames, instruction,
                                    len(self.processor.encode_answer(DONE)) - 1, self.caches, previous,
                                    part=part) if self.processor.parts else ""  # as many tokens as "Done."
-            prefix = DONE + " " if said.lstrip().startswith(DONE) else ""
+            prefix = DONE + " " if says_done(said) else ""
             prefix += told_sight(min(part + bool(prefix), len(instruction_parts(instruction)) - 1))
             text = greedy_generate(self.model, self.processor, frames, instruction, budget - SIGHT_TOKENS,
                                    self.caches, previous, answer_prefix=prefix, part=part)
@@ -138,7 +138,7 @@ class AeroActPolicy(Policy):
                             constrained=self.constrained and not (sight or note), space=self.space,
                             caches=self.caches, selection=self.selection, previous=previous, part=part)
         if tracked and self.processor.parts:
-            self._parts_said[len(previous)] = (part, text.lstrip().startswith(DONE))
+            self._parts_said[len(previous)] = (part, says_done(text))
         return text
 
     def _grammar(self, instruction: str, part: int) -> tuple[list[str], list[str]]:

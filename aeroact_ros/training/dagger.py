@@ -28,7 +28,7 @@ from PIL import Image
 from tqdm import tqdm
 
 from aeroact_ros.actions import ACTION_SPACES, action_text, changes_action, parse_action
-from aeroact_ros.prompts import DONE, mark_part_starts
+from aeroact_ros.prompts import mark_part_starts, says_done
 from aeroact_ros.training.dataset import DataConfig, Sample, instruction_for, nav_prompt, reweight, sides
 from sim_bridge.export import FRAME_DIR, frame_name
 
@@ -140,20 +140,21 @@ class TeacherPilot(_Pilot):
 
     def decide(self, frames: Sequence[np.ndarray], instruction: str, previous: Sequence[str] = ()) -> str:
         n = len(previous)
-        if n == 0:
-            self.teacher.reset()
-            self._followed = 0
+        starts = tuple(says_done(self.said[k]) for k in range(n))  # the executed answers that began a part
         for k in range(self._followed, n):  # what the learner flew since the last decision
-            self.teacher.follow(self.said[k].lstrip().startswith(DONE),
-                                [p.name for p in parse_action(previous[k], self.space)])
+            self.teacher.follow(starts[k], [p.name for p in parse_action(previous[k], self.space)])
         self._followed = n
         part = self.learner.pointer(n)  # as its decide will quote it
         done, sight, label = self.teacher.label(self.max_merge)
         learned = self.learner.decide(frames, instruction, previous)
-        starts = tuple(self.said[k].lstrip().startswith(DONE) for k in range(n))
         self.relabels[n] = Relabel((), label, tuple(previous), part, starts, sight, done)
         self.said[n] = learned
         return learned
+
+    def reset(self) -> None:
+        super().reset()
+        self.teacher.reset()
+        self._followed = 0
 
 
 @dataclass(frozen=True)
@@ -172,7 +173,7 @@ class Relabel:
 
     def agrees(self, said: str) -> bool:
         """Whether the learner's answer `said` is the label: the same action, "Done." as the label."""
-        return said.strip().endswith(self.label.strip()) and said.lstrip().startswith(DONE) == self.done
+        return said.strip().endswith(self.label.strip()) and says_done(said) == self.done
 
 
 @dataclass
