@@ -16,6 +16,9 @@ when it did not. A policy trained with `data.parts` gets its "Done." counted: ho
 episode said it against how many parts the instruction has, and how the episodes end when the
 count is right and when it is not.
 
+Last, how many episodes climb and descend in turn (three decisions in a row: an ascent, a descent,
+an ascent), and how many of those the step budget ended.
+
 Step-wise accuracy scores these decisions on the reference's states; this scores them in closed
 loop, where the policy's own earlier choices decide what it sees.
 
@@ -84,6 +87,12 @@ def trained_with_parts(out: Path) -> bool:
     return bool(read_provenance(policy).get("config", {}).get("data", {}).get("parts"))
 
 
+def yo_yos(record: dict) -> bool:
+    """Whether three decisions in a row of the episode ascend, descend and ascend."""
+    kinds = [a["primitives"][0] if a["primitives"] else "" for a in record["actions"]]
+    return any(kinds[i:i + 3] == ["ascend", "descend", "ascend"] for i in range(len(kinds) - 2))
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("out", type=Path, help="an `aeroact-eval --out` directory of simulator episodes")
@@ -117,6 +126,9 @@ def main() -> None:
         print(f"first turn ({len(bearings)} episodes turned): the landmark within 15 deg of the heading after it "
               f"{100 * np.mean(bearings <= 15):.0f} %, within 30 deg {100 * np.mean(bearings <= 30):.0f} %, "
               f"median |bearing| {np.median(bearings):.0f} deg")
+    yo = [r for r in records if yo_yos(r)]
+    print(f"climbs and descends in turn (ascend, descend, ascend): {len(yo)} of {len(records)} episodes, "
+          f"{sum(r.get('ended') == 'step budget' for r in yo)} of them ended by the step budget")
 
 
 if __name__ == "__main__":
