@@ -6,10 +6,11 @@ frames followed by the current one (AeroAct always samples the first and the cur
 """
 from __future__ import annotations
 
+import math
 import re
 from collections.abc import Sequence
 
-from aeroact_ros.actions import LABEL_PREFIX, parse_action
+from aeroact_ros.actions import ACTION_SPACES, LABEL_PREFIX, parse_action
 
 IMAGE_TOKEN = "<image>"
 MAX_INSTRUCTION_CHARS = 2000
@@ -111,7 +112,7 @@ def task_text(instruction: str, part: int | None) -> str:
 
 def navigation_prompt(instruction: str, num_frames: int, previous: Sequence[str] | None = None,
                       style: str = "paper", history: int = 6, part: int | None = None,
-                      part_odometry: bool = False) -> str:
+                      part_odometry: bool = False, takeoff_height: float | None = None) -> str:
     """Embodied-navigation prompt: the model answers "The next action is ...".
 
     style "paper" is AeroAct's prompt; "short" drops its constant boilerplate (76 of ~216 tokens).
@@ -120,11 +121,16 @@ def navigation_prompt(instruction: str, num_frames: int, previous: Sequence[str]
     `history` of them and the odometry they add up to (`progress_text`), which a drone knows
     without any extra sensor. `part` (None: the whole instruction, as the paper) quotes only the
     part being flown and the next one (`task_text`); `part_odometry`, the height gained in that
-    part too (`progress_text`).
+    part too, and (`takeoff_height` not None) how far that is from the height the part states
+    (`height_gap`).
     """
     if style not in PROMPT_STYLES:
         raise PromptError(f"prompt style must be one of {PROMPT_STYLES}, got {style!r}")
-    progress = "" if previous is None else progress_text(previous, history, part_odometry) + " "
+    stated = None
+    if part is not None and takeoff_height is not None:
+        parts = instruction_parts(instruction)
+        stated = (parts[min(part, len(parts) - 1)], takeoff_height)
+    progress = "" if previous is None else progress_text(previous, history, part_odometry, stated) + " "
     task = task_text(instruction, part)
     if style == "short":
         return f"Frames {_observations(num_frames)}. Task: {task}. {progress}Next action?"
@@ -159,20 +165,71 @@ def odometry(previous: Sequence[str]) -> tuple[float, float]:
     return climbed, straight
 
 
-def progress_text(previous: Sequence[str], history: int, part_odometry: bool = False) -> str:
+def _part_start(previous: Sequence[str]) -> int:
+    """Index of the first action of the part being flown (`mark_part_starts`; none marked: 0)."""
+    return max([i for i, t in enumerate(previous) if t.startswith(DONE)], default=0)
+
+
+#: A clause that states a height: a vertical verb, a few words without a number or a clause break,
+#: then metres ("go up about 10 metres", "come down until you are about 20 metres high").
+_HEIGHT = re.compile(r"\b(?P<verb>climb|ascend|rise|go up|gain|fly up|descend|drop|lower|come down)\b"
+                     r"(?P<between>(?:(?!\b(?:and|then)\b)[^.,;:\d]){0,40}?)"
+                     r"\b(?P<metres>\d+(?:\.\d+)?) ?(?:m|metres|meters)\b", re.IGNORECASE)
+_ABSOLUTE = re.compile(r"\b(?:to|until|altitude)\b", re.IGNORECASE)
+_DOWN = ("descend", "drop", "lower", "come down")
+
+
+def stated_height(text: str) -> tuple[bool, float] | None:
+    """(whether the height is above the ground, metres) of the first clause of `text` that states
+    one: "climb about 10 metres" -> (False, 10.0), a change; "ascend to roughly 20 metres" -> (True,
+    20.0); "descend 10 metres" -> (False, -10.0). None without one ("climb to the roof of the red
+    tower" is seen, not stated)."""
+    found = _HEIGHT.search(text)
+    if found is None:
+        return None
+    metres = float(found.group("metres"))
+    if _ABSOLUTE.search(found.group("between")):
+        return True, metres
+    return False, -metres if found.group("verb").lower() in _DOWN else metres
+
+
+def height_gap(previous: Sequence[str], part_text: str, takeoff_height: float) -> str:
+    """How far the drone is from the height its part states, in the whole vertical steps that
+    close it ("4 m to climb", "2 m to descend", "at its height"; "" when the part states none). A change
+    counts from the part's first action (marked as `progress_text` reads them), a height above the
+    ground from `takeoff_height`, the drone's height above the ground at take-off. A camera cannot
+    tell the drone's height; its own actions can. A gap of at most half a step is none, as the
+    simulator's teacher and expert level off there."""
+    stated = stated_height(part_text)
+    if stated is None:
+        return ""
+    absolute, metres = stated
+    climbed = odometry(previous)[0] if absolute else odometry(previous[_part_start(previous):])[0]
+    gap = metres - (takeoff_height if absolute else 0.0) - climbed
+    step = ACTION_SPACES["aerialvln"].steps["ascend"]  # the space `odometry` parses in
+    climb = step * max(0, math.ceil((abs(gap) - step / 2) / step))
+    if not climb:
+        return "at its height"
+    return f"{climb:g} m to {'climb' if gap > 0 else 'descend'}"
+
+
+def progress_text(previous: Sequence[str], history: int, part_odometry: bool = False,
+                  stated: tuple[str, float] | None = None) -> str:
     """What the drone has done: its last `history` merged actions (newest last), the height it has
     gained since take-off and the distance flown since its last turn or climb. `part_odometry`:
     also the height gained since the part being flown began (its first action is marked by
-    `mark_part_starts`; none marked: the first part), which "climb about 10 metres" is counted from."""
+    `mark_part_starts`; none marked: the first part), which "climb about 10 metres" is counted from,
+    and (`stated`: the part's text and the take-off height) how far from the height it states."""
+    gap = height_gap(previous, *stated) if part_odometry and stated is not None else ""
     if not previous:
-        return "You have not moved yet."
+        return f"You have not moved yet, {gap}." if gap else "You have not moved yet."
     climbed, straight = odometry(previous)
     plain = [t.removeprefix(DONE).strip() for t in previous]
     last = "; ".join(t.removeprefix(LABEL_PREFIX).rstrip(".") for t in plain[-history:]) if history > 0 else ""
     done = f"Last actions: {last}. " if last else ""
     if part_odometry:
-        start = max([i for i, t in enumerate(previous) if t.startswith(DONE)], default=0)
-        climbed_text = f"Climbed {climbed:g} m, {odometry(previous[start:])[0]:g} m of it in this part"
+        climbed_text = f"Climbed {climbed:g} m, {odometry(previous[_part_start(previous):])[0]:g} m of it in this part"
+        climbed_text += f", {gap}" if gap else ""
     else:
         climbed_text = f"Climbed {climbed:g} m"
     return f"{done}{climbed_text}; {straight:g} m forward since the last turn or climb."

@@ -59,7 +59,7 @@ class AeroActProcessor:
     def __init__(self, tokenizer: PreTrainedTokenizerBase, image_size: int = 96, patch_size: int = 16,
                  stc_grid: int = 2, prompt_style: str = "paper", action_history: int | None = None,
                  trajectory_instruction: bool = False, sight: bool = False, climb_note: str = "",
-                 parts: bool = False, part_odometry: bool = False) -> None:
+                 parts: bool = False, part_odometry: bool = False, takeoff_height: float | None = None) -> None:
         """prompt_style / action_history: the navigation prompt the model was trained on
         (`prompts.navigation_prompt`; action_history None = the paper's prompt without the
         drone's own actions); trajectory_instruction: its trajectory-reasoning prompts quoted the
@@ -68,7 +68,8 @@ class AeroActProcessor:
         first copy the height the instruction states (`DataConfig.climb_note`, its style; "": none).
         Either way its navigation answers are decoded free. parts: its navigation prompt quotes the
         part of the instruction being flown, and it says "Done." when that part is (`DataConfig.parts`);
-        part_odometry: its prompt also says how much it has climbed in that part (`DataConfig.part_odometry`)."""
+        part_odometry: its prompt also says how much it has climbed in that part (`DataConfig.part_odometry`);
+        takeoff_height: and how far it is from the height the part states (`DataConfig.takeoff_height`)."""
         self.tokenizer = tokenizer
         self.image_size = image_size
         self.patch_size = patch_size
@@ -80,6 +81,7 @@ class AeroActProcessor:
         self.climb_note = climb_note
         self.parts = parts
         self.part_odometry = part_odometry
+        self.takeoff_height = takeoff_height
         self.image_token_id = tokenizer.convert_tokens_to_ids(IMAGE_TOKEN)
         if self.image_token_id is None or self.image_token_id == tokenizer.unk_token_id:
             raise ValueError(f"tokenizer has no {IMAGE_TOKEN!r} token; build it with build_tokenizer")
@@ -102,7 +104,7 @@ class AeroActProcessor:
         if self.action_history is None:
             return navigation_prompt(instruction, num_frames, style=self.prompt_style)
         return navigation_prompt(instruction, num_frames, list(previous), self.prompt_style, self.action_history,
-                                 part if self.parts else None, self.part_odometry)
+                                 part if self.parts else None, self.part_odometry, self.takeoff_height)
 
     def trajectory_prompt(self, instruction: str, num_frames: int) -> str:
         """The trajectory-reasoning prompt ("which sub-instruction has been completed?") as trained."""
@@ -173,7 +175,8 @@ class AeroActProcessor:
         settings = {"image_size": self.image_size, "patch_size": self.patch_size, "stc_grid": self.stc_grid,
                     "prompt_style": self.prompt_style, "action_history": self.action_history,
                     "trajectory_instruction": self.trajectory_instruction, "sight": self.sight,
-                    "climb_note": self.climb_note, "parts": self.parts, "part_odometry": self.part_odometry}
+                    "climb_note": self.climb_note, "parts": self.parts, "part_odometry": self.part_odometry,
+                    "takeoff_height": self.takeoff_height}
         (directory / PROCESSOR_FILE).write_text(json.dumps(settings, indent=2) + "\n")
 
     @classmethod

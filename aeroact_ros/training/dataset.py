@@ -85,6 +85,12 @@ class DataConfig:
     # flies began ("climb about 10 metres" in a later part counts from there), the part's first
     # action marked in the history as the policy's "Done." marks it (`prompts.mark_part_starts`).
     part_odometry: bool = False
+    # With part_odometry: the prompt also says how far the drone is from the height its part
+    # states ("4 m to climb", `prompts.height_gap`); heights above the ground count from this
+    # take-off height (our simulator's START_Z, 1.5 m). None: not said. The learners climbed and
+    # descended in turn around "about 10 metres": comparing two numbers in the prompt was the one
+    # thing they did not learn (docs/learner.md).
+    takeoff_height: float | None = None
     keyframe_selection: bool = True  # KS: history from merged boundaries, else every frame
     reweight: bool = True  # LR: w(a_t) from label frequencies, else 1
     history: str = "uniform"  # uniform (K sampled) | fifo (last K) | current (only x_t)
@@ -204,7 +210,7 @@ def nav_prompt(instruction: str, num_frames: int, previous: Sequence[str], cfg: 
     if cfg.action_history is None:
         return navigation_prompt(instruction, num_frames, style=cfg.prompt_style)
     return navigation_prompt(instruction, num_frames, list(previous), cfg.prompt_style, cfg.action_history, part,
-                             cfg.part_odometry)
+                             cfg.part_odometry, cfg.takeoff_height)
 
 
 def part_pointers(record: EpisodeRecord, merged: Sequence[MergedAction]) -> list[tuple[int, bool]]:

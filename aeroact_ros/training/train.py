@@ -132,6 +132,9 @@ class RunConfig:
                                    "dagger.teacher: sight, or train with one or the other")
         if run.data.part_odometry and not run.data.parts:
             raise TrainConfigError("data.part_odometry counts the climb since the part began: it needs data.parts")
+        if run.data.takeoff_height is not None and not run.data.part_odometry:
+            raise TrainConfigError("data.takeoff_height says how far the part's climb is from its stated height: "
+                                   "it needs data.part_odometry")
         return run
 
     def to_dict(self) -> dict[str, Any]:
@@ -435,7 +438,7 @@ def train(cfg: RunConfig, resume: bool | str = False, config_path: str | None = 
     processor.prompt_style, processor.action_history = cfg.data.prompt_style, cfg.data.action_history
     processor.trajectory_instruction = cfg.data.tr_instruction
     processor.sight, processor.climb_note, processor.parts = cfg.data.sight, cfg.data.climb_note, cfg.data.parts
-    processor.part_odometry = cfg.data.part_odometry
+    processor.part_odometry, processor.takeoff_height = cfg.data.part_odometry, cfg.data.takeoff_height
     shares = built.weight_shares()
     print("loss-weight share per task: " + ", ".join(f"{t} {100 * v:.1f} %" for t, v in shares.items())
           + f" ({built.task_counts})", flush=True)
