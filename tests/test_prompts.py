@@ -129,3 +129,57 @@ def test_part_odometry_counts_the_climb_since_the_marked_start_of_the_part():
     assert progress_text(previous, 2, part_odometry=True).startswith("Last actions: ascend 4 units; ascend 2 units. "
                                                                      "Climbed 12 m, 12 m of it in this part")
     assert progress_text(marked, 2) == progress_text(previous, 2)  # without it, the marks change nothing
+
+
+def test_stated_height_reads_the_simulators_height_clauses_and_plain_ones():
+    from aeroact_ros.prompts import stated_height
+    from sim_bridge.episodes import generate_episodes
+    from sim_bridge.instructions import TEMPLATES
+
+    for kind, absolute in (("climb_by", False), ("climb_to", True), ("descend", True)):
+        for template in TEMPLATES[kind]:
+            assert stated_height(f"Take off and {template.format(h=15)}, then turn left.") == (absolute, 15.0), template
+    for template in TEMPLATES["climb_roof"]:  # a roof's height is seen, not stated
+        assert stated_height(template.format(x="the red tower") + " and fly about 40 metres towards it.") is None
+    assert stated_height("Descend 10 meters and land.") == (False, -10.0)
+    assert stated_height("Fly about 40 metres towards the river.") is None
+    assert stated_height("Climb to the roof, then fly 30 m on.") is None  # the number is another clause's
+    for episode in generate_episodes("val_unseen", 30, 0):  # every part's clause, as the episode states it
+        for sub in episode.sub_instructions:
+            altitude = sub.spec.get("altitude") or {}
+            want = {"climb_by": (False, altitude.get("h")), "climb_to": (True, altitude.get("h")),
+                    "descend": (True, altitude.get("h"))}.get(altitude.get("kind"))
+            assert stated_height(sub.text) == (None if want is None else (want[0], float(want[1])))
+
+
+def test_height_gap_counts_the_vertical_steps_to_the_parts_stated_height():
+    from aeroact_ros.prompts import height_gap, mark_part_starts, progress_text
+
+    up = "The next action is ascend 6 units."
+    assert height_gap([], "Climb about 10 metres.", 1.5) == "10 m to climb"
+    assert height_gap([up], "Climb about 10 metres.", 1.5) == "4 m to climb"
+    assert height_gap([up, "The next action is ascend 4 units."], "Climb about 10 metres.", 1.5) == "at its height"
+    assert height_gap([up, up], "Climb about 10 metres.", 1.5) == "2 m to descend"
+    # above the ground: counted from the take-off height; within half a step (1 m) is there
+    assert height_gap([up], "Ascend to roughly 10 metres.", 1.5) == "2 m to climb"  # 2.5 m short: one more step
+    assert height_gap([up, "The next action is ascend 2 units."], "Ascend to roughly 10 metres.", 1.5) == "at its height"
+    assert height_gap([up], "Descend to about 5 metres.", 0.0) == "at its height"
+    # a change counts from the part's first action; a part that states no height has no gap
+    marked = mark_part_starts([up, up, "The next action is ascend 4 units."], [False, False, True])
+    assert height_gap(marked, "Climb about 10 metres.", 1.5) == "6 m to climb"
+    assert height_gap(marked, "Ascend to roughly 10 metres.", 1.5) == "8 m to descend"
+    assert height_gap(marked, "Turn left to face the river.", 1.5) == ""
+    text = progress_text(marked, 1, part_odometry=True, stated=("Climb about 10 metres.", 1.5))
+    assert text == "Last actions: ascend 4 units. Climbed 16 m, 4 m of it in this part, 6 m to climb; 0 m forward since the last turn or climb."
+    assert progress_text([], 1, True, ("Climb about 10 metres.", 1.5)) == "You have not moved yet, 10 m to climb."
+    assert progress_text(marked, 1, part_odometry=True) == progress_text(marked, 1, True, ("Turn left.", 1.5))
+
+
+def test_navigation_prompt_says_the_gap_of_the_part_being_flown():
+    text = "Take off and climb about 10 metres. Turn left to face the river. Climb about 4 metres and stop."
+    previous = ["The next action is ascend 6 units.", "Done. The next action is turn left 15 degrees."]
+    assert "6 m of it in this part, 4 m to climb;" in navigation_prompt(text, 2, previous[:1], "short", 6, 0, True, 1.5)
+    assert "0 m of it in this part;" in navigation_prompt(text, 2, previous, "short", 6, 1, True, 1.5)
+    assert "0 m of it in this part, 4 m to climb;" in navigation_prompt(text, 2, previous, "short", 6, 2, True, 1.5)
+    # without a take-off height (the checkpoints before it) the prompt is as it was
+    assert "to climb" not in navigation_prompt(text, 2, previous[:1], "short", 6, 0, True)

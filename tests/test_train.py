@@ -63,6 +63,8 @@ def test_config_validation_and_overrides(tmp_path):
             RunConfig.from_dict({"data": data, "dagger": sight})
     assert RunConfig.from_dict({"data": {"sight": True, "parts": True, "action_history": 6}, "dagger": sight}).dagger == \
         DaggerConfig(**sight)
+    with pytest.raises(TrainConfigError, match="data.takeoff_height .* needs data.part_odometry"):
+        RunConfig.from_dict({"data": {"parts": True, "action_history": 6, "takeoff_height": 1.5}})
 
 
 TINY_MODEL = {
@@ -215,13 +217,16 @@ def test_a_parts_run_saves_its_pointer_format_and_weighs_the_done_answers(tmp_pa
     from aeroact_ros.training import train as train_module
 
     recipe = tiny_recipe(tmp_path, 2, max_steps=10, logging_steps=5, save_steps=100)
-    recipe["data"].update(parts=True, done_weight=3.0, action_history=2, prompt_style="short", part_odometry=True)
+    recipe["data"].update(parts=True, done_weight=3.0, action_history=2, prompt_style="short", part_odometry=True,
+                          takeoff_height=1.5)
     commits = iter(["at-start", "at-end"])  # a commit made while a run trains is not the code it ran
     monkeypatch.setattr(train_module, "git_commit", lambda: next(commits))
     provenance = train(RunConfig.from_dict(recipe))
     assert provenance["git_commit"] == "at-start"
     assert AeroActProcessor.from_pretrained(tmp_path / "model").parts
-    assert AeroActProcessor.from_pretrained(tmp_path / "model").part_odometry
+    saved = AeroActProcessor.from_pretrained(tmp_path / "model")
+    assert saved.part_odometry and saved.takeoff_height == 1.5  # its prompt says the part's height gap
+    assert "to climb" in saved.navigation_prompt("Climb about 10 metres. Stop.", 1, ["The next action is ascend 2 units."])
     share = provenance["done_share"]
     assert 0 < share["samples"] < share["weight"] < 1  # each "Done." weighs 3 times another answer
     assert 'answers that say "Done."' in capsys.readouterr().out
