@@ -165,7 +165,7 @@ def odometry(previous: Sequence[str]) -> tuple[float, float]:
     return climbed, straight
 
 
-def _part_start(previous: Sequence[str]) -> int:
+def part_start(previous: Sequence[str]) -> int:
     """Index of the first action of the part being flown (`mark_part_starts`; none marked: 0)."""
     return max([i for i, t in enumerate(previous) if t.startswith(DONE)], default=0)
 
@@ -204,7 +204,7 @@ def height_gap(previous: Sequence[str], part_text: str, takeoff_height: float) -
     if stated is None:
         return ""
     absolute, metres = stated
-    climbed = odometry(previous)[0] if absolute else odometry(previous[_part_start(previous):])[0]
+    climbed = odometry(previous)[0] if absolute else odometry(previous[part_start(previous):])[0]
     gap = metres - (takeoff_height if absolute else 0.0) - climbed
     step = ACTION_SPACES["aerialvln"].steps["ascend"]  # the space `odometry` parses in
     climb = step * max(0, math.ceil((abs(gap) - step / 2) / step))
@@ -228,7 +228,7 @@ def progress_text(previous: Sequence[str], history: int, part_odometry: bool = F
     last = "; ".join(t.removeprefix(LABEL_PREFIX).rstrip(".") for t in plain[-history:]) if history > 0 else ""
     done = f"Last actions: {last}. " if last else ""
     if part_odometry:
-        climbed_text = f"Climbed {climbed:g} m, {odometry(previous[_part_start(previous):])[0]:g} m of it in this part"
+        climbed_text = f"Climbed {climbed:g} m, {odometry(previous[part_start(previous):])[0]:g} m of it in this part"
         climbed_text += f", {gap}" if gap else ""
     else:
         climbed_text = f"Climbed {climbed:g} m"

@@ -9,7 +9,7 @@
 # 1 779 + 1 752 + 626 s; then two DAgger rounds relabelled by the sight teacher, 4 187 s with the
 # val_seen selection: about 4.7 h in all. Every stage writes PROVENANCE.json beside its
 # checkpoint; the last one is what ships:
-#   cp runs/shipped/dagger/* aeroact_ros/policy/embedded/
+#   cp runs/shipped/height/* aeroact_ros/policy/embedded/
 #
 #   scripts/train_shipped.sh            # log: runs/train_shipped.log
 #   tail -f runs/train_shipped.log
@@ -76,7 +76,19 @@ run() {
     --set data.part_odometry=true --set train.init_from="$R/taught2" --set train.max_steps=0 \
     --set dagger.rounds=2 --set dagger.teacher=sight --set dagger.beta=0 --set dagger.episodes=300 \
     --set dagger.steps=1200 --set dagger.select=val_seen --set dagger.select_episodes=40
-  echo "== finished $(date -u +%FT%TZ): $R/dagger is the shipped checkpoint"
+  # 8. The height gap in the prompt ("4 m to climb", data.takeoff_height): two more DAgger rounds
+  #    from stage 7's model, on the states stage 7's rounds flew (their collections, linked in and
+  #    reused by --resume; the prompts are rebuilt with the gap, the labels are the teacher's).
+  if [ ! -f "$R/height/model.safetensors" ] && [ ! -d "$R/height_work/dagger-1" ]; then
+    mkdir -p "$R/height_work" && cp -al "$R/dagger_work/dagger-1" "$R/dagger_work/dagger-2" "$R/height_work/"
+  fi
+  train height config/train_embedded_turns_warm.yaml --set data.parts=true --set data.done_weight=5 \
+    --set data.sight=true --set data.transition_weight=3 --set data.merge_turns=false --set export.teacher=true \
+    --set data.part_odometry=true --set data.takeoff_height=1.5 --set train.init_from="$R/dagger" \
+    --set train.max_steps=0 --set dagger.rounds=2 --set dagger.teacher=sight --set dagger.beta=0 \
+    --set dagger.episodes=300 --set dagger.steps=1000 --set dagger.select=val_seen --set dagger.select_episodes=40 \
+    --resume
+  echo "== finished $(date -u +%FT%TZ): $R/height is the shipped checkpoint"
 }
 
 run >"$LOG" 2>&1 &

@@ -170,7 +170,8 @@ def test_height_gap_counts_the_vertical_steps_to_the_parts_stated_height():
     assert height_gap(marked, "Ascend to roughly 10 metres.", 1.5) == "8 m to descend"
     assert height_gap(marked, "Turn left to face the river.", 1.5) == ""
     text = progress_text(marked, 1, part_odometry=True, stated=("Climb about 10 metres.", 1.5))
-    assert text == "Last actions: ascend 4 units. Climbed 16 m, 4 m of it in this part, 6 m to climb; 0 m forward since the last turn or climb."
+    assert text == ("Last actions: ascend 4 units. Climbed 16 m, 4 m of it in this part, 6 m to climb; "
+                    "0 m forward since the last turn or climb.")
     assert progress_text([], 1, True, ("Climb about 10 metres.", 1.5)) == "You have not moved yet, 10 m to climb."
     assert progress_text(marked, 1, part_odometry=True) == progress_text(marked, 1, True, ("Turn left.", 1.5))
 
