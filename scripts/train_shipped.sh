@@ -7,8 +7,9 @@
 # plus the export (~4 min), its sights (~2 min) and the tower's dense pre-training (~7 min); then
 # the sight teacher's flights (~7 min), the two runs taught on them and the head fitted again,
 # 1 779 + 1 752 + 626 s; then two DAgger rounds relabelled by the sight teacher, 4 187 s with the
-# val_seen selection: about 4.7 h in all. Every stage writes PROVENANCE.json beside its
-# checkpoint; the last one is what ships:
+# val_seen selection; then two more with the height gap in the prompt on those rounds' states,
+# 1 497 + 2 263 s of training plus the selection: about 5.9 h in all. Every stage writes
+# PROVENANCE.json beside its checkpoint; the last one is what ships:
 #   cp runs/shipped/height/* aeroact_ros/policy/embedded/
 #
 #   scripts/train_shipped.sh            # log: runs/train_shipped.log
