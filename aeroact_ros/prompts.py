@@ -97,15 +97,20 @@ def instruction_parts(instruction: str) -> list[str]:
     return parts
 
 
+def part_index(parts: Sequence[str], part: int) -> int:
+    """The index into `parts` of the pointer `part`: a pointer past the end stays at the last part."""
+    if isinstance(part, bool) or not isinstance(part, int) or part < 0:
+        raise PromptError(f"part must be a non-negative int, got {part!r}")
+    return min(part, len(parts) - 1)
+
+
 def task_text(instruction: str, part: int | None) -> str:
     """The task as the navigation prompt quotes it: the whole instruction, or (`part`: the pointer
     of a model trained with parts) the part being flown and the one after it."""
     if part is None:
         return f'"{clean_text(instruction)}"'
     parts = instruction_parts(instruction)
-    if isinstance(part, bool) or not isinstance(part, int) or part < 0:
-        raise PromptError(f"part must be a non-negative int, got {part!r}")
-    now = min(part, len(parts) - 1)
+    now = part_index(parts, part)
     after = f'Then: "{parts[now + 1]}"' if now + 1 < len(parts) else "Then: nothing more"
     return f'"{parts[now]}". {after}'
 
@@ -129,7 +134,7 @@ def navigation_prompt(instruction: str, num_frames: int, previous: Sequence[str]
     stated = None
     if part is not None and takeoff_height is not None:
         parts = instruction_parts(instruction)
-        stated = (parts[min(part, len(parts) - 1)], takeoff_height)
+        stated = (parts[part_index(parts, part)], takeoff_height)
     progress = "" if previous is None else progress_text(previous, history, part_odometry, stated) + " "
     task = task_text(instruction, part)
     if style == "short":
@@ -193,24 +198,32 @@ def stated_height(text: str) -> tuple[bool, float] | None:
     return False, -metres if found.group("verb").lower() in _DOWN else metres
 
 
-def height_gap(previous: Sequence[str], part_text: str, takeoff_height: float) -> str:
-    """How far the drone is from the height its part states, in the whole vertical steps that
-    close it ("4 m to climb", "2 m to descend", "at its height"; "" when the part states none). A change
-    counts from the part's first action (marked as `progress_text` reads them), a height above the
-    ground from `takeoff_height`, the drone's height above the ground at take-off. A camera cannot
-    tell the drone's height; its own actions can. A gap of at most half a step is none, as the
-    simulator's teacher and expert level off there."""
+def height_to_go(previous: Sequence[str], part_text: str, takeoff_height: float) -> float | None:
+    """How far the drone is from the height its part states, in metres of the whole vertical steps
+    that close it (positive: below it; 0 within half a step, where the simulator's teacher and
+    expert level off; None when the part states none). A change counts from the part's first
+    action (marked as `progress_text` reads them), a height above the ground from
+    `takeoff_height`, the drone's height above the ground at take-off."""
     stated = stated_height(part_text)
     if stated is None:
-        return ""
+        return None
     absolute, metres = stated
     climbed = odometry(previous)[0] if absolute else odometry(previous[part_start(previous):])[0]
     gap = metres - (takeoff_height if absolute else 0.0) - climbed
     step = ACTION_SPACES["aerialvln"].steps["ascend"]  # the space `odometry` parses in
-    climb = step * max(0, math.ceil((abs(gap) - step / 2) / step))
-    if not climb:
+    steps = max(0, math.ceil((abs(gap) - step / 2) / step))
+    return math.copysign(step * steps, gap) if steps else 0.0
+
+
+def height_gap(previous: Sequence[str], part_text: str, takeoff_height: float) -> str:
+    """`height_to_go` as the prompt says it: "4 m to climb", "2 m to descend", "at its height"; ""
+    when the part states no height. A camera cannot tell the drone's height; its own actions can."""
+    to_go = height_to_go(previous, part_text, takeoff_height)
+    if to_go is None:
+        return ""
+    if not to_go:
         return "at its height"
-    return f"{climb:g} m to {'climb' if gap > 0 else 'descend'}"
+    return f"{abs(to_go):g} m to {'climb' if to_go > 0 else 'descend'}"
 
 
 def progress_text(previous: Sequence[str], history: int, part_odometry: bool = False,

@@ -2,11 +2,11 @@
 """How often the sight teacher's DAgger labels agree with the height gap the prompt states.
 
 Reads each round's `dagger-R/dagger.json` in a DAgger work directory and, for every relabelled
-decision in a part whose words state a height (`prompts.stated_height`) that does not say "Done.",
-builds the gap the prompt states there (`prompts.height_gap`, from the decision's history and
-part) and counts whether the label climbs when the gap says climb, descends when it says descend
-and does neither at the part's height. Disagreements are split by whether the part has already
-flown forward: the teacher corrects the height only until it has faced the part's landmark.
+decision in a part whose words state a height that does not say "Done.", builds the gap the
+prompt states there (`prompts.height_to_go`, from the decision's history and part) and counts
+whether the label climbs when the gap says climb, descends when it says descend and does neither
+at the part's height. Disagreements are split by whether the part has already flown forward: the
+teacher corrects the height only until it has faced the part's landmark.
 
     .venv/bin/python scripts/gap_agreement.py runs/hdagger_work --takeoff-height 1.5
 """
@@ -16,14 +16,13 @@ import argparse
 import json
 from pathlib import Path
 
-from aeroact_ros.actions import LABEL_PREFIX, parse_action
-from aeroact_ros.prompts import DONE, height_gap, instruction_parts, mark_part_starts, part_start, stated_height
+from aeroact_ros.actions import parse_action
+from aeroact_ros.prompts import DONE, height_to_go, instruction_parts, mark_part_starts, part_index, part_start
 
 
-def vertical(text: str) -> str:
-    """"ascend" / "descend" for a climb or descent, "other" for any other action text."""
-    name = text.removeprefix(DONE).strip().removeprefix(LABEL_PREFIX).split()[0]
-    return name if name in ("ascend", "descend") else "other"
+def primitives(text: str) -> list[str]:
+    """The primitive names of an action text, "Done." or not."""
+    return [p.name for p in parse_action(text.removeprefix(DONE).strip())]
 
 
 def main() -> None:
@@ -39,18 +38,17 @@ def main() -> None:
         for episode in json.loads(path.read_text())["episodes"]:
             parts = instruction_parts(episode["instruction"])
             for d in episode["decisions"]:
-                text = parts[min(d["part"], len(parts) - 1)]
-                if d["done"] or stated_height(text) is None:
-                    continue
                 previous = mark_part_starts(d["previous"], d["starts"]) if d["starts"] else list(d["previous"])
-                gap = height_gap(previous, text, args.takeoff_height)
-                want = "ascend" if gap.endswith("climb") else "descend" if gap.endswith("descend") else "other"
+                to_go = height_to_go(previous, parts[part_index(parts, d["part"])], args.takeoff_height)
+                if d["done"] or to_go is None:
+                    continue
+                want = "ascend" if to_go > 0 else "descend" if to_go < 0 else None
+                said = primitives(d["label"])[0]
                 total += 1
-                if vertical(d["label"]) == want:
+                if said == want or (want is None and said not in ("ascend", "descend")):
                     agree += 1
                     continue
-                after_forward += any(p.name == "forward" for t in previous[part_start(previous):]
-                                     for p in parse_action(t.removeprefix(DONE).strip()))
+                after_forward += any(name == "forward" for t in previous[part_start(previous):] for name in primitives(t))
         print(f"{path.parent.name}: the label agrees with the gap in {agree} of {total} decisions "
               f"({100 * agree / max(1, total):.1f} %); of the {total - agree} others, {after_forward} come after "
               f"the part has flown forward")

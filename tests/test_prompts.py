@@ -153,7 +153,7 @@ def test_stated_height_reads_the_simulators_height_clauses_and_plain_ones():
 
 
 def test_height_gap_counts_the_vertical_steps_to_the_parts_stated_height():
-    from aeroact_ros.prompts import height_gap, mark_part_starts, progress_text
+    from aeroact_ros.prompts import height_gap, height_to_go, mark_part_starts, progress_text
 
     up = "The next action is ascend 6 units."
     assert height_gap([], "Climb about 10 metres.", 1.5) == "10 m to climb"
@@ -169,6 +169,8 @@ def test_height_gap_counts_the_vertical_steps_to_the_parts_stated_height():
     assert height_gap(marked, "Climb about 10 metres.", 1.5) == "6 m to climb"
     assert height_gap(marked, "Ascend to roughly 10 metres.", 1.5) == "8 m to descend"
     assert height_gap(marked, "Turn left to face the river.", 1.5) == ""
+    assert [height_to_go(marked, t, 1.5) for t in ("Climb about 10 metres.", "Ascend to roughly 10 metres.",
+                                                    "Turn left.")] == [6.0, -8.0, None]
     text = progress_text(marked, 1, part_odometry=True, stated=("Climb about 10 metres.", 1.5))
     assert text == ("Last actions: ascend 4 units. Climbed 16 m, 4 m of it in this part, 6 m to climb; "
                     "0 m forward since the last turn or climb.")
