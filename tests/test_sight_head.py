@@ -210,3 +210,48 @@ def test_a_head_trains_on_an_exports_sights_and_is_saved_beside_the_checkpoint(t
     proc.save_pretrained(tmp_path / "bare")
     with pytest.raises(EvalError, match="no sight head"):
         head_reader(str(tmp_path / "bare"))
+
+
+def test_a_head_also_trains_on_the_states_a_learner_flew(tmp_path):
+    """A DAgger collection (frames + dagger.json, as `collect_round` writes one) adds each decision's
+    own frame with the true sight its relabel read there."""
+    import shutil
+
+    from tiny_model import tiny_model
+
+    from aeroact_ros.training.dagger import DAGGER_FILE
+    from aeroact_ros.training.sight_head import frame_sights, main
+    from sim_bridge.export import FRAME_DIR, export, frame_name, load_dataset
+
+    data = tmp_path / "export"
+    export("train", 2, data, seed=0, image_size=32, progress=False)
+    demo = load_dataset(data, "train")[0]
+    collection = tmp_path / "work" / "dagger-1"
+    (collection / "dagger1-e" / FRAME_DIR).mkdir(parents=True)
+    for i in range(3):
+        shutil.copy(demo.frames[i], collection / "dagger1-e" / FRAME_DIR / frame_name(i))
+    said = ["The river is not in view.", "The river is to your left, about 60 metres away.", ""]
+    decisions = [{"frames": list(range(i + 1)), "label": "The next action is turn left 15 degrees.", "previous": [],
+                  "part": 0, "starts": [], "sight": s, "done": False} for i, s in enumerate(said)]
+    (collection / DAGGER_FILE).write_text(json.dumps({"summary": {}, "episodes": [
+        {"episode_id": "dagger1-e", "instruction": "Fly to the river.", "frames": 3, "decisions": decisions}]}))
+
+    records, sights = frame_sights([data], [collection])
+    assert [r.episode_id for r in records][-1] == "dagger1-e"
+    # The decision's own frame is its last; a decision without a sight (an expert relabel) adds none.
+    assert sights[("dagger1-e", 0)] == said[0] and sights[("dagger1-e", 1)] == said[1]
+    assert ("dagger1-e", 2) not in sights and sights[(demo.episode_id, 0)] == demo.sights[0]
+    with pytest.raises(FileNotFoundError, match="work_dir/dagger-<r>"):
+        frame_sights([data], [tmp_path / "work"])
+
+    model, proc = tiny_model("Turn left to face the park.", 0)
+    model.save_pretrained(tmp_path / "ckpt")
+    proc.sight = True
+    proc.save_pretrained(tmp_path / "ckpt")
+    (tmp_path / "ckpt" / "PROVENANCE.json").write_text(json.dumps({"steps": 7}))
+    assert main(["--policy", str(tmp_path / "ckpt"), "--data", str(data), "--dagger", str(collection),
+                 "--steps", "10", "--width", "16"]) == 0
+    head = SightHead.load(tmp_path / "ckpt")
+    assert head.dims["width"] == 16
+    entry = json.loads((tmp_path / "ckpt" / "PROVENANCE.json").read_text())["sight_head"]
+    assert entry["dagger_dirs"] == str(collection) and entry["width"] == 16

@@ -262,6 +262,15 @@ def _records(out: Path, flown: Sequence[dict[str, Any]]) -> list[DaggerRecord]:
             for f in flown]
 
 
+def load_collection(out: Path) -> Collected:
+    """A round's collection as `collect_round` wrote it to `out` (frames + dagger.json)."""
+    saved = Path(out) / DAGGER_FILE
+    if not saved.is_file():
+        raise FileNotFoundError(f"{saved}: not a DAgger round's collection (a training run's work_dir/dagger-<r>)")
+    stored = json.loads(saved.read_text())
+    return Collected(_records(Path(out), stored["episodes"]), stored["summary"])
+
+
 def collect_round(model_dir: Path, r: int, cfg: DaggerConfig, data: DataConfig, image_size: int,
                   out: Path, resume: bool | str = False) -> Collected:
     """Fly `cfg.episodes` training episodes with the model in `model_dir` and relabel them; written to
@@ -270,8 +279,7 @@ def collect_round(model_dir: Path, r: int, cfg: DaggerConfig, data: DataConfig, 
 
     saved = out / DAGGER_FILE
     if resume and saved.is_file():
-        stored = json.loads(saved.read_text())
-        return Collected(_records(out, stored["episodes"]), stored["summary"])
+        return load_collection(out)
     beta = cfg.beta ** r
     eval_cfg = flight_config(data, image_size, split="train", episodes=cfg.episodes, seed=cfg.seed + r,
                              max_steps=cfg.max_steps)

@@ -56,28 +56,44 @@ def accuracy(head: SightHead, tokens: torch.Tensor, labels: torch.Tensor) -> dic
             "sentence": 100.0 * whole.float().mean().item()}
 
 
-def train_sight_head(policy_dir: str | Path, data_dirs: Sequence[str | Path], steps: int = 3000, batch: int = 512,
-                     lr: float = 2e-3, seed: int = 0) -> tuple[SightHead, dict[str, float]]:
-    """Fit the head on the train-split sights of `data_dirs` (an export, and its recovery flights'
-    too, whose frames are off the route); returns it and its held-out accuracy."""
-    from aeroact_ros.policy.modeling import AeroActForCausalLM
+def frame_sights(data_dirs: Sequence[str | Path], dagger_dirs: Sequence[str | Path] = ()) -> tuple[list, dict]:
+    """(the episodes, {(episode id, frame index): true sight sentence}) of the train-split sights of
+    `data_dirs` (an export, and its recovery flights' too, whose frames are off the route) and of
+    the DAgger collections `dagger_dirs` (the states a learner flew itself: each decision's own
+    frame, with the sentence its sight-teacher relabel read there)."""
+    from aeroact_ros.training.dagger import load_collection
     from sim_bridge.export import load_dataset
+
+    records = [r for d in data_dirs for r in load_dataset(d, "train") if r.sights]
+    sights = {(r.episode_id, i): s for r in records for i, s in enumerate(r.sights[:len(r.frames)])}
+    for d in dagger_dirs:
+        flown = [r for r in load_collection(Path(d)).records if any(x.sight for x in r.decisions)]
+        records += flown
+        sights.update({(r.episode_id, x.frames[-1]): x.sight for r in flown for x in r.decisions if x.frames and x.sight})
+    return records, sights
+
+
+def train_sight_head(policy_dir: str | Path, data_dirs: Sequence[str | Path], steps: int = 3000, batch: int = 512,
+                     lr: float = 2e-3, seed: int = 0, dagger_dirs: Sequence[str | Path] = (),
+                     width: int = 64) -> tuple[SightHead, dict[str, float]]:
+    """Fit the head (`width` wide) on the sights of `data_dirs` and `dagger_dirs` (`frame_sights`);
+    returns it and its held-out accuracy."""
+    from aeroact_ros.policy.modeling import AeroActForCausalLM
     from sim_bridge.recovery import demonstration_of
     from sim_bridge.world import PALETTE
 
     torch.manual_seed(seed)
     model = AeroActForCausalLM.from_pretrained(policy_dir)
     vision = model.config.vision_config
-    records = [r for d in data_dirs for r in load_dataset(d, "train") if r.sights]
+    records, sights = frame_sights(data_dirs, dagger_dirs)
     if not records:
-        raise SystemExit(f"{', '.join(map(str, data_dirs))}: no sights.json of a train split: run aeroact-sim-export "
-                         "--sights-only with the export's --split/--episodes/--seed/--out")
+        raise SystemExit(f"{', '.join(map(str, [*data_dirs, *dagger_dirs]))}: no sights.json of a train split: run "
+                         "aeroact-sim-export --sights-only with the export's --split/--episodes/--seed/--out")
     colours = sorted(PALETTE)
-    sentences = {(r.episode_id, i, m): mirror_text(s) if m else s
-                 for r in records for i, s in enumerate(r.sights[:len(r.frames)]) for m in (False, True)}
+    sentences = {(e, i, m): mirror_text(s) if m else s for (e, i), s in sights.items() for m in (False, True)}
     kinds = sorted({landmark_words(parse_sight(s)[0], colours)[1] for s in sentences.values() if parse_sight(s)})
     metres = sorted({p[2] for s in sentences.values() if (p := parse_sight(s)) and p[2] is not None})
-    head = SightHead(vision.hidden_size, (vision.image_size // vision.patch_size) ** 2, colours, kinds, metres)
+    head = SightHead(vision.hidden_size, (vision.image_size // vision.patch_size) ** 2, colours, kinds, metres, width)
     keys = [k for k, s in sentences.items() if sight_labels(s, head) is not None]
     store = FrameStore(records, vision.image_size)
     frames = [store.get(*k) for k in tqdm(keys, desc="frames", unit="frame")]
@@ -119,16 +135,22 @@ def main(argv: Sequence[str] | None = None) -> int:
     p.add_argument("--data", required=True, nargs="+", metavar="DIR",
                    help="aeroact-sim-export directories with sights.json (an export, and its recovery flights' "
                         "beside it: <dir>-recovery)")
+    p.add_argument("--dagger", nargs="+", default=[], metavar="DIR",
+                   help="DAgger collections relabelled by the sight teacher (a run's work_dir/dagger-<r>): the "
+                        "states the learner flew itself, each decision's frame with its true sight")
     p.add_argument("--steps", type=int, default=3000, help="training steps (batch 512)")
+    p.add_argument("--width", type=int, default=64, help="the head's width (its name, patch and attention features)")
     p.add_argument("--lr", type=float, default=2e-3)
     p.add_argument("--out", help="where to save the head (default: the checkpoint directory)")
     args = p.parse_args(argv)
     start, commit = time.time(), git_commit()  # the code this run runs
-    head, scores = train_sight_head(args.policy, args.data, args.steps, lr=args.lr)
+    head, scores = train_sight_head(args.policy, args.data, args.steps, lr=args.lr, dagger_dirs=args.dagger,
+                                    width=args.width)
     out = Path(args.out or args.policy)
     out.mkdir(parents=True, exist_ok=True)
     head.save(out)
-    record_provenance(out, {"data_dir": " ".join(args.data), "steps": args.steps, "lr": args.lr, "held_out": scores,
+    record_provenance(out, {"data_dir": " ".join(args.data), "dagger_dirs": " ".join(args.dagger), "width": args.width,
+                            "steps": args.steps, "lr": args.lr, "held_out": scores,
                             "wall_time_s": round(time.time() - start, 1), "git_commit": commit})
     print(f"saved {out}: held out " + ", ".join(f"{k} {v:.1f} %" for k, v in scores.items()) +
           f" ({time.time() - start:.0f} s)")
