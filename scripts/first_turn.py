@@ -17,7 +17,9 @@ episode said it against how many parts the instruction has, and how the episodes
 count is right and when it is not.
 
 Last, how many episodes climb and descend in turn (three decisions in a row: an ascent, a descent,
-an ascent), and how many of those the step budget ended.
+an ascent), and how many of those the step budget ended; and how many turn back the way they have
+just turned while their own sight says the landmark is only slightly off-centre (a sight policy's
+decisions; the sight teacher flies forward there), and how many of those 30 turns in a row ended.
 
 Step-wise accuracy scores these decisions on the reference's states; this scores them in closed
 loop, where the policy's own earlier choices decide what it sees.
@@ -93,6 +95,19 @@ def yo_yos(record: dict) -> bool:
     return any(kinds[i:i + 3] == ["ascend", "descend", "ascend"] for i in range(len(kinds) - 2))
 
 
+def undone_turns(record: dict) -> int:
+    """How many decisions turn back the way the decision before turned, their sight saying the
+    landmark is slightly to that side ("The river is slightly to your left, ..." after a right turn)."""
+    undone = 0
+    for before, now in zip(record["actions"], record["actions"][1:]):
+        turned, turn = before["primitives"][:1], now["primitives"][:1]
+        sight = now["text"].removeprefix(DONE).strip().rpartition(LABEL_PREFIX)[0]
+        side = "left" if turn == ["turn_left"] else "right" if turn == ["turn_right"] else None
+        if side and turned == [f"turn_{'right' if side == 'left' else 'left'}"] and f"is slightly to your {side}" in sight:
+            undone += 1
+    return undone
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("out", type=Path, help="an `aeroact-eval --out` directory of simulator episodes")
@@ -129,6 +144,11 @@ def main() -> None:
     yo = [r for r in records if yo_yos(r)]
     print(f"climbs and descends in turn (ascend, descend, ascend): {len(yo)} of {len(records)} episodes, "
           f"{sum(r.get('ended') == 'step budget' for r in yo)} of them ended by the step budget")
+    undone = [undone_turns(r) for r in records]
+    back = [r for r, n in zip(records, undone) if n]
+    print(f"turns back the way it just turned, the landmark slightly to that side: {sum(undone)} decisions in "
+          f"{len(back)} of {len(records)} episodes, {sum(r.get('ended') == 'forced stop' for r in back)} of them "
+          "ended by the forced stop")
 
 
 if __name__ == "__main__":

@@ -8,9 +8,10 @@
 # the sight teacher's flights (~7 min), the two runs taught on them and the head fitted again,
 # 1 779 + 1 752 + 626 s; then two DAgger rounds relabelled by the sight teacher, 4 187 s with the
 # val_seen selection; then two more with the height gap in the prompt on those rounds' states,
-# 1 497 + 2 263 s of training plus the selection: about 5.9 h in all. Every stage writes
-# PROVENANCE.json beside its checkpoint; the last one is what ships:
-#   cp runs/shipped/height/* aeroact_ros/policy/embedded/
+# 1 497 + 2 263 s of training plus the selection; then a third, gentler round on the states the
+# model flies (about 7 minutes of flying, 687 s of training, the selection): about 6.3 h in all.
+# Every stage writes PROVENANCE.json beside its checkpoint; the last one is what ships:
+#   cp runs/shipped/own/* aeroact_ros/policy/embedded/
 #
 #   scripts/train_shipped.sh            # log: runs/train_shipped.log
 #   tail -f runs/train_shipped.log
@@ -89,7 +90,20 @@ run() {
     --set train.max_steps=0 --set dagger.rounds=2 --set dagger.teacher=sight --set dagger.beta=0 \
     --set dagger.episodes=300 --set dagger.steps=1000 --set dagger.select=val_seen --set dagger.select_episodes=40 \
     --resume
-  echo "== finished $(date -u +%FT%TZ): $R/height is the shipped checkpoint"
+  # 9. A third round on the model's own states, gentler: stage 8's rounds (checkpoints copied, collections
+  #    linked) are resumed as they are, and round 3 flies 300 new training episodes with stage 8's
+  #    model, then trains 500 steps at a third of the learning rate; the val_seen selection ships it.
+  if [ ! -f "$R/own/model.safetensors" ] && [ ! -d "$R/own_work/round-2" ]; then
+    mkdir -p "$R/own_work" && cp -r "$R/height_work"/round-{0,1,2} "$R/own_work/" \
+      && cp -al "$R/height_work"/dagger-{1,2} "$R/own_work/"
+  fi
+  train own config/train_embedded_turns_warm.yaml --set data.parts=true --set data.done_weight=5 \
+    --set data.sight=true --set data.transition_weight=3 --set data.merge_turns=false --set export.teacher=true \
+    --set data.part_odometry=true --set data.takeoff_height=1.5 --set train.init_from="$R/dagger" \
+    --set train.max_steps=0 --set dagger.rounds=3 --set dagger.teacher=sight --set dagger.beta=0 \
+    --set dagger.episodes=300 --set dagger.steps=500 --set dagger.learning_rate=1.0e-4 --set dagger.select=val_seen \
+    --set dagger.select_episodes=40 --resume
+  echo "== finished $(date -u +%FT%TZ): $R/own is the shipped checkpoint"
 }
 
 run >"$LOG" 2>&1 &
