@@ -34,6 +34,12 @@ train() {  # train NAME CONFIG OVERRIDES...
     --set train.output_dir="$R/$name" --set train.work_dir="$R/${name}_work"
 }
 
+# Stages 6-9 learn from the sight teacher on the same data; stages 7-9 are its DAgger rounds.
+TAUGHT=(config/train_embedded_turns_warm.yaml --set data.parts=true --set data.done_weight=5 --set data.sight=true
+        --set data.transition_weight=3 --set data.merge_turns=false --set export.teacher=true)
+DAGGER=(--set data.part_odometry=true --set train.max_steps=0 --set dagger.teacher=sight --set dagger.beta=0
+        --set dagger.episodes=300 --set dagger.select=val_seen --set dagger.select_episodes=40)
+
 run() {
   # 1. The history-prompt recipe from scratch, quoting the part of the instruction being flown.
   train parts config/train_embedded.yaml --set data.parts=true --set train.max_steps=1700
@@ -60,12 +66,9 @@ run() {
   #    data/sim_train_v4-teacher), every turn one 15-degree step; then as long again with the climb
   #    since the part began in the prompt; the head fitted again on the demonstrations' and the
   #    flights' frames.
-  train taught config/train_embedded_turns_warm.yaml --set data.parts=true --set data.done_weight=5 \
-    --set data.sight=true --set data.transition_weight=3 --set data.merge_turns=false --set export.teacher=true \
-    --set train.init_from="$R/sight" --set train.max_steps=1200
-  train taught2 config/train_embedded_turns_warm.yaml --set data.parts=true --set data.done_weight=5 \
-    --set data.sight=true --set data.transition_weight=3 --set data.merge_turns=false --set export.teacher=true \
-    --set data.part_odometry=true --set train.init_from="$R/taught" --set train.max_steps=1200
+  train taught "${TAUGHT[@]}" --set train.init_from="$R/sight" --set train.max_steps=1200
+  train taught2 "${TAUGHT[@]}" --set data.part_odometry=true --set train.init_from="$R/taught" \
+    --set train.max_steps=1200
   if [ -f "$R/taught2/sight_head.safetensors" ]; then echo "== taught head: done, skipped"; else
     echo "== taught head: $(date -u +%FT%TZ)"
     "$PY" -m aeroact_ros.training.sight_head --policy "$R/taught2" --data data/sim_train_v4 data/sim_train_v4-teacher
@@ -73,23 +76,16 @@ run() {
   # 7. Two DAgger rounds: the model flies 300 new training episodes, the sight teacher relabels every
   #    state it visits in the model's own part (dagger.teacher: sight); the round that flies best on
   #    40 val_seen episodes ships (round 1 did). Every round keeps taught2's head (frozen tower).
-  train dagger config/train_embedded_turns_warm.yaml --set data.parts=true --set data.done_weight=5 \
-    --set data.sight=true --set data.transition_weight=3 --set data.merge_turns=false --set export.teacher=true \
-    --set data.part_odometry=true --set train.init_from="$R/taught2" --set train.max_steps=0 \
-    --set dagger.rounds=2 --set dagger.teacher=sight --set dagger.beta=0 --set dagger.episodes=300 \
-    --set dagger.steps=1200 --set dagger.select=val_seen --set dagger.select_episodes=40
+  train dagger "${TAUGHT[@]}" "${DAGGER[@]}" --set train.init_from="$R/taught2" --set dagger.rounds=2 \
+    --set dagger.steps=1200
   # 8. The height gap in the prompt ("4 m to climb", data.takeoff_height): two more DAgger rounds
   #    from stage 7's model, on the states stage 7's rounds flew (their collections, linked in and
   #    reused by --resume; the prompts are rebuilt with the gap, the labels are the teacher's).
   if [ ! -f "$R/height/model.safetensors" ] && [ ! -d "$R/height_work/dagger-1" ]; then
     mkdir -p "$R/height_work" && cp -al "$R/dagger_work/dagger-1" "$R/dagger_work/dagger-2" "$R/height_work/"
   fi
-  train height config/train_embedded_turns_warm.yaml --set data.parts=true --set data.done_weight=5 \
-    --set data.sight=true --set data.transition_weight=3 --set data.merge_turns=false --set export.teacher=true \
-    --set data.part_odometry=true --set data.takeoff_height=1.5 --set train.init_from="$R/dagger" \
-    --set train.max_steps=0 --set dagger.rounds=2 --set dagger.teacher=sight --set dagger.beta=0 \
-    --set dagger.episodes=300 --set dagger.steps=1000 --set dagger.select=val_seen --set dagger.select_episodes=40 \
-    --resume
+  train height "${TAUGHT[@]}" "${DAGGER[@]}" --set data.takeoff_height=1.5 --set train.init_from="$R/dagger" \
+    --set dagger.rounds=2 --set dagger.steps=1000 --resume
   # 9. A third round on the model's own states, gentler: stage 8's rounds (checkpoints copied, collections
   #    linked) are resumed as they are, and round 3 flies 300 new training episodes with stage 8's
   #    model, then trains 500 steps at a third of the learning rate; the val_seen selection ships it.
@@ -97,12 +93,8 @@ run() {
     mkdir -p "$R/own_work" && cp -r "$R/height_work"/round-{0,1,2} "$R/own_work/" \
       && cp -al "$R/height_work"/dagger-{1,2} "$R/own_work/"
   fi
-  train own config/train_embedded_turns_warm.yaml --set data.parts=true --set data.done_weight=5 \
-    --set data.sight=true --set data.transition_weight=3 --set data.merge_turns=false --set export.teacher=true \
-    --set data.part_odometry=true --set data.takeoff_height=1.5 --set train.init_from="$R/dagger" \
-    --set train.max_steps=0 --set dagger.rounds=3 --set dagger.teacher=sight --set dagger.beta=0 \
-    --set dagger.episodes=300 --set dagger.steps=500 --set dagger.learning_rate=1.0e-4 --set dagger.select=val_seen \
-    --set dagger.select_episodes=40 --resume
+  train own "${TAUGHT[@]}" "${DAGGER[@]}" --set data.takeoff_height=1.5 --set train.init_from="$R/dagger" \
+    --set dagger.rounds=3 --set dagger.steps=500 --set dagger.learning_rate=1.0e-4 --resume
   echo "== finished $(date -u +%FT%TZ): $R/own is the shipped checkpoint"
 }
 
