@@ -153,6 +153,13 @@ def says_done(answer: str) -> bool:
     return answer.lstrip().startswith(DONE)
 
 
+def answer_sight(answer: str) -> tuple[str, str, int | None] | None:
+    """`parse_sight` of the sight sentence a sight model's answer opens with, after its "Done." and
+    before its action: "Done. The river is below you. The next action is stop." -> ("The river",
+    "below you", None); None when it opens with none."""
+    return parse_sight(answer.strip().removeprefix(DONE).strip().rpartition(LABEL_PREFIX)[0].strip())
+
+
 def mark_part_starts(previous: Sequence[str], starts: Sequence[bool]) -> list[str]:
     """`previous` with each action that began a part of the instruction (the answer said "Done.",
     `starts[i]`) written "Done. <action>", as `progress_text(part_odometry=True)` reads them."""

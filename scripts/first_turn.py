@@ -37,7 +37,7 @@ import numpy as np
 
 from aeroact_ros.actions import ACTION_SPACES, LABEL_PREFIX
 from aeroact_ros.policy import read_provenance
-from aeroact_ros.prompts import DONE
+from aeroact_ros.prompts import DONE, answer_sight
 from aeroact_ros.training.dataset import NOTE, climb_note
 from sim_bridge.episodes import Episode, anchor_point, episode_from_id, local_landmarks, relative_bearing, scene_for
 
@@ -101,9 +101,10 @@ def undone_turns(record: dict) -> int:
     undone = 0
     for before, now in zip(record["actions"], record["actions"][1:]):
         turned, turn = before["primitives"][:1], now["primitives"][:1]
-        sight = now["text"].removeprefix(DONE).strip().rpartition(LABEL_PREFIX)[0]
+        sight = answer_sight(now["text"])
         side = "left" if turn == ["turn_left"] else "right" if turn == ["turn_right"] else None
-        if side and turned == [f"turn_{'right' if side == 'left' else 'left'}"] and f"is slightly to your {side}" in sight:
+        if side and turned == [f"turn_{'right' if side == 'left' else 'left'}"] and sight and \
+                sight[1] == f"slightly to your {side}":
             undone += 1
     return undone
 

@@ -20,8 +20,7 @@ from pathlib import Path
 
 import numpy as np
 
-from aeroact_ros.actions import LABEL_PREFIX
-from aeroact_ros.prompts import DONE, parse_sight
+from aeroact_ros.prompts import answer_sight, parse_sight
 from sim_bridge.env import NavEnv
 from sim_bridge.episodes import episode_from_id
 from sim_bridge.sights import sight_text
@@ -29,14 +28,9 @@ from sim_bridge.sights import sight_text
 LAST = 6  # decisions read before the stop: the cycles are two or three decisions long
 
 
-def said_sight(text: str) -> tuple[str, str, int | None] | None:
-    """(name, place, metres) of the sight sentence an answer opens with, None without one."""
-    return parse_sight(text.removeprefix(DONE).strip().rpartition(LABEL_PREFIX)[0].strip())
-
-
 def kind(record: dict) -> str:
     """How the last decisions of a forced stop place the landmark."""
-    unseen = [(s := said_sight(a["text"])) is not None and s[1] == "not in view" for a in record["actions"][-LAST:]]
+    unseen = [(s := answer_sight(a["text"])) is not None and s[1] == "not in view" for a in record["actions"][-LAST:]]
     if all(unseen):
         return "not in view throughout"
     return "in view throughout" if not any(unseen) else "a cycle between not in view and a place"
@@ -49,11 +43,11 @@ def replayed_places(record: dict, env: NavEnv) -> Counter:
     renderer, out = env.renderer(episode.scene_seed), Counter()
     actions = record["actions"]
     for i, action in enumerate(actions):
-        said = said_sight(action["text"])
+        said = answer_sight(action["text"])
         if i >= len(actions) - LAST and said is not None:
             state = env.uav.state
-            name = said[0][0].lower() + said[0][1:]  # the scene's names: "the river", as the instructions write them
-            truth = parse_sight(sight_text(renderer, env.scene, np.array(state.position), state.yaw, name))
+            # the scene names its landmarks in lower case ("the tall red tower"), as the instructions do
+            truth = parse_sight(sight_text(renderer, env.scene, np.array(state.position), state.yaw, said[0].lower()))
             out[(said[1], truth[1] if truth else "unreadable")] += 1
         for name in action["primitives"]:
             if not env.done:

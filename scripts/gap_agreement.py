@@ -13,11 +13,11 @@ teacher corrects the height only until it has faced the part's landmark.
 from __future__ import annotations
 
 import argparse
-import json
 from pathlib import Path
 
 from aeroact_ros.actions import parse_action
 from aeroact_ros.prompts import DONE, height_to_go, instruction_parts, mark_part_starts, part_index, part_start
+from aeroact_ros.training.dagger import load_collection
 
 
 def primitives(text: str) -> list[str]:
@@ -35,15 +35,15 @@ def main() -> None:
         raise SystemExit(f"{args.work_dir} holds no dagger-R/dagger.json: run a DAgger round first")
     for path in rounds:
         agree = total = after_forward = 0
-        for episode in json.loads(path.read_text())["episodes"]:
-            parts = instruction_parts(episode["instruction"])
-            for d in episode["decisions"]:
-                previous = mark_part_starts(d["previous"], d["starts"]) if d["starts"] else list(d["previous"])
-                to_go = height_to_go(previous, parts[part_index(parts, d["part"])], args.takeoff_height)
-                if d["done"] or to_go is None:
+        for record in load_collection(path.parent).records:
+            parts = instruction_parts(record.instruction)
+            for d in record.decisions:
+                previous = mark_part_starts(d.previous, d.starts) if d.starts else list(d.previous)
+                to_go = height_to_go(previous, parts[part_index(parts, d.part)], args.takeoff_height)
+                if d.done or to_go is None:
                     continue
                 want = "ascend" if to_go > 0 else "descend" if to_go < 0 else None
-                said = primitives(d["label"])[0]
+                said = primitives(d.label)[0]
                 total += 1
                 if said == want or (want is None and said not in ("ascend", "descend")):
                     agree += 1

@@ -186,3 +186,13 @@ def test_navigation_prompt_says_the_gap_of_the_part_being_flown():
     assert "0 m of it in this part, 4 m to climb;" in navigation_prompt(text, 2, previous, "short", 6, 2, True, 1.5)
     # without a take-off height (the checkpoints before it) the prompt is as it was
     assert "to climb" not in navigation_prompt(text, 2, previous[:1], "short", 6, 0, True)
+
+
+def test_answer_sight_reads_the_sight_an_answer_opens_with():
+    from aeroact_ros.prompts import answer_sight
+
+    assert answer_sight("Done. The river is below you. The next action is stop.") == ("The river", "below you", None)
+    assert answer_sight(" The tall red tower is slightly to your left, about 40 metres away. The next action is "
+                        "turn left 15 degrees.") == ("The tall red tower", "slightly to your left", 40)
+    assert answer_sight("The next action is move forward 15 units.") is None  # an action-only answer
+    assert answer_sight("The park is somewhere. The next action is stop.") is None  # not a sight sentence
