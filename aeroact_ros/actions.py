@@ -5,6 +5,7 @@ live here too; everything is pure Python so training, evaluation and the node sh
 """
 from __future__ import annotations
 
+import itertools
 import math
 import re
 from collections.abc import Collection, Iterable, Mapping, Sequence
@@ -246,6 +247,20 @@ class MergedAction:
     count: int
     start: int
     text: str
+
+
+def forward_metres(text: str, space: str | ActionSpace = "aerialvln") -> float:
+    """Metres of the forward moves the action of `text` opens with (0: it opens with none, or names no action)."""
+    try:
+        primitives = parse_action(text, space)
+    except ActionParseError:
+        return 0.0
+    return sum(p.amount for p in itertools.takewhile(lambda p: p.name == "forward", primitives))
+
+
+def climbing_instead(text: str, space: str | ActionSpace = "aerialvln") -> str:
+    """`text` with its action replaced by one climb step; what the answer says before it (a sight) stays."""
+    return text.rpartition(LABEL_PREFIX)[0] + action_text("ascend", 1, space)
 
 
 def merge_actions(

@@ -60,6 +60,21 @@ _UNPLACED = ("not in view", "below you")  # sentences without a distance
 _SIGHT = re.compile(rf"^(.+?) is ({'|'.join(SIGHT_WHERE)})(?:, about (\d+) metres away)?\.$")
 
 
+#: The sight words' bands, in degrees from the view's centre: within the first "straight ahead",
+#: within the second "slightly to your <side>", beyond it "to your <side>" (to the view's edge).
+STRAIGHT_BAND, SLIGHT_BAND = 7.5, 22.5
+
+
+def where_words(bearing_deg: float | None) -> str:
+    """Where a bearing (degrees, left positive; None: not in view) lies in the view, in words."""
+    if bearing_deg is None:
+        return "not in view"
+    if abs(bearing_deg) <= STRAIGHT_BAND:
+        return "straight ahead"
+    side = "left" if bearing_deg > 0 else "right"
+    return f"slightly to your {side}" if abs(bearing_deg) <= SLIGHT_BAND else f"to your {side}"
+
+
 def sight_sentence(name: str, where: str, metres: int | None = None) -> str:
     """What the frame shows of a landmark, in the words the sight models learn: "The river is
     slightly to your left, about 60 metres away." / "The park is not in view." / "... below you."."""

@@ -24,6 +24,7 @@ import numpy as np
 
 from aeroact_ros.actions import ACTION_SPACES
 from aeroact_ros.metrics import LEVELS, difficulty
+from aeroact_ros.prompts import where_words
 from sim_bridge import instructions as ins
 from sim_bridge.expert import fly_leg
 from sim_bridge.uav import UAV, UAVState, wrap_angle
@@ -478,16 +479,6 @@ def generate_episode(split: str, seed: int, index: int, space: str = "aerialvln"
 def capitalised(text: str) -> str:
     """`text` with its first letter upper-case ("the river" -> "The river")."""
     return text[:1].upper() + text[1:]
-
-
-def where_words(bearing_deg: float | None) -> str:
-    """Where a bearing (degrees, left positive; None: not in view) lies in the view, in words."""
-    if bearing_deg is None:
-        return "not in view"
-    if abs(bearing_deg) <= 7.5:
-        return "straight ahead"
-    side = "left" if bearing_deg > 0 else "right"
-    return f"slightly to your {side}" if abs(bearing_deg) <= 22.5 else f"to your {side}"
 
 
 def where_answer(bearing_deg: float | None) -> str:

@@ -37,10 +37,12 @@ _FAR = 1e9  # the river's seen rectangle is unbounded along it: its ends are rar
 @dataclass(frozen=True)
 class Sight:
     """What one frame shows: body-frame (forward, left, up) points of each named landmark's
-    pixels, and whether an obstacle is within a forward step ahead."""
+    pixels, whether an obstacle is within a forward step ahead, and how far a forward move can fly
+    (`corridor_distance`: the training labels of the clearance head)."""
 
     points: dict[str, np.ndarray]
     blocked: bool
+    clear: float = math.inf
 
 
 def _in_patches(scene: Scene, lm: Landmark, xy: np.ndarray) -> np.ndarray:
@@ -77,9 +79,25 @@ def perceive(renderer: Renderer, scene: Scene, position: np.ndarray, yaw: float,
         cells = (np.arange(h)[:, None] * grid // h) * grid + np.arange(w)[None] * grid // w
         return sight_of(*_pooled(depth, masks, cells[keep], np.bincount(cells[sampled], minlength=grid * grid), cover,
                                  cell_rays(grid, renderer.camera.hfov_deg)), reach)
-    c, s = math.cos(yaw), math.sin(yaw)
-    body = np.column_stack([c * offset[:, 0] + s * offset[:, 1], -s * offset[:, 0] + c * offset[:, 1], offset[:, 2]])
+    body = _to_body(offset, yaw)
     return sight_of(body, {name: body[mask] for name, mask in masks.items()}, reach)
+
+
+def _to_body(offset: np.ndarray, yaw: float) -> np.ndarray:
+    """ENU camera-to-point offsets -> body-frame (forward, left, up) points."""
+    c, s = math.cos(yaw), math.sin(yaw)
+    return np.column_stack([c * offset[:, 0] + s * offset[:, 1], -s * offset[:, 0] + c * offset[:, 1], offset[:, 2]])
+
+
+#: Half the width and height of the corridor a forward move sweeps: the UAV's radius and a metre.
+CORRIDOR_MARGIN = RADIUS + 1.0
+
+
+def corridor_distance(body: np.ndarray) -> float:
+    """How far ahead the nearest of the body-frame points in the forward corridor is, less the
+    margin (inf: none): a forward move of d metres is blocked when this is at most d."""
+    inside = (body[:, 0] > 0) & (np.abs(body[:, 1]) <= CORRIDOR_MARGIN) & (np.abs(body[:, 2]) <= CORRIDOR_MARGIN)
+    return float(body[inside, 0].min()) - CORRIDOR_MARGIN if inside.any() else math.inf
 
 
 def named_landmarks(scene: Scene, position: np.ndarray, names: Sequence[str]) -> list[tuple[str, Landmark]]:
@@ -91,14 +109,8 @@ def named_landmarks(scene: Scene, position: np.ndarray, names: Sequence[str]) ->
 def sight_of(surfaces: np.ndarray, landmarks: dict[str, np.ndarray], reach: float) -> Sight:
     """Body-frame points of what the frame shows and each named landmark's own points (among them or
     beside them) -> the landmarks in view, and whether any point is within a forward step ahead."""
-    margin = RADIUS + 1.0
-
-    def ahead(body: np.ndarray) -> bool:
-        return bool(((body[:, 0] > 0) & (body[:, 0] <= reach + margin) & (np.abs(body[:, 1]) <= margin)
-                     & (np.abs(body[:, 2]) <= margin)).any())
-
-    return Sight({name: pts for name, pts in landmarks.items() if len(pts)},
-                 any(ahead(body) for body in (surfaces, *landmarks.values())))
+    clear = min(corridor_distance(body) for body in (surfaces, *landmarks.values()))
+    return Sight({name: pts for name, pts in landmarks.items() if len(pts)}, clear <= reach, clear)
 
 
 def cell_rays(grid: int, hfov_deg: float = HFOV_DEG) -> np.ndarray:

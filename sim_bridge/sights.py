@@ -14,9 +14,9 @@ import math
 
 import numpy as np
 
-from aeroact_ros.prompts import sight_sentence
+from aeroact_ros.prompts import sight_sentence, where_words
 from sim_bridge import instructions as ins
-from sim_bridge.episodes import Episode, landmark_rect, segment_at, where_words
+from sim_bridge.episodes import Episode, landmark_rect, segment_at
 from sim_bridge.oracle import named_landmarks, perceive
 from sim_bridge.render import Renderer
 from sim_bridge.world import Scene

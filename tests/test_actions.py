@@ -19,7 +19,9 @@ from aeroact_ros.actions import (
     action_text,
     action_weights,
     changes_action,
+    climbing_instead,
     expand_merged,
+    forward_metres,
     get_space,
     interpret_action,
     keyframe_indices_for,
@@ -315,3 +317,12 @@ def test_weights_against_real_table(label_table):
     # rarer labels weigh more
     ordered = sorted(probs, key=probs.get)
     assert [w[k] for k in ordered] == sorted(w.values(), reverse=True)
+
+
+def test_a_forward_move_is_measured_and_can_become_a_climb():
+    sight = "The river is straight ahead, about 40 metres away. "
+    assert forward_metres(sight + "The next action is move forward 15 units.") == 15.0
+    assert forward_metres("The next action is turn left 15 degrees.") == 0.0
+    assert forward_metres("no action at all") == 0.0
+    assert climbing_instead(sight + "The next action is move forward 15 units.") == sight + action_text("ascend")
+    assert climbing_instead("move forward") == action_text("ascend")

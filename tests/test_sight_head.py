@@ -8,7 +8,7 @@ import pytest
 import torch
 
 from aeroact_ros.policy.sight_head import SightHead, landmark_words, sight_labels
-from aeroact_ros.prompts import SIGHT_WHERE, PromptError, parse_sight, sight_sentence
+from aeroact_ros.prompts import SIGHT_WHERE, PromptError, parse_sight, sight_sentence, where_words
 
 COLOURS = ["blue", "red"]
 KINDS = ["park", "river", "tower"]
@@ -30,8 +30,6 @@ def test_sight_sentences_are_written_and_read_back():
 
 
 def test_the_simulator_places_landmarks_in_the_heads_words():
-    from sim_bridge.episodes import where_words
-
     assert {where_words(b) for b in (None, 0.0, 10.0, -10.0, 40.0, -40.0)} | {"below you"} == set(SIGHT_WHERE)
 
 

@@ -62,18 +62,25 @@ class AeroActPolicy(Policy):
     def __init__(self, path: str | Path, constrained: bool = True, space: str = "aerialvln",
                  max_new_tokens: int = 16, num_threads: int | None = None, device: str = "cpu",
                  cache: bool = True, prefix_cache: bool = True, cache_frames: int = 2048,
-                 quantize: str | None = None, selection: str = "greedy", sight_head: bool = True) -> None:
+                 quantize: str | None = None, selection: str = "greedy", sight_head: bool = True,
+                 sight_tracker: bool = True, clearance: bool = True) -> None:
         """cache: reuse each keyframe's visual tokens (LRU of `cache_frames` frames); prefix_cache:
         reuse the prompt's KV up to the first frame (only with cache). Both leave outputs unchanged.
         quantize="int8": int8 dynamic quantization of the Linear layers (CPU only).
         selection: how constrained decoding picks a label, see `decoding.generate`.
         sight_head: a sight checkpoint's sight head, when one is saved beside it, places the
-        landmark the model names (`policy/sight_head.py`); False: the model's own sight stands."""
+        landmark the model names (`policy/sight_head.py`); False: the model's own sight stands.
+        sight_tracker: the head's sentences are checked against each other while the drone turns
+        in place (`policy/sight_tracker.py`); False: each frame's sentence stands on its own.
+        clearance: with a clearance head saved beside the checkpoint, a forward move it sees blocked
+        is flown as one climb step instead (`policy/clearance_head.py`); False: the model's moves stand."""
         from aeroact_ros.policy.modeling import AeroActForCausalLM
         from aeroact_ros.policy.processing import AeroActProcessor
         from aeroact_ros.policy.quantize import check_quantize_mode, quantize_model
         from aeroact_ros.policy.note_reader import NoteReader
+        from aeroact_ros.policy.clearance_head import ClearanceHead
         from aeroact_ros.policy.sight_head import SightHead
+        from aeroact_ros.policy.sight_tracker import SightTracker
 
         import torch
 
@@ -90,6 +97,9 @@ class AeroActPolicy(Policy):
         self.max_new_tokens = max_new_tokens
         self.caches = make_caches(self.model, self.processor, cache, prefix_cache, cache_frames)
         self.sight_head = SightHead.load(path) if sight_head and self.processor.sight else None
+        self.tracker = SightTracker() if sight_tracker and self.sight_head is not None else None
+        self.clearance_head = ClearanceHead.load(path) if clearance else None
+        self.climbs_instead = 0  # forward moves the clearance head flew as a climb, since the policy was made
         # A climb-note checkpoint's note reader writes the note its constrained answers may carry.
         self.note_reader = NoteReader.load(path) if self.processor.climb_note == "height" else None
         # A parts model's pointer: {len(previous): (part quoted, said "Done.")} of this episode's
@@ -113,7 +123,7 @@ class AeroActPolicy(Policy):
         from aeroact_ros.policy.decoding import generate, greedy_generate, placed_generate
 
         sight, note = self.processor.sight, self.processor.climb_note
-        tracked = part is None
+        tracked, executed = part is None, previous
         if tracked:
             part = self.pointer(len(previous))
         if self.processor.part_odometry:  # the actions that began a part, as training marks them
@@ -131,7 +141,7 @@ class AeroActPolicy(Policy):
                                    self.caches, previous, answer_prefix=prefix, part=part)
         elif self.sight_head is not None:  # the model names the landmark, the head places it
             text = placed_generate(self.model, self.processor, frames, instruction,
-                                   lambda name: self.head_sight(frames[-1], name),
+                                   lambda name: self.tracked_sight(frames[-1], name, executed),
                                    budget, self.caches, previous, part, *self._grammar(instruction, part))
         else:
             text = generate(self.model, self.processor, frames, instruction, budget,
@@ -139,6 +149,16 @@ class AeroActPolicy(Policy):
                             caches=self.caches, selection=self.selection, previous=previous, part=part)
         if tracked and self.processor.parts:
             self._parts_said[len(previous)] = (part, says_done(text))
+        return self._cleared(text, frames[-1])
+
+    def _cleared(self, text: str, frame: np.ndarray) -> str:
+        """`text`, or with a clearance head that sees its forward move blocked in `frame`, one climb step."""
+        from aeroact_ros.actions import climbing_instead, forward_metres
+
+        ahead = forward_metres(text, self.space) if self.clearance_head is not None else 0.0
+        if ahead and self.clearance_head.blocked(self._patch_tokens(frame), ahead):
+            self.climbs_instead += 1
+            return climbing_instead(text, self.space)
         return text
 
     def _grammar(self, instruction: str, part: int) -> tuple[list[str], list[str]]:
@@ -181,6 +201,12 @@ class AeroActPolicy(Policy):
         with torch.inference_mode():
             return self.sight_head.read(self._patch_tokens(frame), name)
 
+    def tracked_sight(self, frame: np.ndarray, name: str, previous: Sequence[str]) -> str | None:
+        """`head_sight`, checked by the tracker (when there is one) against what the head said at the
+        other headings of this spot, the drone's heading taken from the executed actions `previous`."""
+        sentence = self.head_sight(frame, name)
+        return sentence if sentence is None or self.tracker is None else self.tracker.track(previous, sentence)
+
     def pointer(self, step: int) -> int:
         """The part of the instruction the decision after `step` executed actions is told of: the
         latest earlier decision's part, one on if it said "Done." (0 at the first step)."""
@@ -198,6 +224,8 @@ class AeroActPolicy(Policy):
         if self.caches is not None:
             self.caches.clear()
         self._parts_said.clear()
+        if self.tracker is not None:
+            self.tracker.reset()
 
     def answer(self, frame: np.ndarray, question: str) -> str:
         """The spatial-perception task: the paper's spatial prompt over the current frame."""

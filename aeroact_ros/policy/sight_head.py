@@ -15,7 +15,6 @@ the place (`SIGHT_WHERE`) and the distance (one of the sentences' rounded distan
 """
 from __future__ import annotations
 
-import json
 import re
 from collections.abc import Sequence
 from pathlib import Path
@@ -23,6 +22,7 @@ from pathlib import Path
 import torch
 from torch import nn
 
+from aeroact_ros.policy.head_files import read_head, save_head
 from aeroact_ros.prompts import SIGHT_WHERE, parse_sight, sight_sentence
 
 HEAD_FILE, HEAD_CONFIG = "sight_head.safetensors", "sight_head.json"
@@ -94,24 +94,18 @@ class SightHead(nn.Module):
         return sight_sentence(name, SIGHT_WHERE[int(where.argmax())], self.metres[int(distance.argmax())])
 
     def save(self, directory: str | Path) -> None:
-        from safetensors.torch import save_file
-
-        directory = Path(directory)
-        save_file({k: v.contiguous() for k, v in self.state_dict().items()}, str(directory / HEAD_FILE))
-        (directory / HEAD_CONFIG).write_text(json.dumps(
-            {**self.dims, "colours": self.colours[1:], "kinds": self.kinds, "metres": self.metres}, indent=1))
+        save_head(self, directory, HEAD_FILE, HEAD_CONFIG,
+                  {**self.dims, "colours": self.colours[1:], "kinds": self.kinds, "metres": self.metres})
 
     @classmethod
     def load(cls, directory: str | Path) -> SightHead | None:
         """The head saved beside a checkpoint, or None when it has none."""
-        from safetensors.torch import load_file
-
-        directory = Path(directory)
-        if not (directory / HEAD_CONFIG).is_file():
+        saved = read_head(directory, HEAD_FILE, HEAD_CONFIG)
+        if saved is None:
             return None
-        c = json.loads((directory / HEAD_CONFIG).read_text())
+        c, weights = saved
         head = cls(c["hidden"], c["patches"], c["colours"], c["kinds"], c["metres"], c["width"])
-        head.load_state_dict(load_file(str(directory / HEAD_FILE)))
+        head.load_state_dict(weights)
         return head.eval()
 
 

@@ -13,7 +13,6 @@ Episodes run in parallel worker processes (spawn-safe: each worker builds its ow
 from __future__ import annotations
 
 import argparse
-import itertools
 import json
 import multiprocessing as mp
 from collections import Counter
@@ -26,7 +25,7 @@ import numpy as np
 import yaml
 from tqdm import tqdm
 
-from aeroact_ros.actions import ACTION_SPACES, LABEL_PREFIX, ActionParseError, action_text, parse_action
+from aeroact_ros.actions import ACTION_SPACES, ActionParseError, climbing_instead, forward_metres, parse_action
 from aeroact_ros.episode import POLICY_STOP, Decision, EpisodeController, EpisodeSettings, episode_settings
 from aeroact_ros.metrics import aggregate, aggregate_by_difficulty
 from aeroact_ros.keyframes import select_history
@@ -77,6 +76,10 @@ class EvalConfig:
     # Closed loop: a forward move into what the true depth shows within its distance is flown as one
     # ascend instead (the perception oracle's rule): what a perfect obstacle reflex would add.
     given_clearance: bool = False
+    # A sight-head checkpoint's tracker (`policy/sight_tracker.py`); False: each frame's head sentence stands.
+    sight_tracker: bool = True
+    # A checkpoint's clearance head (`policy/clearance_head.py`); False: its forward moves fly as the model says.
+    clearance: bool = True
     oracle_grid: int = 0  # perception-oracle: read each frame as G x G cells, as a vision tower's patches (0: pixels)
     oracle_cover: float = 0.5  # a cell shows a landmark covering this share of it (0: any pixel; oracle_grid only)
     oracle_tower: str = ""  # perception-oracle: read each frame through this saved tower + dense head (tower_sight)
@@ -169,6 +172,10 @@ def policy_factory(spec: str, cfg: EvalConfig) -> PolicyFactory:
     options = {"quantize": cfg.quantize} if cfg.quantize else {}
     if cfg.decoding is not None:
         options["constrained"] = cfg.decoding == "constrained"
+    if not cfg.sight_tracker:
+        options["sight_tracker"] = False
+    if not cfg.clearance:
+        options["clearance"] = False
     policy = load_policy(spec, **options)
 
     def reuse(env: Any, seed: int) -> Any:
@@ -249,17 +256,13 @@ class PerfectClearance:
         from sim_bridge.oracle import perceive
 
         text = self.policy.decide(frames, instruction, previous)
-        try:
-            primitives = parse_action(text, self.env.space)
-        except ActionParseError:
-            return text  # the episode loop's fallback handles it, as without the reflex
-        ahead = sum(p.amount for p in itertools.takewhile(lambda p: p.name == "forward", primitives))
+        ahead = forward_metres(text, self.env.space)  # 0 too for text the episode loop's fallback handles
         if not ahead:
             return text
         episode, state = self.env.episode, self.env.uav.state
         seen = perceive(self.env.renderer(episode.scene_seed), self.env.scene, np.array(state.position), state.yaw,
                         (), ahead)
-        return text.rpartition(LABEL_PREFIX)[0] + action_text("ascend", 1, self.env.space) if seen.blocked else text
+        return climbing_instead(text, self.env.space) if seen.blocked else text
 
     def reset(self) -> None:
         self.policy.reset()
@@ -687,6 +690,12 @@ def build_parser() -> argparse.ArgumentParser:
                         "scored with perfect perception. With --stepwise the reference's sight starts its answer; "
                         "flying (a data.parts checkpoint too), the sight of its own frame of the landmark of the "
                         "part its pointer is at")
+    p.add_argument("--no-sight-tracker", action="store_true",
+                   help="a sight-head checkpoint: give the model each frame's head sentence as it is, unchecked "
+                        "against the other headings of the spot (the tracker of aeroact_ros/policy/sight_tracker.py)")
+    p.add_argument("--no-clearance-head", action="store_true",
+                   help="a checkpoint with a clearance head: fly its forward moves as the model says, without the "
+                        "climb the head makes of a move into what it sees (aeroact_ros/policy/clearance_head.py)")
     p.add_argument("--given-clearance", action="store_true",
                    help="closed loop, our simulator: a forward move into an obstacle the true depth shows within its "
                         "distance is flown as one ascend instead (a bound on avoiding obstacles by sight)")
@@ -731,6 +740,8 @@ def main(argv: Sequence[str] | None = None) -> int:
                "fallback": args.fallback, "label_counts": args.label_counts, "max_steps": args.max_steps,
                "quantize": args.quantize, "decoding": args.decoding, "blind": args.blind or None, "deaf": args.deaf or None,
                "given_sight": args.given_sight or None, "given_clearance": args.given_clearance or None,
+               "sight_tracker": False if args.no_sight_tracker else None,
+               "clearance": False if args.no_clearance_head else None,
                "oracle_grid": args.oracle_grid, "oracle_cover": args.oracle_cover, "oracle_tower": args.oracle_tower,
                "teacher_sight": args.teacher_sight,
                "env": args.env, "episodes_file": args.episodes_file, "episode_frame": args.episode_frame,

@@ -157,11 +157,11 @@ def main(argv: Sequence[str] | None = None) -> int:
     return 0
 
 
-def record_provenance(directory: Path, entry: dict) -> None:
-    """Add how the head was trained to the checkpoint's PROVENANCE.json (`sight_head`), if it has one."""
+def record_provenance(directory: Path, entry: dict, key: str = "sight_head") -> None:
+    """Add how a head was trained to the checkpoint's PROVENANCE.json (under `key`), if it has one."""
     path = directory / PROVENANCE
     if path.is_file():
-        path.write_text(json.dumps({**json.loads(path.read_text()), "sight_head": entry}, indent=2))
+        path.write_text(json.dumps({**json.loads(path.read_text()), key: entry}, indent=2))
 
 
 if __name__ == "__main__":

@@ -145,7 +145,9 @@ def patch_targets(renderer: Any, layers: Any, position: Sequence[float], yaw: fl
     return s / counts, c / counts, d.astype(np.float32), bearing, by_class / np.maximum(s, 1.0)
 
 
-def _poses(episodes: Sequence[dict[str, Any]], n: int, cfg: VisionConfig) -> list[tuple[int, list[float], float]]:
+def jittered_poses(episodes: Sequence[dict[str, Any]], n: int, cfg: VisionConfig) -> list[tuple[int, list[float], float]]:
+    """`n` (scene, position, yaw) views near the reference poses of `episodes` (export records):
+    jittered by `cfg.jitter_xy` / `jitter_z`, a `cfg.random_yaw` share of them facing anywhere."""
     rng = np.random.default_rng(cfg.seed)
     out = []
     for _ in range(n):
@@ -179,7 +181,7 @@ def render_dense_set(episodes: Sequence[dict[str, Any]], cfg: VisionConfig, imag
     """Render `cfg.frames` jittered reference views of `episodes` (export records with poses)."""
     if not episodes:
         raise VisionPretrainError("vision pre-training needs exported episodes with reference poses")
-    poses = sorted(_poses(episodes, cfg.frames, cfg), key=lambda p: p[0])  # group by scene: renderer reuse
+    poses = sorted(jittered_poses(episodes, cfg.frames, cfg), key=lambda p: p[0])  # group by scene: renderer reuse
     chunks = [poses[i:i + 200] for i in range(0, len(poses), 200)]
     rows: list[tuple[np.ndarray, ...]] = []
     with ProcessPoolExecutor(max(1, cfg.workers)) as pool, tqdm(total=len(poses), desc="render dense labels",
