@@ -9,7 +9,8 @@
 # 1 779 + 1 752 + 626 s; then two DAgger rounds relabelled by the sight teacher, 4 187 s with the
 # val_seen selection; then two more with the height gap in the prompt on those rounds' states,
 # 1 497 + 2 263 s of training plus the selection; then a third, gentler round on the states the
-# model flies (about 7 minutes of flying, 687 s of training, the selection): about 6.3 h in all.
+# model flies (about 7 minutes of flying, 687 s of training, the selection); then the clearance head (7 minutes
+# of flying, 735 s of fitting): about 6.6 h in all.
 # Every stage writes PROVENANCE.json beside its checkpoint; the last one is what ships:
 #   cp runs/shipped/own/* aeroact_ros/policy/embedded/
 #
@@ -95,6 +96,15 @@ run() {
   fi
   train own "${TAUGHT[@]}" "${DAGGER[@]}" --set data.takeoff_height=1.5 --set train.init_from="$R/dagger" \
     --set dagger.rounds=3 --set dagger.steps=500 --set dagger.learning_rate=1.0e-4 --resume
+  # 10. The clearance head: the model flies 300 training episodes, and a head on the frozen tower learns from
+  #     those poses and 10 000 jittered views how far a forward move can fly (the depth layer's corridor).
+  if [ -f "$R/own/clearance_head.safetensors" ]; then echo "== clearance head: done, skipped"; else
+    echo "== clearance head: $(date -u +%FT%TZ)"
+    [ -f "$R/own_flights/metrics.json" ] || OMP_NUM_THREADS=1 "$PY" -m aeroact_ros.training.evaluate --policy "$R/own" \
+      --split train --episodes 300 --seed 11 --workers 2 --out "$R/own_flights"
+    "$PY" -m aeroact_ros.training.clearance_head --policy "$R/own" --flights "$R/own_flights" --episodes 400 \
+      --views 10000
+  fi
   echo "== finished $(date -u +%FT%TZ): $R/own is the shipped checkpoint"
 }
 

@@ -4,8 +4,8 @@ the current frame, and the reflex that climbs instead of flying into what it see
 The model's collisions are forward moves into buildings it does not steer around. The simulator's
 depth says whether anything is within a forward move's corridor (the perception oracle climbs over
 it: `sim_bridge.oracle.corridor_distance`); flown with that rule as a bound (`aeroact-eval
---given-clearance`), the shipped model's collisions nearly vanish (docs/learner.md, "A clearance
-reflex from the camera"). This head learns the same test from the frozen tower's tokens of the
+--given-clearance`), the shipped model's collisions nearly vanish (docs/learner.md, "The head's flips and the
+model's collisions"). This head learns the same test from the frozen tower's tokens of the
 frame the policy already encoded: the nearest obstacle in the corridor within 5, 10 or 15 m, or
 farther (`python -m aeroact_ros.training.clearance_head`). When it says a forward move would reach
 something, the policy flies one climb step instead, as the oracle does, and decides again.

@@ -1,10 +1,10 @@
 """The sight tracker: the sight head's sentences checked against each other while the drone turns in place.
 
 The head reads each frame on its own. At the edge of the view it errs both ways, about as often and
-as confidently (docs/learner.md, "A tracker for the head"): it places a landmark that is not in
-view, or calls one "not in view" that is. Either error can start a two-step cycle that ends the
-episode by the forced stop: "to your left" (turn left), "not in view" (turn the way the instruction
-names), "to your left" again, and so on.
+as confidently (docs/learner.md, "The head's flips and the model's collisions"): it places a
+landmark that is not in view, or calls one "not in view" that is. Either error can start a
+two-step cycle that ends the episode by the forced stop: "to your left" (turn left), "not in view"
+(turn the way the instruction names), "to your left" again, and so on.
 
 Turning in place moves a landmark across the view by the turn, so two sentences of the same spot
 can contradict each other: placed "to your left" (about 34 degrees) and turned 15 degrees left, it
