@@ -95,3 +95,20 @@ def test_a_head_trains_on_a_learners_flights_and_is_saved_beside_the_checkpoint(
     assert {"class", "precision_15m", "recall_15m", "blocked_5m"} <= set(entry["held_out"])
     with pytest.raises(SystemExit):
         main(["--policy", str(tmp_path / "ckpt"), "--views", "0"])
+
+
+def test_an_evaluation_turns_the_checkpoints_aids_off_when_asked(tmp_path):
+    from dataclasses import replace
+
+    from tiny_model import fitted_model
+
+    from aeroact_ros.training.evaluate import EvalConfig, policy_factory
+
+    model, proc, _ = fitted_model({FITTED: FORWARD}, steps=1)
+    model.save_pretrained(tmp_path)
+    proc.save_pretrained(tmp_path)
+    ClearanceHead(model.config.vision_config.hidden_size, 9).save(tmp_path)
+    cfg = EvalConfig(split="val_seen", episodes=1, image_size=48)
+    assert policy_factory(str(tmp_path), cfg)(None, 0).clearance_head is not None
+    for off in (replace(cfg, clearance=False), replace(cfg, given_clearance=True)):  # the true test replaces the head's
+        assert policy_factory(str(tmp_path), off)(None, 0).clearance_head is None

@@ -136,7 +136,7 @@ PolicyFactory = Callable[[Any, int], Any]  # (env, episode seed) -> Policy
 
 def policy_factory(spec: str, cfg: EvalConfig) -> PolicyFactory:
     """Build policies for one worker: a model is loaded once, baselines are seeded per episode."""
-    from aeroact_ros.policy import BASELINES, load_policy
+    from aeroact_ros.policy import BASELINES, AeroActPolicy, load_policy
 
     if (cfg.oracle_grid or cfg.oracle_tower or cfg.oracle_cover != EvalConfig.oracle_cover) and spec != "perception-oracle":
         raise EvalError(f"--oracle-grid, --oracle-cover and --oracle-tower set what the perception-oracle sees; "
@@ -172,11 +172,12 @@ def policy_factory(spec: str, cfg: EvalConfig) -> PolicyFactory:
     options = {"quantize": cfg.quantize} if cfg.quantize else {}
     if cfg.decoding is not None:
         options["constrained"] = cfg.decoding == "constrained"
-    if not cfg.sight_tracker:
-        options["sight_tracker"] = False
-    if not cfg.clearance:
-        options["clearance"] = False
     policy = load_policy(spec, **options)
+    if isinstance(policy, AeroActPolicy):  # its perception aids (other policies have none to turn off)
+        if not cfg.sight_tracker:
+            policy.tracker = None
+        if not cfg.clearance or cfg.given_clearance:  # the true depth's test replaces the head's
+            policy.clearance_head = None
 
     def reuse(env: Any, seed: int) -> Any:
         policy.reset()
