@@ -18,7 +18,7 @@ from pathlib import Path
 import torch
 from torch import nn
 
-from aeroact_ros.policy.head_files import read_head, save_head
+from aeroact_ros.policy.head_files import load_head, save_head
 
 CLEARANCE_FILE, CLEARANCE_CONFIG = "clearance_head.safetensors", "clearance_head.json"
 REACHES = (5.0, 10.0, 15.0)  # one, two and three forward steps of the AerialVLN space
@@ -63,10 +63,5 @@ class ClearanceHead(nn.Module):
     @classmethod
     def load(cls, directory: str | Path) -> ClearanceHead | None:
         """The head saved beside a checkpoint, or None when it has none."""
-        saved = read_head(directory, CLEARANCE_FILE, CLEARANCE_CONFIG)
-        if saved is None:
-            return None
-        c, weights = saved
-        head = cls(c["hidden"], c["patches"], c["reaches"], c["width"], c["threshold"])
-        head.load_state_dict(weights)
-        return head.eval()
+        return load_head(directory, CLEARANCE_FILE, CLEARANCE_CONFIG,
+                         lambda c: cls(c["hidden"], c["patches"], c["reaches"], c["width"], c["threshold"]))

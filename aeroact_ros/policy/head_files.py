@@ -3,8 +3,9 @@ their weights as safetensors, their settings as JSON."""
 from __future__ import annotations
 
 import json
+from collections.abc import Callable
 from pathlib import Path
-from typing import Any
+from typing import Any, TypeVar
 
 from torch import nn
 
@@ -18,11 +19,17 @@ def save_head(head: nn.Module, directory: str | Path, weights: str, config: str,
     (directory / config).write_text(json.dumps(settings, indent=1))
 
 
-def read_head(directory: str | Path, weights: str, config: str) -> tuple[dict[str, Any], dict[str, Any]] | None:
-    """(settings, weights) of a head saved beside a checkpoint, None when it has none."""
+Head = TypeVar("Head", bound=nn.Module)
+
+
+def load_head(directory: str | Path, weights: str, config: str, build: Callable[[dict[str, Any]], Head]) -> Head | None:
+    """The head saved beside a checkpoint, `build(settings)` with its weights loaded, in eval mode;
+    None when it has none."""
     from safetensors.torch import load_file
 
     directory = Path(directory)
     if not (directory / config).is_file():
         return None
-    return json.loads((directory / config).read_text()), load_file(str(directory / weights))
+    head = build(json.loads((directory / config).read_text()))
+    head.load_state_dict(load_file(str(directory / weights)))
+    return head.eval()

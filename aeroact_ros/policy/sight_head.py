@@ -22,7 +22,7 @@ from pathlib import Path
 import torch
 from torch import nn
 
-from aeroact_ros.policy.head_files import read_head, save_head
+from aeroact_ros.policy.head_files import load_head, save_head
 from aeroact_ros.prompts import SIGHT_WHERE, parse_sight, sight_sentence
 
 HEAD_FILE, HEAD_CONFIG = "sight_head.safetensors", "sight_head.json"
@@ -100,13 +100,8 @@ class SightHead(nn.Module):
     @classmethod
     def load(cls, directory: str | Path) -> SightHead | None:
         """The head saved beside a checkpoint, or None when it has none."""
-        saved = read_head(directory, HEAD_FILE, HEAD_CONFIG)
-        if saved is None:
-            return None
-        c, weights = saved
-        head = cls(c["hidden"], c["patches"], c["colours"], c["kinds"], c["metres"], c["width"])
-        head.load_state_dict(weights)
-        return head.eval()
+        return load_head(directory, HEAD_FILE, HEAD_CONFIG,
+                         lambda c: cls(c["hidden"], c["patches"], c["colours"], c["kinds"], c["metres"], c["width"]))
 
 
 def sight_labels(sentence: str, head: SightHead) -> tuple[int, int, int, int] | None:

@@ -27,7 +27,7 @@ import torch
 from tqdm import tqdm
 
 from aeroact_ros.policy.clearance_head import REACHES, ClearanceHead, reach_class
-from aeroact_ros.training.sight_head import held_out, patch_tokens, record_provenance
+from aeroact_ros.training.sight_head import fit_head, held_out, patch_tokens, record_provenance
 from aeroact_ros.training.train import git_commit
 from aeroact_ros.training.vision_pretrain import VisionConfig, jittered_poses
 
@@ -122,23 +122,10 @@ def train_clearance_head(policy_dir: str | Path, flights: Sequence[Path], n_epis
     train_idx, test_idx = torch.nonzero(~test)[:, 0], torch.nonzero(test)[:, 0]
     print(f"clearance head: {len(train_idx)} training and {len(test_idx)} held-out views (mirrored too); blocked "
           + ", ".join(f"within {r:g} m {100 * (clear <= r).mean():.1f} %" for r in REACHES))
-    opt = torch.optim.AdamW(head.parameters(), lr=lr, weight_decay=0.01)
-    sched = torch.optim.lr_scheduler.CosineAnnealingLR(opt, steps)
     xent = torch.nn.CrossEntropyLoss()
-    progress = tqdm(range(steps), desc="clearance head", unit="step")
-    for step in progress:
-        idx = train_idx[torch.randint(len(train_idx), (batch,))]
-        loss = xent(head(tokens[idx].float()), labels[idx])
-        opt.zero_grad()
-        loss.backward()
-        opt.step()
-        sched.step()
-        if (step + 1) % 500 == 0 or step + 1 == steps:
-            head.eval()
-            scores = blocked_scores(head, tokens[test_idx], clear[test_idx.numpy()])
-            head.train()
-            progress.write(f"step {step + 1}: loss {loss.item():.3f}; held out: " +
-                           ", ".join(f"{k} {v:.1f}" for k, v in scores.items()))
+    scores = fit_head(head, train_idx, lambda idx: xent(head(tokens[idx].float()), labels[idx]),
+                      lambda: blocked_scores(head, tokens[test_idx], clear[test_idx.numpy()]), steps, batch, lr,
+                      "clearance head")
     return head.eval(), scores, len(frames)
 
 

@@ -15,7 +15,7 @@ import argparse
 import json
 import time
 import zlib
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from pathlib import Path
 
 import numpy as np
@@ -54,6 +54,29 @@ def accuracy(head: SightHead, tokens: torch.Tensor, labels: torch.Tensor) -> dic
     whole = place & (metres | ~stated)
     return {"place": 100.0 * place.float().mean().item(), "distance": 100.0 * metres[stated].float().mean().item(),
             "sentence": 100.0 * whole.float().mean().item()}
+
+
+def fit_head(head: torch.nn.Module, train_idx: torch.Tensor, loss_of: Callable[[torch.Tensor], torch.Tensor],
+             scores_of: Callable[[], dict[str, float]], steps: int, batch: int, lr: float, desc: str) -> dict[str, float]:
+    """Fit a head on the frozen tower's tokens: AdamW with a cosine schedule, `steps` batches of `batch`
+    indices drawn from `train_idx` (`loss_of(idx)` their loss), the held-out `scores_of()` printed every
+    500 steps and returned at the end."""
+    opt = torch.optim.AdamW(head.parameters(), lr=lr, weight_decay=0.01)
+    sched = torch.optim.lr_scheduler.CosineAnnealingLR(opt, steps)
+    progress = tqdm(range(steps), desc=desc, unit="step")
+    for step in progress:
+        loss = loss_of(train_idx[torch.randint(len(train_idx), (batch,))])
+        opt.zero_grad()
+        loss.backward()
+        opt.step()
+        sched.step()
+        if (step + 1) % 500 == 0 or step + 1 == steps:
+            head.eval()
+            scores = scores_of()
+            head.train()
+            progress.write(f"step {step + 1}: loss {loss.item():.3f}; held out: " +
+                           ", ".join(f"{k} {v:.1f}" for k, v in scores.items()))
+    return scores
 
 
 def frame_sights(data_dirs: Sequence[str | Path], dagger_dirs: Sequence[str | Path] = ()) -> tuple[list, dict]:
@@ -105,24 +128,14 @@ def train_sight_head(policy_dir: str | Path, data_dirs: Sequence[str | Path], st
     train_idx, test_idx = torch.nonzero(~test)[:, 0], torch.nonzero(test)[:, 0]
     print(f"sight head: {len(train_idx)} training and {len(test_idx)} held-out frames (mirrored too), "
           f"{len(kinds)} kinds, {len(metres)} distances")
-    opt = torch.optim.AdamW(head.parameters(), lr=lr, weight_decay=0.01)
-    sched = torch.optim.lr_scheduler.CosineAnnealingLR(opt, steps)
     xent = torch.nn.CrossEntropyLoss(ignore_index=-1)
-    progress = tqdm(range(steps), desc="sight head", unit="step")
-    for step in progress:
-        idx = train_idx[torch.randint(len(train_idx), (batch,))]
+
+    def loss_of(idx: torch.Tensor) -> torch.Tensor:
         where, distance = head(tokens[idx].float(), labels[idx, 0], labels[idx, 1])
-        loss = xent(where, labels[idx, 2]) + xent(distance, labels[idx, 3])
-        opt.zero_grad()
-        loss.backward()
-        opt.step()
-        sched.step()
-        if (step + 1) % 500 == 0 or step + 1 == steps:
-            head.eval()
-            scores = accuracy(head, tokens[test_idx], labels[test_idx])
-            head.train()
-            progress.write(f"step {step + 1}: loss {loss.item():.3f}; held out: " +
-                           ", ".join(f"{k} {v:.1f} %" for k, v in scores.items()))
+        return xent(where, labels[idx, 2]) + xent(distance, labels[idx, 3])
+
+    scores = fit_head(head, train_idx, loss_of, lambda: accuracy(head, tokens[test_idx], labels[test_idx]),
+                      steps, batch, lr, "sight head")
     return head.eval(), scores
 
 
