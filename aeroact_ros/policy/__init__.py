@@ -295,7 +295,8 @@ def load_policy(spec: str, **kw: Any) -> Policy:
     """Build the policy `spec` names; keyword arguments go to its constructor.
 
     AeroAct kwargs: constrained (default True), space, max_new_tokens, num_threads, device,
-    cache / prefix_cache (default True), cache_frames, quantize (None or "int8").
+    cache / prefix_cache (default True), cache_frames, quantize (None or "int8"), selection,
+    sight_head / sight_tracker / clearance (default True: the heads saved beside the checkpoint).
     HF kwargs: constrained (default False), space, max_new_tokens, quantize (None or "int8", CPU),
     plus `from_pretrained` kwargs such as dtype, device_map, quantization_config (AWQ/GPTQ/bitsandbytes).
     """
