@@ -211,6 +211,7 @@ class Navigator(Node):
         tick = self.controller.tick(now, self.output.not_ready())
         for decision in tick.decisions:
             self._action_pub.publish(String(data=decision.text[:2000]))
+            self._count_climbs()
             if decision.accepted:
                 self._desk.report_progress(self.controller.sample, self.controller.instruction,
                                            self.status.episode_id, self.status.episode_step, now)
@@ -219,6 +220,16 @@ class Navigator(Node):
         self.output.send(linear, yaw_rate, self.get_clock().now().to_msg())
         if self.status.signature() != self._last_signature:
             self._report()
+
+    def _count_climbs(self) -> None:
+        """Mirror the policy's clearance-head climbs (`AeroActPolicy.climbs_instead`) in the counters, with a
+        log line for each: the action published is the climb, not the forward move the model wrote."""
+        climbs = getattr(self.policy, "climbs_instead", 0)
+        c = self.status.counters
+        if climbs > c.clearance_climbs:
+            self._log("warning", f"clearance head: the model's forward move is blocked ahead; climbing one step instead "
+                              f"({climbs} so far)")
+            c.clearance_climbs = climbs
 
     # ---------------------------------------------------------------- reporting
 

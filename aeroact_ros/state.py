@@ -58,6 +58,7 @@ class Counters:
     queries_refused: int = 0  # questions refused (off, busy, rate limited, no recent frame, bad text, policy error)
     progress_reports: int = 0  # /aeroact/progress reports published
     clock_mismatches: int = 0  # times camera stamps went further than max_clock_skew from the node clock
+    clearance_climbs: int = 0  # forward moves the policy's clearance head saw blocked and flew as a climb step
 
 
 @dataclass

@@ -64,6 +64,21 @@ def test_policy_exception_is_counted_and_retried(harness: Any) -> None:
     assert h.counters()["policy_errors"] == 1
 
 
+def test_the_clearance_heads_climbs_are_counted(harness: Any) -> None:
+    class Reflexive(TextPolicy):  # as AeroActPolicy counts the forward moves its clearance head flew as a climb
+        climbs_instead = 0
+
+        def decide(self, frames: list, instruction: str, previous: Sequence[str] = ()) -> str:
+            text = super().decide(frames, instruction)
+            self.climbs_instead += "ascend" in text
+            return text
+
+    h = harness(Reflexive("The next action is ascend 2 units.", "The next action is stop."))
+    h.instruct("go")
+    h.until(lambda: h.probe.state == "STOPPED", "the stop after the climb")
+    assert h.counters()["clearance_climbs"] == 1
+
+
 def test_geofence_refuses_and_aborts(harness: Any) -> None:
     h = harness(TextPolicy("The next action is ascend 20 units."), max_altitude=10.0, max_decision_retries=1)
     h.instruct("climb")
