@@ -27,7 +27,7 @@ from aeroact_ros.actions import ACTION_SPACES, action_text
 from aeroact_ros.policy import Policy
 from sim_bridge.episodes import HFOV_DEG, ROOF_MARGIN, RADIUS, Episode, leg_waypoint, local_landmarks, rect_anchor
 from sim_bridge.expert import greedy_action, tolerances
-from sim_bridge.render import Renderer
+from sim_bridge.render import Renderer, RenderLayers
 from sim_bridge.uav import UAV, NoObstacles, UAVState
 from sim_bridge.world import Landmark, Scene
 
@@ -54,13 +54,15 @@ def _in_patches(scene: Scene, lm: Landmark, xy: np.ndarray) -> np.ndarray:
 
 
 def perceive(renderer: Renderer, scene: Scene, position: np.ndarray, yaw: float, names: Sequence[str],
-             reach: float, stride: int = 2, grid: int = 0, cover: float = 0.5) -> Sight:
-    """Read the frame at the camera pose: the pose only renders the view, it is not returned.
+             reach: float, stride: int = 2, grid: int = 0, cover: float = 0.5,
+             layers: RenderLayers | None = None) -> Sight:
+    """Read the frame at the camera pose: the pose only renders the view, it is not returned
+    (`layers`: that frame's layers, when the caller has rendered them already).
 
     `grid` > 0 reads it as a vision tower's patch tokens can at best: grid x grid cells, each one
     point of the surface that fills most of it, and one point of each named landmark that covers at
     least `cover` of it (`_pooled`; 0: any pixel), on the cell centre's ray."""
-    layers = renderer.render_layers(position, yaw)
+    layers = renderer.render_layers(position, yaw) if layers is None else layers
     h, w = layers.depth.shape
     sampled = (np.arange(h)[:, None] % stride == 0) & (np.arange(w)[None] % stride == 0)
     keep = sampled & np.isfinite(layers.depth)

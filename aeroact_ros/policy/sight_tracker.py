@@ -23,7 +23,7 @@ import copy
 from collections.abc import Sequence
 from dataclasses import dataclass, field
 
-from aeroact_ros.actions import parse_action
+from aeroact_ros.actions import TURN_SIGNS, parse_action
 from aeroact_ros.prompts import DONE, SLIGHT_BAND, STRAIGHT_BAND, parse_sight, sight_sentence, where_words
 
 #: The bearing (degrees, left positive) each placing sight stands for: the middle of its band, the
@@ -32,7 +32,6 @@ VIEW_HALF = 45.0  # the training camera's 90-degree horizontal field of view
 _SLIGHT, _OUTER = (STRAIGHT_BAND + SLIGHT_BAND) / 2, (SLIGHT_BAND + VIEW_HALF) / 2
 BEARING = {"straight ahead": 0.0, "slightly to your left": _SLIGHT, "slightly to your right": -_SLIGHT,
            "to your left": _OUTER, "to your right": -_OUTER}
-_TURNS = {"turn_left": 1.0, "turn_right": -1.0}
 
 
 def spot_heading(previous: Sequence[str]) -> tuple[int, int]:
@@ -41,8 +40,8 @@ def spot_heading(previous: Sequence[str]) -> tuple[int, int]:
     spot, heading = 0, 0.0
     for text in previous:
         for p in parse_action(text.removeprefix(DONE).strip(), max_primitives=10_000):
-            if p.name in _TURNS:
-                heading += _TURNS[p.name] * p.amount
+            if p.name in TURN_SIGNS:
+                heading += TURN_SIGNS[p.name] * p.amount
             elif p.name != "stop":
                 spot, heading = spot + 1, 0.0
     return spot, round(heading) % 360

@@ -34,23 +34,26 @@ from aeroact_ros.training.vision_pretrain import VisionConfig, jittered_poses
 
 def flown_poses(flights: Path) -> list[tuple[str, int, list[float], float]]:
     """(episode id, scene, position, yaw) of every pose of the flights an `aeroact-eval --out` directory
-    recorded, replayed primitive by primitive in the simulator."""
-    from sim_bridge.env import NavEnv
-    from sim_bridge.episodes import episode_from_id
+    recorded, replayed primitive by primitive (the UAV alone, as `NavEnv` flies it: nothing rendered)."""
+    from aeroact_ros.actions import ACTION_SPACES
+    from sim_bridge.episodes import RADIUS, episode_from_id, scene_for
+    from sim_bridge.uav import UAV, UAVState
 
     records = [json.loads(p.read_text()) for p in sorted((flights / "episodes").glob("*.json"))]
     if not records:
         raise SystemExit(f"{flights}/episodes holds no episode records: run aeroact-eval --split train --out {flights}")
-    env, out = NavEnv(split="train", max_steps=10_000), []
+    out = []
     for r in tqdm(records, desc="replay flights", unit="episode"):
-        episode = episode_from_id(r["episode_id"], r.get("space", "aerialvln"))
-        env.reset(episode)
+        space = r.get("space", "aerialvln")
+        episode = episode_from_id(r["episode_id"], space)
+        uav = UAV(scene_for(episode.scene_seed), UAVState(np.array(episode.start_position), episode.start_yaw), RADIUS)
+        done = False  # collided or stopped: the pose it ended at is the last one
         for name in (n for a in r["actions"] for n in a["primitives"]):
-            state = env.uav.state
-            out.append((r["episode_id"], episode.scene_seed, [float(v) for v in state.position], float(state.yaw)))
-            if env.done:
+            out.append((r["episode_id"], episode.scene_seed, [float(v) for v in uav.state.position],
+                        float(uav.state.yaw)))
+            if done:
                 break
-            env.step(name)
+            done = uav.apply(ACTION_SPACES[space].primitive(name)) or name == "stop"
     return out
 
 
@@ -80,8 +83,9 @@ def render_views(poses: Sequence[tuple[str, int, list[float], float]], image_siz
         renderer = renderer_for(seed, image_size)
         if renderer.scene.collides(position, 1.0):
             continue  # inside a building: a view the UAV never has
-        frames.append(renderer.render(position, yaw))
-        clear.append(perceive(renderer, renderer.scene, np.array(position), yaw, (), 0.0).clear)
+        layers = renderer.render_layers(position, yaw)  # one render for the frame and its label
+        frames.append(layers.rgb)
+        clear.append(perceive(renderer, renderer.scene, np.array(position), yaw, (), 0.0, layers=layers).clear)
         ids.append(episode_id)
     return frames, np.array(clear), ids
 
