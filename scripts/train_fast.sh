@@ -1,0 +1,36 @@
+#!/usr/bin/env bash
+# A short recipe (#12: train in <= 3 h on this 2-core machine), from scratch, in the background with one log.
+#
+# The shipped recipe (scripts/train_shipped.sh, ~6.6 h) reached its model by way of the expert's
+# demonstrations (stages 1-5) before it learnt from the sight teacher. This one goes to the teacher
+# at once: one run from scratch on the teacher's flights with everything the shipped prompt says
+# (the part's climb and the height gap), the sight head, one DAgger round relabelled by the teacher,
+# and the clearance head. A stage whose checkpoint exists is skipped: after an interruption run it
+# again and it goes on from the last finished stage.
+#
+#   scripts/train_fast.sh               # log: runs/fast.log; the model: runs/fast/dagger
+#   STEPS=2000 ROUND_STEPS=1000 scripts/train_fast.sh
+R_DEFAULT=runs/fast
+source "$(dirname "$0")/recipe.sh"
+STEPS=${STEPS:-2000} ROUND_STEPS=${ROUND_STEPS:-1000}
+GAP=(--set data.part_odometry=true --set data.takeoff_height=1.5)
+
+run() {
+  # 1. From scratch (the export, its sights, the teacher's flights and the tower's dense pre-training
+  #    come first, ~20 min), at the from-scratch learning rate.
+  train taught "${TAUGHT[@]}" "${GAP[@]}" --set train.init_from=null --set train.learning_rate=1.0e-3 \
+    --set train.max_steps="$STEPS"
+  # 2. The sight head on the frozen tower, from the demonstrations' and the teacher's frames.
+  head_fit taught sight "$PY" -m aeroact_ros.training.sight_head --policy "$R/taught" \
+    --data data/sim_train_v4 data/sim_train_v4-teacher
+  # 3. One DAgger round: the model flies 300 training episodes, the teacher relabels its states;
+  #    the val_seen selection (40 episodes) ships round 0 or round 1.
+  train dagger "${TAUGHT[@]}" "${DAGGER[@]}" "${GAP[@]}" --set train.init_from="$R/taught" \
+    --set dagger.rounds=1 --set dagger.steps="$ROUND_STEPS"
+  # 4. The clearance head, from the shipped round's flights.
+  head_fit dagger clearance clearance dagger
+  echo "== finished $(date -u +%FT%TZ): $R/dagger is the model"
+}
+
+run >"$LOG" 2>&1 &
+echo "the short recipe is running in the background (pid $!); log: $LOG"
