@@ -16,30 +16,8 @@
 #
 #   scripts/train_shipped.sh            # log: runs/train_shipped.log
 #   tail -f runs/train_shipped.log
-set -euo pipefail
-cd "$(dirname "$0")/.."
-PY=${PY:-.venv/bin/python}
-LOG=${LOG:-runs/train_shipped.log}
-R=${RUNS:-runs/shipped}
-mkdir -p "$R" "$(dirname "$LOG")"
-export OMP_NUM_THREADS=${OMP_NUM_THREADS:-2} TOKENIZERS_PARALLELISM=false
-
-stage() {  # stage NAME COMMAND...: run COMMAND unless runs/shipped/NAME holds a checkpoint
-  local name=$1; shift
-  if [ -f "$R/$name/model.safetensors" ]; then echo "== $name: done, skipped"; return; fi
-  echo "== $name: $(date -u +%FT%TZ)"; "$@"
-}
-train() {  # train NAME CONFIG OVERRIDES...
-  local name=$1 config=$2; shift 2
-  stage "$name" "$PY" -m aeroact_ros.training.train --config "$config" "$@" \
-    --set train.output_dir="$R/$name" --set train.work_dir="$R/${name}_work"
-}
-
-# Stages 6-9 learn from the sight teacher on the same data; stages 7-9 are its DAgger rounds.
-TAUGHT=(config/train_embedded_turns_warm.yaml --set data.parts=true --set data.done_weight=5 --set data.sight=true
-        --set data.transition_weight=3 --set data.merge_turns=false --set export.teacher=true)
-DAGGER=(--set data.part_odometry=true --set train.max_steps=0 --set dagger.teacher=sight --set dagger.beta=0
-        --set dagger.episodes=300 --set dagger.select=val_seen --set dagger.select_episodes=40)
+R_DEFAULT=runs/shipped LOG=${LOG:-runs/train_shipped.log}
+source "$(dirname "$0")/recipe.sh"
 
 run() {
   # 1. The history-prompt recipe from scratch, quoting the part of the instruction being flown.
@@ -58,10 +36,7 @@ run() {
   train sight config/train_embedded_turns_warm.yaml --set data.parts=true --set data.done_weight=5 \
     --set data.sight=true --set data.transition_weight=3 --set train.init_from="$R/turns" --set train.max_steps=1500
   # 5. The sight head: where the named landmark is in the current frame, from the frozen tower.
-  if [ -f "$R/sight/sight_head.safetensors" ]; then echo "== sight head: done, skipped"; else
-    echo "== sight head: $(date -u +%FT%TZ)"
-    "$PY" -m aeroact_ros.training.sight_head --policy "$R/sight" --data data/sim_train_v4
-  fi
+  head_fit sight sight "$PY" -m aeroact_ros.training.sight_head --policy "$R/sight" --data data/sim_train_v4
   # 6. Navigation copied from the sight teacher's flights (a rule on the model's own inputs, so its
   #    labels follow from the prompt and the sight; the flights are exported by the first run, to
   #    data/sim_train_v4-teacher), every turn one 15-degree step; then as long again with the climb
@@ -70,10 +45,8 @@ run() {
   train taught "${TAUGHT[@]}" --set train.init_from="$R/sight" --set train.max_steps=1200
   train taught2 "${TAUGHT[@]}" --set data.part_odometry=true --set train.init_from="$R/taught" \
     --set train.max_steps=1200
-  if [ -f "$R/taught2/sight_head.safetensors" ]; then echo "== taught head: done, skipped"; else
-    echo "== taught head: $(date -u +%FT%TZ)"
-    "$PY" -m aeroact_ros.training.sight_head --policy "$R/taught2" --data data/sim_train_v4 data/sim_train_v4-teacher
-  fi
+  head_fit taught2 sight "$PY" -m aeroact_ros.training.sight_head --policy "$R/taught2" \
+    --data data/sim_train_v4 data/sim_train_v4-teacher
   # 7. Two DAgger rounds: the model flies 300 new training episodes, the sight teacher relabels every
   #    state it visits in the model's own part (dagger.teacher: sight); the round that flies best on
   #    40 val_seen episodes ships (round 1 did). Every round keeps taught2's head (frozen tower).
@@ -98,13 +71,7 @@ run() {
     --set dagger.rounds=3 --set dagger.steps=500 --set dagger.learning_rate=1.0e-4 --resume
   # 10. The clearance head: the model flies 300 training episodes, and a head on the frozen tower learns from
   #     those poses and 10 000 jittered views how far a forward move can fly (the depth layer's corridor).
-  if [ -f "$R/own/clearance_head.safetensors" ]; then echo "== clearance head: done, skipped"; else
-    echo "== clearance head: $(date -u +%FT%TZ)"
-    [ -f "$R/own_flights/metrics.json" ] || OMP_NUM_THREADS=1 "$PY" -m aeroact_ros.training.evaluate --policy "$R/own" \
-      --split train --episodes 300 --seed 11 --workers 2 --out "$R/own_flights"
-    "$PY" -m aeroact_ros.training.clearance_head --policy "$R/own" --flights "$R/own_flights" --episodes 400 \
-      --views 10000
-  fi
+  head_fit own clearance clearance own
   echo "== finished $(date -u +%FT%TZ): $R/own is the shipped checkpoint"
 }
 
