@@ -10,23 +10,25 @@
 #
 #   scripts/train_fast.sh               # log: runs/fast.log; the model: runs/fast/dagger
 #   STEPS=2000 ROUND_STEPS=1000 scripts/train_fast.sh
+#   RUNS=runs/fast_no_am EXTRA="--set data.max_merge=1" scripts/train_fast.sh   # an ablation: both runs get EXTRA
 R_DEFAULT=runs/fast
 source "$(dirname "$0")/recipe.sh"
 STEPS=${STEPS:-2000} ROUND_STEPS=${ROUND_STEPS:-1000}
 GAP=(--set data.part_odometry=true --set data.takeoff_height=1.5)
+read -ra EXTRA <<< "${EXTRA:-}"  # overrides given last, so they win (the ablations' variants)
 
 run() {
   # 1. From scratch (the export, its sights, the teacher's flights and the tower's dense pre-training
   #    come first, ~20 min), at the from-scratch learning rate.
   train taught "${TAUGHT[@]}" "${GAP[@]}" --set train.init_from=null --set train.learning_rate=1.0e-3 \
-    --set train.max_steps="$STEPS"
+    --set train.max_steps="$STEPS" "${EXTRA[@]}"
   # 2. The sight head on the frozen tower, from the demonstrations' and the teacher's frames.
   head_fit taught sight "$PY" -m aeroact_ros.training.sight_head --policy "$R/taught" \
     --data data/sim_train_v4 data/sim_train_v4-teacher
   # 3. One DAgger round: the model flies 300 training episodes, the teacher relabels its states;
   #    the val_seen selection (40 episodes) ships round 0 or round 1.
   train dagger "${TAUGHT[@]}" "${DAGGER[@]}" "${GAP[@]}" --set train.init_from="$R/taught" \
-    --set dagger.rounds=1 --set dagger.steps="$ROUND_STEPS"
+    --set dagger.rounds=1 --set dagger.steps="$ROUND_STEPS" "${EXTRA[@]}"
   # 4. The clearance head, from the shipped round's flights.
   head_fit dagger clearance clearance dagger
   echo "== finished $(date -u +%FT%TZ): $R/dagger is the model"
