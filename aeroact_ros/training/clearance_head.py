@@ -34,10 +34,14 @@ from aeroact_ros.training.vision_pretrain import VisionConfig, jittered_poses
 
 def flown_poses(flights: Path) -> list[tuple[str, int, list[float], float]]:
     """(episode id, scene, position, yaw) of every pose of the flights an `aeroact-eval --out` directory
-    recorded, replayed primitive by primitive (the UAV alone, as `NavEnv` flies it: nothing rendered)."""
-    from aeroact_ros.actions import ACTION_SPACES
-    from sim_bridge.episodes import RADIUS, episode_from_id, scene_for
-    from sim_bridge.uav import UAV, UAVState
+    recorded, replayed primitive by primitive in `NavEnv` with its frames off (they are rendered later,
+    once per kept view)."""
+    from sim_bridge.env import NavEnv
+    from sim_bridge.episodes import episode_from_id
+
+    class Unrendered(NavEnv):
+        def _frame(self, state: object) -> None:
+            return None
 
     records = [json.loads(p.read_text()) for p in sorted((flights / "episodes").glob("*.json"))]
     if not records:
@@ -45,15 +49,15 @@ def flown_poses(flights: Path) -> list[tuple[str, int, list[float], float]]:
     out = []
     for r in tqdm(records, desc="replay flights", unit="episode"):
         space = r.get("space", "aerialvln")
+        env = Unrendered(split="train", max_steps=10_000, space=space)
         episode = episode_from_id(r["episode_id"], space)
-        uav = UAV(scene_for(episode.scene_seed), UAVState(np.array(episode.start_position), episode.start_yaw), RADIUS)
-        done = False  # collided or stopped: the pose it ended at is the last one
+        env.reset(episode)
         for name in (n for a in r["actions"] for n in a["primitives"]):
-            out.append((r["episode_id"], episode.scene_seed, [float(v) for v in uav.state.position],
-                        float(uav.state.yaw)))
-            if done:
+            state = env.uav.state
+            out.append((r["episode_id"], episode.scene_seed, [float(v) for v in state.position], float(state.yaw)))
+            if env.done:
                 break
-            done = uav.apply(ACTION_SPACES[space].primitive(name)) or name == "stop"
+            env.step(name)
     return out
 
 
