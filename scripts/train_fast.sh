@@ -19,7 +19,7 @@ read -ra EXTRA <<< "${EXTRA:-}"  # overrides given last, so they win (the ablati
 
 run() {
   # 1. From scratch (the export, its sights, the teacher's flights and the tower's dense pre-training
-  #    come first, ~20 min), at the from-scratch learning rate.
+  #    come first, ~23 min here), at the from-scratch learning rate.
   train taught "${TAUGHT[@]}" "${GAP[@]}" --set train.init_from=null --set train.learning_rate=1.0e-3 \
     --set train.max_steps="$STEPS" "${EXTRA[@]}"
   # 2. The sight head on the frozen tower, from the demonstrations' and the teacher's frames.
