@@ -4,16 +4,17 @@
 # The shipped recipe (scripts/train_shipped.sh, ~6.6 h) reached its model by way of the expert's
 # demonstrations (stages 1-5) before it learnt from the sight teacher. This one goes to the teacher
 # at once: one run from scratch on the teacher's flights with everything the shipped prompt says
-# (the part's climb and the height gap), the sight head, one DAgger round relabelled by the teacher,
+# (the part's climb and the height gap), the sight head, DAgger rounds relabelled by the teacher
+# (gentle ones: one round of 1000 steps at 3e-4 taught the copy the climb-descend oscillation),
 # and the clearance head. A stage whose checkpoint exists is skipped: after an interruption run it
 # again and it goes on from the last finished stage.
 #
 #   scripts/train_fast.sh               # log: runs/fast.log; the model: runs/fast/dagger
-#   STEPS=2000 ROUND_STEPS=1000 scripts/train_fast.sh
+#   STEPS=2000 ROUNDS=1 ROUND_STEPS=1000 ROUND_LR=3.0e-4 scripts/train_fast.sh   # the first run's rounds
 #   RUNS=runs/fast_no_am EXTRA="--set data.max_merge=1" scripts/train_fast.sh   # an ablation: both runs get EXTRA
 R_DEFAULT=runs/fast
 source "$(dirname "$0")/recipe.sh"
-STEPS=${STEPS:-2000} ROUND_STEPS=${ROUND_STEPS:-1000}
+STEPS=${STEPS:-2000} ROUNDS=${ROUNDS:-2} ROUND_STEPS=${ROUND_STEPS:-500} ROUND_LR=${ROUND_LR:-1.0e-4}
 GAP=(--set data.part_odometry=true --set data.takeoff_height=1.5)
 read -ra EXTRA <<< "${EXTRA:-}"  # overrides given last, so they win (the ablations' variants)
 
@@ -25,10 +26,10 @@ run() {
   # 2. The sight head on the frozen tower, from the demonstrations' and the teacher's frames.
   head_fit taught sight "$PY" -m aeroact_ros.training.sight_head --policy "$R/taught" \
     --data data/sim_train_v4 data/sim_train_v4-teacher
-  # 3. One DAgger round: the model flies 300 training episodes, the teacher relabels its states;
-  #    the val_seen selection (40 episodes) ships round 0 or round 1.
+  # 3. DAgger rounds: each round the model flies 300 training episodes and the teacher relabels its
+  #    states; the val_seen selection (40 episodes) ships the best round (round 0: no DAgger).
   train dagger "${TAUGHT[@]}" "${DAGGER[@]}" "${GAP[@]}" --set train.init_from="$R/taught" \
-    --set dagger.rounds=1 --set dagger.steps="$ROUND_STEPS" "${EXTRA[@]}"
+    --set dagger.rounds="$ROUNDS" --set dagger.steps="$ROUND_STEPS" --set dagger.learning_rate="$ROUND_LR" "${EXTRA[@]}"
   # 4. The clearance head, from the shipped round's flights.
   head_fit dagger clearance clearance dagger
   echo "== finished $(date -u +%FT%TZ): $R/dagger is the model"
