@@ -14,7 +14,7 @@
 #   RUNS=runs/fast_no_am EXTRA="--set data.max_merge=1" scripts/train_fast.sh   # an ablation: both runs get EXTRA
 R_DEFAULT=runs/fast
 source "$(dirname "$0")/recipe.sh"
-STEPS=${STEPS:-2000} ROUNDS=${ROUNDS:-2} ROUND_STEPS=${ROUND_STEPS:-500} ROUND_LR=${ROUND_LR:-1.0e-4}
+STEPS=${STEPS:-2000} ROUNDS=${ROUNDS:-3} ROUND_STEPS=${ROUND_STEPS:-500} ROUND_LR=${ROUND_LR:-1.0e-4}
 GAP=(--set data.part_odometry=true --set data.takeoff_height=1.5)
 read -ra EXTRA <<< "${EXTRA:-}"  # overrides given last, so they win (the ablations' variants)
 
@@ -35,5 +35,5 @@ run() {
   echo "== finished $(date -u +%FT%TZ): $R/dagger is the model"
 }
 
-run >"$LOG" 2>&1 &
+run >>"$LOG" 2>&1 &  # appended: a resumed run keeps the log of the stages before
 echo "the short recipe is running in the background (pid $!); log: $LOG"
