@@ -5,7 +5,8 @@
 # demonstrations (stages 1-5) before it learnt from the sight teacher. This one goes to the teacher
 # at once: one run from scratch on the teacher's flights with everything the shipped prompt says
 # (the part's climb and the height gap), the sight head, DAgger rounds relabelled by the teacher
-# (gentle ones: one round of 1000 steps at 3e-4 taught the copy the climb-descend oscillation),
+# (500 steps at 1e-4 each; neither these nor one round of 1000 steps at 3e-4 keeps the copy out of
+# the climb-descend oscillation: docs/learner.md, "A short recipe"),
 # and the clearance head. A stage whose checkpoint exists is skipped: after an interruption run it
 # again and it goes on from the last finished stage.
 #
