@@ -23,6 +23,11 @@ head_fit() {  # head_fit NAME KIND COMMAND...: fit a head (KIND: sight or cleara
   if [ -f "$R/$name/${kind}_head.safetensors" ]; then echo "== $name $kind head: done, skipped"; return; fi
   echo "== $name $kind head: $(date -u +%FT%TZ)"; "$@"
 }
+in_background() {  # in_background WHAT: run the caller's `run` in the background, appending to $LOG
+  # appended, so a resumed recipe keeps the lines of the stages it skips
+  run >>"$LOG" 2>&1 &
+  echo "$1 is running in the background (pid $!); log: $LOG"
+}
 clearance() {  # clearance NAME: the model flies 300 training episodes; the clearance head learns from them
   local name=$1
   [ -f "$R/${name}_flights/metrics.json" ] || OMP_NUM_THREADS=1 "$PY" -m aeroact_ros.training.evaluate \

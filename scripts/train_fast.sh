@@ -36,5 +36,4 @@ run() {
   echo "== finished $(date -u +%FT%TZ): $R/dagger is the model"
 }
 
-run >>"$LOG" 2>&1 &  # appended: a resumed run keeps the log of the stages before
-echo "the short recipe is running in the background (pid $!); log: $LOG"
+in_background "the short recipe"

@@ -75,5 +75,4 @@ run() {
   echo "== finished $(date -u +%FT%TZ): $R/own is the shipped checkpoint"
 }
 
-run >>"$LOG" 2>&1 &  # appended: a resumed run keeps the log of the stages before
-echo "the shipped recipe is running in the background (pid $!); log: $LOG"
+in_background "the shipped recipe"
