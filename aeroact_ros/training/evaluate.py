@@ -345,7 +345,7 @@ def _init_worker(spec: str, cfg: EvalConfig, threads: int) -> None:
     try:
         _WORKER["factory"] = flying_factory(spec, cfg)
     except (EvalError, FileNotFoundError) as exc:
-        # Raised by the first episode instead, so it reaches the caller: a pool respawns a worker
+        # Returned by every episode instead, so it reaches the caller: a pool respawns a worker
         # whose initializer raised, forever, and the evaluation hung.
         _WORKER["factory"] = exc
     _WORKER["cfg"] = cfg
@@ -382,12 +382,12 @@ def load_episodes(cfg: EvalConfig) -> list[Any]:
     return generate_episodes(cfg.split, cfg.episodes, cfg.seed, space=cfg.space)
 
 
-def _worker_episode(job: tuple[int, Any]) -> tuple[int, dict[str, Any]]:
+def _worker_episode(job: tuple[int, Any]) -> tuple[int, dict[str, Any] | Exception]:
     index, episode = job
     cfg: EvalConfig = _WORKER["cfg"]
     env = _WORKER["env"]
     if isinstance(_WORKER["factory"], Exception):
-        raise _WORKER["factory"]
+        return index, _WORKER["factory"]  # returned, not raised: see evaluate
     # Per-episode seeds keep stochastic baselines independent of the worker count.
     policy = _WORKER["factory"](env, cfg.seed * 100_003 + index)
     return index, run_episode(episode, policy, env, cfg)
@@ -402,7 +402,7 @@ def evaluate(spec: str, cfg: EvalConfig, out_dir: str | Path, workers: int = 1,
     if cfg.env == "airsim":
         workers = 1  # one simulator, one vehicle
     jobs = list(enumerate(episodes))
-    results: list[dict[str, Any] | None] = [None] * len(jobs)
+    results: list[dict[str, Any] | Exception | None] = [None] * len(jobs)
     init = (spec, cfg, threads_per_worker)
     progress = tqdm(total=len(jobs), desc=f"eval {spec} {cfg.split}", unit="ep")
     if workers <= 1:
@@ -412,11 +412,19 @@ def evaluate(spec: str, cfg: EvalConfig, out_dir: str | Path, workers: int = 1,
             results[index] = result
             progress.update()
     else:
+        # Every result is collected and the pool joined before a worker's error is raised: leaving
+        # the pool early terminates the workers, and one killed while it wrote its result to the
+        # queue keeps the queue's lock, so the pool's shutdown waited on it forever (seen in CI).
         with mp.get_context("spawn").Pool(workers, initializer=_init_worker, initargs=init) as pool:
             for index, result in pool.imap_unordered(_worker_episode, jobs):
                 results[index] = result
                 progress.update()
+            pool.close()
+            pool.join()
     progress.close()
+    errors = [r for r in results if isinstance(r, Exception)]
+    if errors:
+        raise errors[0]
     finished = [r for r in results if r is not None]
     for result in finished:
         (out / "episodes" / f"{result['episode_id']}.json").write_text(json.dumps(result, indent=1))
