@@ -263,6 +263,24 @@ def climbing_instead(text: str, space: str | ActionSpace = "aerialvln") -> str:
     return text.rpartition(LABEL_PREFIX)[0] + action_text("ascend", 1, space)
 
 
+def climb_within(text: str, to_go: float, space: str | ActionSpace = "aerialvln") -> str:
+    """`text`, its climb (`to_go` > 0) or descent (`to_go` < 0) cut to the whole steps that cover
+    `to_go` metres when it would go past them; what the answer says before the action stays. Any
+    other action, a move the other way, or one that cannot be cut to a whole step is unchanged."""
+    spec = get_space(space)
+    try:
+        command = interpret_action(text, spec)
+    except ActionParseError:
+        return text
+    way = {"ascend": 1.0, "descend": -1.0}.get(command.name, 0.0)
+    if way * to_go <= 0:
+        return text
+    steps = math.floor(abs(to_go) / spec.steps[command.name] + 1e-6)
+    if not 0 < steps < command.count:
+        return text
+    return text.rpartition(LABEL_PREFIX)[0] + action_text(command.name, steps, spec)
+
+
 def merge_actions(
     names: Sequence[str], max_merge: int = 3, space: str | ActionSpace = "aerialvln", breaks: Collection[int] = ()
 ) -> list[MergedAction]:

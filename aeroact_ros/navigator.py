@@ -222,14 +222,20 @@ class Navigator(Node):
             self._report()
 
     def _count_climbs(self) -> None:
-        """Mirror the policy's clearance-head climbs (`AeroActPolicy.climbs_instead`) in the counters, with a
-        log line for each: the action published is the climb, not the forward move the model wrote."""
-        climbs = getattr(self.policy, "climbs_instead", 0)
+        """Mirror the policy's own changes to the model's moves in the counters, with a log line for each:
+        the clearance head's climbs (`AeroActPolicy.climbs_instead`) and the climbs cut at the part's
+        stated height (`AeroActPolicy.climbs_capped`). The action published is the changed one."""
         c = self.status.counters
+        climbs = getattr(self.policy, "climbs_instead", 0)
         if climbs > c.clearance_climbs:
             self._log("warning", f"clearance head: the model's forward move is blocked ahead; climbing one step instead "
                               f"({climbs} so far)")
             c.clearance_climbs = climbs
+        capped = getattr(self.policy, "climbs_capped", 0)
+        if capped > c.capped_climbs:
+            self._log("info", f"height cap: the model's climb or descent would pass the height the instruction "
+                              f"states; flying to that height instead ({capped} so far)")
+            c.capped_climbs = capped
 
     # ---------------------------------------------------------------- reporting
 

@@ -220,17 +220,21 @@ def stated_height(text: str) -> tuple[bool, float] | None:
     return False, -metres if found.group("verb").lower() in _DOWN else metres
 
 
-def height_to_go(previous: Sequence[str], part_text: str, takeoff_height: float) -> float | None:
+def height_to_go(previous: Sequence[str], part_text: str, takeoff_height: float,
+                 starting: bool = False) -> float | None:
     """How far the drone is from the height its part states, in metres of the whole vertical steps
     that close it (positive: below it; 0 within half a step, where the simulator's teacher and
     expert level off; None when the part states none). A change counts from the part's first
-    action (marked as `progress_text` reads them), a height above the ground from
-    `takeoff_height`, the drone's height above the ground at take-off."""
+    action (marked as `progress_text` reads them; `starting`: the next action is that first one),
+    a height above the ground from `takeoff_height`, the drone's height above the ground at take-off."""
     stated = stated_height(part_text)
     if stated is None:
         return None
     absolute, metres = stated
-    climbed = odometry(previous)[0] if absolute else odometry(previous[part_start(previous):])[0]
+    if absolute:
+        climbed = odometry(previous)[0]
+    else:
+        climbed = 0.0 if starting else odometry(previous[part_start(previous):])[0]
     gap = metres - (takeoff_height if absolute else 0.0) - climbed
     step = ACTION_SPACES["aerialvln"].steps["ascend"]  # the space `odometry` parses in
     steps = max(0, math.ceil((abs(gap) - step / 2) / step))

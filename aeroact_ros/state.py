@@ -59,6 +59,7 @@ class Counters:
     progress_reports: int = 0  # /aeroact/progress reports published
     clock_mismatches: int = 0  # times camera stamps went further than max_clock_skew from the node clock
     clearance_climbs: int = 0  # forward moves the policy's clearance head saw blocked and flew as a climb step
+    capped_climbs: int = 0  # climbs and descents the policy cut where they would pass the part's stated height
 
 
 @dataclass

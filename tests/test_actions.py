@@ -19,6 +19,7 @@ from aeroact_ros.actions import (
     action_text,
     action_weights,
     changes_action,
+    climb_within,
     climbing_instead,
     expand_merged,
     forward_metres,
@@ -317,6 +318,15 @@ def test_weights_against_real_table(label_table):
     # rarer labels weigh more
     ordered = sorted(probs, key=probs.get)
     assert [w[k] for k in ordered] == sorted(w.values(), reverse=True)
+
+
+def test_a_climb_or_descent_is_cut_at_the_height_still_to_go():
+    sight = "The river is not in view. "
+    assert climb_within(sight + action_text("ascend", 3), 4.0) == sight + action_text("ascend", 2)
+    assert climb_within("Done. " + action_text("descend", 3), -2.0) == "Done. " + action_text("descend", 1)
+    unchanged = [(action_text("ascend", 2), 4.0), (action_text("ascend", 3), 0.0), (action_text("descend", 3), 4.0),
+                 (action_text("forward", 3), 4.0), (action_text("ascend", 3), 1.0), ("no action at all", 4.0)]
+    assert [climb_within(text, to_go) for text, to_go in unchanged] == [text for text, _ in unchanged]
 
 
 def test_a_forward_move_is_measured_and_can_become_a_climb():

@@ -64,19 +64,21 @@ def test_policy_exception_is_counted_and_retried(harness: Any) -> None:
     assert h.counters()["policy_errors"] == 1
 
 
-def test_the_clearance_heads_climbs_are_counted(harness: Any) -> None:
-    class Reflexive(TextPolicy):  # as AeroActPolicy counts the forward moves its clearance head flew as a climb
-        climbs_instead = 0
+def test_the_policys_own_changes_to_the_models_moves_are_counted(harness: Any) -> None:
+    class Reflexive(TextPolicy):  # as AeroActPolicy counts its clearance head's climbs and its cut climbs
+        climbs_instead = climbs_capped = 0
 
         def decide(self, frames: list, instruction: str, previous: Sequence[str] = ()) -> str:
             text = super().decide(frames, instruction)
-            self.climbs_instead += "ascend" in text
+            self.climbs_instead += "ascend 2" in text
+            self.climbs_capped += "ascend 4" in text
             return text
 
-    h = harness(Reflexive("The next action is ascend 2 units.", "The next action is stop."))
+    h = harness(Reflexive("The next action is ascend 2 units.", "The next action is ascend 4 units.",
+                          "The next action is ascend 4 units.", "The next action is stop."))
     h.instruct("go")
-    h.until(lambda: h.probe.state == "STOPPED", "the stop after the climb")
-    assert h.counters()["clearance_climbs"] == 1
+    h.until(lambda: h.probe.state == "STOPPED", "the stop after the climbs")
+    assert h.counters()["clearance_climbs"] == 1 and h.counters()["capped_climbs"] == 2
 
 
 def test_geofence_refuses_and_aborts(harness: Any) -> None:

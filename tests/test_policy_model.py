@@ -232,6 +232,39 @@ def test_a_parts_checkpoint_keeps_its_pointer_and_its_grammar_holds_done(tiny, t
     assert "Climbed 6 m, 6 m of it in this part" in policy.processor.navigation_prompt(text, 2, seen[1], 1)
 
 
+def test_a_height_gap_checkpoint_flies_no_climb_past_the_parts_stated_height(tiny, tmp_path, monkeypatch):
+    from aeroact_ros.policy import AeroActPolicy
+    from aeroact_ros.policy import decoding
+
+    model, proc = tiny
+    model.save_pretrained(tmp_path)
+    proc.parts, proc.action_history, proc.part_odometry, proc.takeoff_height = True, 6, True, 1.5
+    try:
+        proc.save_pretrained(tmp_path)
+    finally:
+        proc.parts, proc.action_history, proc.part_odometry, proc.takeoff_height = False, None, False, None
+    text = "Take off and climb about 10 metres. Turn left to face the park. Descend about 4 metres and stop."
+    up6, up4, down6 = (f"The next action is {a} units." for a in ("ascend 6", "ascend 4", "descend 6"))
+    sight = "The park is not in view. "
+    cases = [  # (part, executed, the model's answer, flown): no climb past the gap its prompt states
+        (0, [], up6, up6),                          # 10 m to climb
+        (0, [up6], sight + up6, sight + up4),       # 4 m to climb: cut, the sight kept
+        (0, [up6, up4], up6, up6),                  # at its height: a climb it chose stands
+        (0, [up6], down6, down6),                   # a move the other way stands
+        (0, [up6, up4], "Done. " + down6, "Done. " + down6),  # it begins part 1, which states no height
+        (1, [up6, up4], "Done. " + down6, "Done. The next action is descend 4 units."),  # part 2: 4 m down
+    ]
+    replies = iter(answer for _, _, answer, _ in cases)
+    monkeypatch.setattr(decoding, "generate", lambda *a, **k: next(replies))
+    policy = AeroActPolicy(tmp_path)
+    assert [policy.decide(frames(2), text, executed, part) for part, executed, _, _ in cases] == \
+        [flown for _, _, _, flown in cases]
+    assert policy.climbs_capped == 2
+    replies = iter([sight + up6])
+    policy.height_cap = False
+    assert policy.decide(frames(2), text, [up6], part=0) == sight + up6 and policy.climbs_capped == 2
+
+
 def test_a_sight_checkpoint_told_its_sight_says_its_done_first_and_writes_the_action_after(tiny, tmp_path, monkeypatch):
     from aeroact_ros.policy import AeroActPolicy
     from aeroact_ros.policy import decoding

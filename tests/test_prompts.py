@@ -171,6 +171,9 @@ def test_height_gap_counts_the_vertical_steps_to_the_parts_stated_height():
     assert height_gap(marked, "Turn left to face the river.", 1.5) == ""
     assert [height_to_go(marked, t, 1.5) for t in ("Climb about 10 metres.", "Ascend to roughly 10 metres.",
                                                     "Turn left.")] == [6.0, -8.0, None]
+    # the next action begins the part: nothing climbed in it yet, the ground as before
+    assert [height_to_go(marked, t, 1.5, starting=True) for t in ("Climb about 10 metres.",
+                                                                   "Ascend to roughly 10 metres.")] == [10.0, -8.0]
     text = progress_text(marked, 1, part_odometry=True, stated=("Climb about 10 metres.", 1.5))
     assert text == ("Last actions: ascend 4 units. Climbed 16 m, 4 m of it in this part, 6 m to climb; "
                     "0 m forward since the last turn or climb.")

@@ -18,7 +18,7 @@ from typing import Any
 
 import numpy as np
 
-from aeroact_ros.prompts import DONE, instruction_parts, mark_part_starts, says_done
+from aeroact_ros.prompts import DONE, height_to_go, instruction_parts, mark_part_starts, part_index, says_done
 
 EMBEDDED_DIR = Path(__file__).resolve().parent / "embedded"
 TRAIN_HINT = "aeroact-train --config config/train_embedded.yaml"
@@ -63,7 +63,7 @@ class AeroActPolicy(Policy):
                  max_new_tokens: int = 16, num_threads: int | None = None, device: str = "cpu",
                  cache: bool = True, prefix_cache: bool = True, cache_frames: int = 2048,
                  quantize: str | None = None, selection: str = "greedy", sight_head: bool = True,
-                 sight_tracker: bool = True, clearance: bool = True) -> None:
+                 sight_tracker: bool = True, clearance: bool = True, height_cap: bool = True) -> None:
         """cache: reuse each keyframe's visual tokens (LRU of `cache_frames` frames); prefix_cache:
         reuse the prompt's KV up to the first frame (only with cache). Both leave outputs unchanged.
         quantize="int8": int8 dynamic quantization of the Linear layers (CPU only).
@@ -73,7 +73,9 @@ class AeroActPolicy(Policy):
         sight_tracker: the head's sentences are checked against each other while the drone turns
         in place (`policy/sight_tracker.py`); False: each frame's sentence stands on its own.
         clearance: with a clearance head saved beside the checkpoint, a forward move it sees blocked
-        is flown as one climb step instead (`policy/clearance_head.py`); False: the model's moves stand."""
+        is flown as one climb step instead (`policy/clearance_head.py`); False: the model's moves stand.
+        height_cap: a checkpoint whose prompt says how far the part's stated height is
+        (`processor.takeoff_height`) flies no climb or descent past it (`_capped`); False: as it says."""
         from aeroact_ros.policy.modeling import AeroActForCausalLM
         from aeroact_ros.policy.processing import AeroActProcessor
         from aeroact_ros.policy.quantize import check_quantize_mode, quantize_model
@@ -100,6 +102,8 @@ class AeroActPolicy(Policy):
         self.tracker = SightTracker() if sight_tracker and self.sight_head is not None else None
         self.clearance_head = ClearanceHead.load(path) if clearance else None
         self.climbs_instead = 0  # forward moves the clearance head flew as a climb, since the policy was made
+        self.height_cap = height_cap
+        self.climbs_capped = 0  # climbs and descents cut at the part's stated height, since the policy was made
         # A climb-note checkpoint's note reader writes the note its constrained answers may carry.
         self.note_reader = NoteReader.load(path) if self.processor.climb_note == "height" else None
         # A parts model's pointer: {len(previous): (part quoted, said "Done.")} of this episode's
@@ -149,7 +153,23 @@ class AeroActPolicy(Policy):
                             caches=self.caches, selection=self.selection, previous=previous, part=part)
         if tracked and self.processor.parts:
             self._parts_said[len(previous)] = (part, says_done(text))
-        return self._cleared(text, frames[-1])
+        return self._cleared(self._capped(text, instruction, previous, part), frames[-1])
+
+    def _capped(self, text: str, instruction: str, previous: Sequence[str], part: int) -> str:
+        """`text`, its climb or descent cut where it would pass the height the part it flies states:
+        the gap its prompt says (`prompts.height_to_go`, from the executed actions `previous`, their
+        part starts marked), which the model reads but does not always fly (a copy says "ascend 6
+        units" at "4 m to climb", and then loops between climbing and descending: docs/learner.md)."""
+        from aeroact_ros.actions import climb_within
+
+        p = self.processor
+        if not (self.height_cap and p.parts and p.part_odometry and p.takeoff_height is not None):
+            return text
+        parts, starting = instruction_parts(instruction), says_done(text)  # "Done.": it begins the next part
+        to_go = height_to_go(previous, parts[part_index(parts, part + starting)], p.takeoff_height, starting)
+        capped = text if to_go is None else climb_within(text, to_go, self.space)
+        self.climbs_capped += capped != text
+        return capped
 
     def _cleared(self, text: str, frame: np.ndarray) -> str:
         """`text`, or with a clearance head that sees its forward move blocked in `frame`, one climb step."""

@@ -80,6 +80,8 @@ class EvalConfig:
     sight_tracker: bool = True
     # A checkpoint's clearance head (`policy/clearance_head.py`); False: its forward moves fly as the model says.
     clearance: bool = True
+    # A checkpoint whose prompt states the height gap flies no climb past the part's stated height (False: as it says).
+    height_cap: bool = True
     oracle_grid: int = 0  # perception-oracle: read each frame as G x G cells, as a vision tower's patches (0: pixels)
     oracle_cover: float = 0.5  # a cell shows a landmark covering this share of it (0: any pixel; oracle_grid only)
     oracle_tower: str = ""  # perception-oracle: read each frame through this saved tower + dense head (tower_sight)
@@ -178,6 +180,7 @@ def policy_factory(spec: str, cfg: EvalConfig) -> PolicyFactory:
             policy.tracker = None
         if not cfg.clearance or cfg.given_clearance:  # the true depth's test replaces the head's
             policy.clearance_head = None
+        policy.height_cap = cfg.height_cap
 
     def reuse(env: Any, seed: int) -> Any:
         policy.reset()
@@ -705,6 +708,9 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--no-clearance-head", action="store_true",
                    help="a checkpoint with a clearance head: fly its forward moves as the model says, without the "
                         "climb the head makes of a move into what it sees (aeroact_ros/policy/clearance_head.py)")
+    p.add_argument("--no-height-cap", action="store_true",
+                   help="a checkpoint whose prompt says how far the part's stated height is: fly its climbs and "
+                        "descents as the model says, also past that height (AeroActPolicy._capped)")
     p.add_argument("--given-clearance", action="store_true",
                    help="closed loop, our simulator: a forward move into an obstacle the true depth shows within its "
                         "distance is flown as one ascend instead (a bound on avoiding obstacles by sight)")
@@ -751,6 +757,7 @@ def main(argv: Sequence[str] | None = None) -> int:
                "given_sight": args.given_sight or None, "given_clearance": args.given_clearance or None,
                "sight_tracker": False if args.no_sight_tracker else None,
                "clearance": False if args.no_clearance_head else None,
+               "height_cap": False if args.no_height_cap else None,
                "oracle_grid": args.oracle_grid, "oracle_cover": args.oracle_cover, "oracle_tower": args.oracle_tower,
                "teacher_sight": args.teacher_sight,
                "env": args.env, "episodes_file": args.episodes_file, "episode_frame": args.episode_frame,
