@@ -5,10 +5,11 @@
 # demonstrations (stages 1-5) before it learnt from the sight teacher. This one goes to the teacher
 # at once: one run from scratch on the teacher's flights with everything the shipped prompt says
 # (the part's climb and the height gap), the sight head, DAgger rounds relabelled by the teacher
-# (500 steps at 1e-4 each; neither these nor one round of 1000 steps at 3e-4 keeps the copy out of
-# the climb-descend oscillation: docs/learner.md, "A short recipe"),
-# and the clearance head. A stage whose checkpoint exists is skipped: after an interruption run it
-# again and it goes on from the last finished stage.
+# (500 steps at 1e-4 each), flown with the policy's height cap, and the clearance head. Uncapped,
+# neither these nor one round of 1000 steps at 3e-4 kept the copy out of the climb-descend
+# oscillation; capped, the recipe reached val_unseen SR 17 in 1 h 48 min (docs/learner.md, "The
+# height cap"). A stage whose checkpoint exists is skipped: after an interruption run it again and
+# it goes on from the last finished stage.
 #
 #   scripts/train_fast.sh               # log: runs/fast.log; the model: runs/fast/dagger
 #   STEPS=2000 ROUNDS=1 ROUND_STEPS=1000 ROUND_LR=3.0e-4 scripts/train_fast.sh   # the first run's rounds
