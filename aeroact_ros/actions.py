@@ -264,9 +264,9 @@ def climbing_instead(text: str, space: str | ActionSpace = "aerialvln") -> str:
 
 
 def climb_within(text: str, to_go: float, space: str | ActionSpace = "aerialvln") -> str:
-    """`text`, its climb (`to_go` > 0) or descent (`to_go` < 0) cut to the whole steps that cover
+    """`text`, its climb (`to_go` > 0) or descent (`to_go` < 0) cut to the whole steps within
     `to_go` metres when it would go past them; what the answer says before the action stays. Any
-    other action, a move the other way, or one that cannot be cut to a whole step is unchanged."""
+    other action, a move the other way, or one shorter than a step would have to be is unchanged."""
     spec = get_space(space)
     try:
         command = interpret_action(text, spec)

@@ -54,10 +54,10 @@ def main() -> None:
                 want = "ascend" if to_go > 0 else "descend" if to_go < 0 else None
                 forward = any(name == "forward" for t in previous[part_start(previous):] for name in primitives(t))
                 if after is not None and after.part == d.part and not forward:  # what the model flew from here
-                    moved = primitives(after.previous[-1])
-                    name = moved[0] if moved and moved[0] in ("ascend", "descend") else "neither"
+                    moved = parse_action(after.previous[-1].removeprefix(DONE).strip())
+                    name = moved[0].name if moved[0].name in ("ascend", "descend") else "neither"
                     flown[(GAPS[want], name)] += 1
-                    past += name == want and sum(p.amount for p in parse_action(after.previous[-1])) > abs(to_go)
+                    past += name == want and sum(p.amount for p in moved) > abs(to_go)
                 said = primitives(d.label)[0]
                 total += 1
                 if said == want or (want is None and said not in ("ascend", "descend")):
