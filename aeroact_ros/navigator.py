@@ -225,17 +225,17 @@ class Navigator(Node):
         """Mirror the policy's own changes to the model's moves in the counters, with a log line for each:
         the clearance head's climbs (`AeroActPolicy.climbs_instead`) and the climbs cut at the part's
         stated height (`AeroActPolicy.climbs_capped`). The action published is the changed one."""
-        c = self.status.counters
-        climbs = getattr(self.policy, "climbs_instead", 0)
-        if climbs > c.clearance_climbs:
-            self._log("warning", f"clearance head: the model's forward move is blocked ahead; climbing one step instead "
-                              f"({climbs} so far)")
-            c.clearance_climbs = climbs
-        capped = getattr(self.policy, "climbs_capped", 0)
-        if capped > c.capped_climbs:
-            self._log("info", f"height cap: the model's climb or descent would pass the height the instruction "
-                              f"states; flying to that height instead ({capped} so far)")
-            c.capped_climbs = capped
+        self._mirror("clearance_climbs", getattr(self.policy, "climbs_instead", 0), "warning",
+                     "clearance head: the model's forward move is blocked ahead; climbing one step instead")
+        self._mirror("capped_climbs", getattr(self.policy, "climbs_capped", 0), "info",
+                     "height cap: the model's climb or descent would pass the height the instruction states; "
+                     "flying to that height instead")
+
+    def _mirror(self, counter: str, count: int, level: str, what: str) -> None:
+        """Set `counter` to the policy's `count` when it has grown, logging `what` once for the change."""
+        if count > getattr(self.status.counters, counter):
+            self._log(level, f"{what} ({count} so far)")
+            setattr(self.status.counters, counter, count)
 
     # ---------------------------------------------------------------- reporting
 

@@ -20,7 +20,7 @@ import argparse
 from collections import Counter
 from pathlib import Path
 
-from aeroact_ros.actions import parse_action
+from aeroact_ros.actions import Primitive, parse_action
 from aeroact_ros.prompts import DONE, height_to_go, instruction_parts, mark_part_starts, part_index, part_start
 from aeroact_ros.training.dagger import load_collection
 
@@ -28,9 +28,14 @@ from aeroact_ros.training.dagger import load_collection
 GAPS = {"ascend": "to climb", "descend": "to descend", None: "at its height"}
 
 
+def parsed(text: str) -> list[Primitive]:
+    """The primitives of an action text, "Done." or not."""
+    return parse_action(text.removeprefix(DONE).strip())
+
+
 def primitives(text: str) -> list[str]:
     """The primitive names of an action text, "Done." or not."""
-    return [p.name for p in parse_action(text.removeprefix(DONE).strip())]
+    return [p.name for p in parsed(text)]
 
 
 def main() -> None:
@@ -54,7 +59,7 @@ def main() -> None:
                 want = "ascend" if to_go > 0 else "descend" if to_go < 0 else None
                 forward = any(name == "forward" for t in previous[part_start(previous):] for name in primitives(t))
                 if after is not None and after.part == d.part and not forward:  # what the model flew from here
-                    moved = parse_action(after.previous[-1].removeprefix(DONE).strip())
+                    moved = parsed(after.previous[-1])
                     name = moved[0].name if moved[0].name in ("ascend", "descend") else "neither"
                     flown[(GAPS[want], name)] += 1
                     past += name == want and sum(p.amount for p in moved) > abs(to_go)

@@ -162,11 +162,11 @@ class AeroActPolicy(Policy):
         units" at "4 m to climb", and then loops between climbing and descending: docs/learner.md)."""
         from aeroact_ros.actions import climb_within
 
-        p = self.processor
-        if not (self.height_cap and p.parts and p.part_odometry and p.takeoff_height is not None):
+        if not (self.height_cap and self.processor.states_height_gap):
             return text
         parts, starting = instruction_parts(instruction), says_done(text)  # "Done.": it begins the next part
-        to_go = height_to_go(previous, parts[part_index(parts, part + starting)], p.takeoff_height, starting)
+        to_go = height_to_go(previous, parts[part_index(parts, part + starting)], self.processor.takeoff_height,
+                             starting)
         capped = text if to_go is None else climb_within(text, to_go, self.space)
         self.climbs_capped += capped != text
         return capped

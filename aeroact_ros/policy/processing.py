@@ -97,6 +97,11 @@ class AeroActProcessor:
         vision = config.vision_config
         return cls(tokenizer, vision.image_size, vision.patch_size, config.stc_grid)
 
+    @property
+    def states_height_gap(self) -> bool:
+        """Whether its navigation prompt says how far the part's stated height is (`prompts.height_gap`)."""
+        return self.action_history is not None and self.parts and self.part_odometry and self.takeoff_height is not None
+
     def navigation_prompt(self, instruction: str, num_frames: int, previous: Sequence[str] = (), part: int = 0) -> str:
         """The navigation prompt in this model's training format; `previous` are the merged
         actions executed so far this episode (ignored by a model trained without them), `part` the
