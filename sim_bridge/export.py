@@ -28,10 +28,10 @@ from typing import Any, Sequence
 
 import numpy as np
 from PIL import Image
-from tqdm import tqdm
 
 from aeroact_ros.actions import AIRVLN_ACTION_IDS, merge_actions, names_from_airvln_ids
 from aeroact_ros.training.dataset import DatasetError
+from aeroact_ros.training.pool import pool_map
 from msg_adapters.frames import quaternion_to_yaw, yaw_to_quaternion
 from sim_bridge.episodes import Episode, SubInstruction, generate_episode, scene_for
 from sim_bridge.recovery import recovery_flight
@@ -158,13 +158,6 @@ def _sights_one(job: _Job) -> tuple[str, list[str]]:
     return ep.episode_id, episode_sights(renderer_for(ep.scene_seed, job.image_size), scene_for(ep.scene_seed), ep)
 
 
-def _run(fn: Any, jobs: list[_Job], workers: int, bar: dict[str, Any]) -> list[Any]:
-    if workers > 1:
-        with mp.get_context("spawn").Pool(workers) as pool:
-            return list(tqdm(pool.imap(fn, jobs), **bar))
-    return [fn(j) for j in tqdm(jobs, **bar)]
-
-
 def read_sights(root: Path) -> dict[str, list[str]]:
     """DIR/sights.json's sentences per episode; none from a missing file or one of an older source."""
     data = _read_json(root / SIGHTS_FILE) if (root / SIGHTS_FILE).exists() else {}
@@ -191,8 +184,8 @@ def export_sights(split: str, n: int, out: str | Path, seed: int = 0, workers: i
         raise DatasetError(f"{out} has no frames of its first {split} episode: export the episodes first "
                            "(without --sights-only)") from exc
     jobs = [_Job(split, seed, i, out, size, space) for i in range(n)]
-    _write_sights(out, dict(_run(_sights_one, jobs, workers, dict(total=n, desc=f"sights {split}", unit="ep",
-                                                                  disable=not progress))))
+    _write_sights(out, dict(pool_map(_sights_one, jobs, workers, desc=f"sights {split}", unit="ep",
+                                     disable=not progress)))
     return out / SIGHTS_FILE
 
 
@@ -209,8 +202,8 @@ def export(split: str, n: int, out: str | Path, seed: int = 0, workers: int = 1,
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
     jobs = [_Job(split, seed, i, out, image_size, space, recovery, teacher) for i in range(n)]
-    results = [r for rs in _run(_export_one, jobs, workers, dict(total=n, desc=f"export {split}", unit="ep",
-                                                                  disable=not progress)) for r in rs]
+    results = [r for rs in pool_map(_export_one, jobs, workers, desc=f"export {split}", unit="ep",
+                                    disable=not progress) for r in rs]
     episodes = [r[0] for r in results]
     segments = {r[0]["episode_id"]: r[1] for r in results}
     qa = [q for r in results for q in r[2]]

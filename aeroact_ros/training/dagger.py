@@ -17,7 +17,6 @@ or not, the true sight sentence, the merged action (`TeacherPilot`).
 from __future__ import annotations
 
 import json
-import multiprocessing as mp
 import zlib
 from dataclasses import asdict, dataclass, replace
 from pathlib import Path
@@ -25,11 +24,11 @@ from typing import Any, Callable, Sequence
 
 import numpy as np
 from PIL import Image
-from tqdm import tqdm
 
 from aeroact_ros.actions import ACTION_SPACES, action_text, changes_action, parse_action
 from aeroact_ros.prompts import mark_part_starts, says_done
 from aeroact_ros.training.dataset import DataConfig, Sample, instruction_for, nav_prompt, reweight, sides
+from aeroact_ros.training.pool import pool_map
 from sim_bridge.export import FRAME_DIR, frame_name
 
 DAGGER_FILE = "dagger.json"
@@ -287,14 +286,8 @@ def collect_round(model_dir: Path, r: int, cfg: DaggerConfig, data: DataConfig, 
     jobs = [(i, ep, f"dagger{r}-{ep.episode_id}") for i, ep in enumerate(episodes)]
     out.mkdir(parents=True, exist_ok=True)
     init = (str(model_dir), eval_cfg, out, beta, data.max_merge, cfg.teacher)
-    bar = dict(total=len(jobs), desc=f"dagger round {r}", unit="ep")
-    if cfg.workers <= 1:
-        _init_worker(*init)
-        flown = [_fly(job) for job in tqdm(jobs, **bar)]
-    else:
-        with mp.get_context("spawn").Pool(cfg.workers, initializer=_init_worker, initargs=init) as pool:
-            flown = list(tqdm(pool.imap_unordered(_fly, jobs), **bar))
-    flown.sort(key=lambda f: f["episode_id"])
+    flown = sorted(pool_map(_fly, jobs, cfg.workers, _init_worker, init, desc=f"dagger round {r}", unit="ep"),
+                   key=lambda f: f["episode_id"])
     decisions = sum(len(f["decisions"]) for f in flown)
     summary = {"round": r, "beta": beta, "episodes": len(flown), "decisions": decisions,
                "learner_agreement": float(np.mean([f["agreement"] for f in flown])),

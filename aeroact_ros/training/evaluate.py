@@ -14,7 +14,6 @@ from __future__ import annotations
 
 import argparse
 import json
-import multiprocessing as mp
 from collections import Counter
 from collections.abc import Callable, Iterable, Sequence
 from dataclasses import asdict, dataclass, replace
@@ -34,6 +33,7 @@ from aeroact_ros.policy.baselines import BaselineError
 from aeroact_ros.safety import Pose
 from aeroact_ros.state import Phase
 from aeroact_ros.prompts import DONE, sight_sentence
+from aeroact_ros.training.pool import pool_map
 from aeroact_ros.training.dataset import DEAF_INSTRUCTION, NOTE, config_from_dict, part_pointers, sight_parts
 from aeroact_ros.worker import InlineDecider
 from msg_adapters.airsim import CHANNEL_ORDERS, EPISODE_FRAMES
@@ -345,14 +345,7 @@ def _init_worker(spec: str, cfg: EvalConfig, threads: int) -> None:
     import torch
 
     torch.set_num_threads(threads)
-    try:
-        _WORKER["factory"] = flying_factory(spec, cfg)
-    except (EvalError, FileNotFoundError) as exc:
-        # Returned by every episode instead, so it reaches the caller: a pool respawns a worker
-        # whose initializer raised, forever, and the evaluation hung.
-        _WORKER["factory"] = exc
-    _WORKER["cfg"] = cfg
-    _WORKER["env"] = make_env(cfg)
+    _WORKER.update(factory=flying_factory(spec, cfg), cfg=cfg, env=make_env(cfg))
 
 
 def make_env(cfg: EvalConfig) -> Any:
@@ -385,15 +378,13 @@ def load_episodes(cfg: EvalConfig) -> list[Any]:
     return generate_episodes(cfg.split, cfg.episodes, cfg.seed, space=cfg.space)
 
 
-def _worker_episode(job: tuple[int, Any]) -> tuple[int, dict[str, Any] | Exception]:
+def _worker_episode(job: tuple[int, Any]) -> dict[str, Any]:
     index, episode = job
     cfg: EvalConfig = _WORKER["cfg"]
     env = _WORKER["env"]
-    if isinstance(_WORKER["factory"], Exception):
-        return index, _WORKER["factory"]  # returned, not raised: see evaluate
     # Per-episode seeds keep stochastic baselines independent of the worker count.
     policy = _WORKER["factory"](env, cfg.seed * 100_003 + index)
-    return index, run_episode(episode, policy, env, cfg)
+    return run_episode(episode, policy, env, cfg)
 
 
 def evaluate(spec: str, cfg: EvalConfig, out_dir: str | Path, workers: int = 1,
@@ -404,31 +395,8 @@ def evaluate(spec: str, cfg: EvalConfig, out_dir: str | Path, workers: int = 1,
     episodes = load_episodes(cfg)
     if cfg.env == "airsim":
         workers = 1  # one simulator, one vehicle
-    jobs = list(enumerate(episodes))
-    results: list[dict[str, Any] | Exception | None] = [None] * len(jobs)
-    init = (spec, cfg, threads_per_worker)
-    progress = tqdm(total=len(jobs), desc=f"eval {spec} {cfg.split}", unit="ep")
-    if workers <= 1:
-        _init_worker(*init)
-        done = map(_worker_episode, jobs)
-        for index, result in done:
-            results[index] = result
-            progress.update()
-    else:
-        # Every result is collected and the pool joined before a worker's error is raised: leaving
-        # the pool early terminates the workers, and one killed while it wrote its result to the
-        # queue keeps the queue's lock, so the pool's shutdown waited on it forever (seen in CI).
-        with mp.get_context("spawn").Pool(workers, initializer=_init_worker, initargs=init) as pool:
-            for index, result in pool.imap_unordered(_worker_episode, jobs):
-                results[index] = result
-                progress.update()
-            pool.close()
-            pool.join()
-    progress.close()
-    errors = [r for r in results if isinstance(r, Exception)]
-    if errors:
-        raise errors[0]
-    finished = [r for r in results if r is not None]
+    finished = pool_map(_worker_episode, list(enumerate(episodes)), workers, _init_worker,
+                        (spec, cfg, threads_per_worker), desc=f"eval {spec} {cfg.split}", unit="ep")
     for result in finished:
         (out / "episodes" / f"{result['episode_id']}.json").write_text(json.dumps(result, indent=1))
     if plots:
