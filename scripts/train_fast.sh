@@ -13,7 +13,7 @@
 # on from there.
 #
 #   scripts/train_fast.sh               # log: runs/fast.log; the model: runs/fast/own
-#   GENTLE=0 scripts/train_fast.sh      # no gentler round: stage 4 only selects among stage 3s
+#   GENTLE=0 scripts/train_fast.sh      # no gentler round: stage 4 only selects among stage 3's rounds
 #   RUNS=runs/fast_no_am EXTRA="--set data.max_merge=1" scripts/train_fast.sh   # an ablation: every run gets EXTRA
 R_DEFAULT=runs/fast
 source "$(dirname "$0")/recipe.sh"
@@ -30,8 +30,7 @@ run() {
   head_fit taught sight "$PY" -m aeroact_ros.training.sight_head --policy "$R/taught" \
     --data data/sim_train_v4 data/sim_train_v4-teacher
   # 3. DAgger rounds: each round the model flies 300 training episodes and the teacher relabels its
-  #    states. ROUND_STEPS should be a multiple of train.save_steps (200), so stage 4 resumes each
-  #    round at its last step.
+  #    states; a round's last step is checkpointed, so stage 4 resumes it as it ended.
   train dagger "${TAUGHT[@]}" "${DAGGER[@]}" "${GAP[@]}" --set train.init_from="$R/taught" \
     --set dagger.rounds="$ROUNDS" --set dagger.steps="$ROUND_STEPS" --set dagger.learning_rate="$ROUND_LR" \
     "${EXTRA[@]}" --resume
