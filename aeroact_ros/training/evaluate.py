@@ -33,8 +33,8 @@ from aeroact_ros.policy.baselines import BaselineError
 from aeroact_ros.safety import Pose
 from aeroact_ros.state import Phase
 from aeroact_ros.prompts import DONE, sight_sentence
-from aeroact_ros.training.pool import pool_map
 from aeroact_ros.training.dataset import DEAF_INSTRUCTION, NOTE, config_from_dict, part_pointers, sight_parts
+from aeroact_ros.training.pool import pool_map
 from aeroact_ros.worker import InlineDecider
 from msg_adapters.airsim import CHANNEL_ORDERS, EPISODE_FRAMES
 from sim_bridge.env import EnvError
