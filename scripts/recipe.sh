@@ -28,14 +28,6 @@ in_background() {  # in_background WHAT: run the caller's `run` in the backgroun
   run >>"$LOG" 2>&1 &
   echo "$1 is running in the background (pid $!); log: $LOG"
 }
-rounds_from() {  # rounds_from FROM TO: stage TO resumes stage FROM's DAgger rounds as they are (TO's --resume)
-  # The rounds are copied (a resumed round's trainer writes into its directory), their collections linked.
-  local from=$1 to=$2
-  if [ ! -f "$R/$to/model.safetensors" ] && [ ! -d "$R/${to}_work/round-0" ]; then
-    mkdir -p "$R/${to}_work" && cp -r "$R/${from}_work"/round-* "$R/${to}_work/" \
-      && cp -al "$R/${from}_work"/dagger-* "$R/${to}_work/"
-  fi
-}
 clearance() {  # clearance NAME: the model flies 300 training episodes; the clearance head learns from them
   local name=$1
   [ -f "$R/${name}_flights/metrics.json" ] || OMP_NUM_THREADS=1 "$PY" -m aeroact_ros.training.evaluate \

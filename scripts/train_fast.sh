@@ -5,19 +5,19 @@
 # demonstrations (stages 1-5) before it learnt from the sight teacher. This one goes to the teacher
 # at once: one run from scratch on the teacher's flights with everything the shipped prompt says
 # (the part's climb and the height gap), the sight head, two DAgger rounds relabelled by the teacher
-# (1000 steps at 3e-4 each) and one gentler round on the model's own states (500 steps at 1e-4, as the
-# shipped recipe's last), all flown with the policy's height cap, and the clearance head. Uncapped,
-# rounds like these kept the copy in the climb-descend oscillation; capped, the two rounds reached
-# val_unseen SR 20 (docs/learner.md, "The height cap"). A stage whose checkpoint exists is skipped,
-# and the DAgger stages resume their finished rounds: after an interruption run it again and it goes
-# on from there.
+# (1000 steps at 3e-4 each, as the shipped recipe's), flown with the policy's height cap, and the
+# clearance head: val_unseen SR 20 in 1 h 47 min (docs/learner.md, "Capped, the shipped recipe's
+# round size"). Uncapped, rounds like these taught the copy the climb-descend loop; a third round,
+# at 3e-4 or at 1e-4 for 500 steps, raised the collisions and was not selected. A stage whose
+# checkpoint exists is skipped, and the DAgger stage resumes its finished rounds: after an
+# interruption run it again and it goes on from there.
 #
-#   scripts/train_fast.sh               # log: runs/fast.log; the model: runs/fast/own
-#   GENTLE=0 scripts/train_fast.sh      # no gentler round: stage 4 only selects among stage 3's rounds
-#   RUNS=runs/fast_no_am EXTRA="--set data.max_merge=1" scripts/train_fast.sh   # an ablation: every run gets EXTRA
+#   scripts/train_fast.sh               # log: runs/fast.log; the model: runs/fast/dagger
+#   ROUNDS=3 ROUND_STEPS=500 ROUND_LR=1.0e-4 scripts/train_fast.sh   # three gentle rounds instead
+#   RUNS=runs/fast_no_am EXTRA="--set data.max_merge=1" scripts/train_fast.sh   # an ablation: both runs get EXTRA
 R_DEFAULT=runs/fast
 source "$(dirname "$0")/recipe.sh"
-STEPS=${STEPS:-2000} ROUNDS=${ROUNDS:-2} ROUND_STEPS=${ROUND_STEPS:-1000} ROUND_LR=${ROUND_LR:-3.0e-4} GENTLE=${GENTLE:-1}
+STEPS=${STEPS:-2000} ROUNDS=${ROUNDS:-2} ROUND_STEPS=${ROUND_STEPS:-1000} ROUND_LR=${ROUND_LR:-3.0e-4}
 GAP=(--set data.part_odometry=true --set data.takeoff_height=1.5)
 read -ra EXTRA <<< "${EXTRA:-}"  # overrides given last, so they win (the ablations' variants)
 
@@ -30,19 +30,13 @@ run() {
   head_fit taught sight "$PY" -m aeroact_ros.training.sight_head --policy "$R/taught" \
     --data data/sim_train_v4 data/sim_train_v4-teacher
   # 3. DAgger rounds: each round the model flies 300 training episodes and the teacher relabels its
-  #    states; a round's last step is checkpointed, so stage 4 resumes it as it ended.
+  #    states; the val_seen selection (40 episodes) ships the best round (round 0: no DAgger).
   train dagger "${TAUGHT[@]}" "${DAGGER[@]}" "${GAP[@]}" --set train.init_from="$R/taught" \
     --set dagger.rounds="$ROUNDS" --set dagger.steps="$ROUND_STEPS" --set dagger.learning_rate="$ROUND_LR" \
     "${EXTRA[@]}" --resume
-  # 4. GENTLE more rounds on the model's own states, 500 steps at 1e-4: stage 3's rounds (copied in) are
-  #    resumed as they are; the val_seen selection (40 episodes) ships the best of all (round 0: no DAgger).
-  rounds_from dagger own
-  train own "${TAUGHT[@]}" "${DAGGER[@]}" "${GAP[@]}" --set train.init_from="$R/taught" \
-    --set dagger.rounds=$((ROUNDS + GENTLE)) --set dagger.steps=500 --set dagger.learning_rate=1.0e-4 \
-    "${EXTRA[@]}" --resume
-  # 5. The clearance head, from the shipped round's flights.
-  head_fit own clearance clearance own
-  echo "== finished $(date -u +%FT%TZ): $R/own is the model"
+  # 4. The clearance head, from the shipped round's flights.
+  head_fit dagger clearance clearance dagger
+  echo "== finished $(date -u +%FT%TZ): $R/dagger is the model"
 }
 
 in_background "the short recipe"

@@ -63,7 +63,10 @@ run() {
   # 9. A third round on the model's own states, gentler: stage 8's rounds (checkpoints copied, collections
   #    linked) are resumed as they are, and round 3 flies 300 new training episodes with stage 8's
   #    model, then trains 500 steps at a third of the learning rate; the val_seen selection ships it.
-  rounds_from height own
+  if [ ! -f "$R/own/model.safetensors" ] && [ ! -d "$R/own_work/round-2" ]; then
+    mkdir -p "$R/own_work" && cp -r "$R/height_work"/round-{0,1,2} "$R/own_work/" \
+      && cp -al "$R/height_work"/dagger-{1,2} "$R/own_work/"
+  fi
   train own "${TAUGHT[@]}" "${DAGGER[@]}" --set data.takeoff_height=1.5 --set train.init_from="$R/dagger" \
     --set dagger.rounds=3 --set dagger.steps=500 --set dagger.learning_rate=1.0e-4 --resume
   # 10. The clearance head: the model flies 300 training episodes, and a head on the frozen tower learns from
