@@ -31,9 +31,11 @@ run() {
     --data data/sim_train_v4 data/sim_train_v4-teacher
   # 3. DAgger rounds: each round the model flies 300 training episodes and the teacher relabels its
   #    states; the val_seen selection (40 episodes) ships the best round (round 0: no DAgger).
+  #    An interrupted stage resumes its finished rounds (only then: PROVENANCE's "resumed" says so).
+  local resume=(); [ -d "$R/dagger_work" ] && resume=(--resume)
   train dagger "${TAUGHT[@]}" "${DAGGER[@]}" "${GAP[@]}" --set train.init_from="$R/taught" \
     --set dagger.rounds="$ROUNDS" --set dagger.steps="$ROUND_STEPS" --set dagger.learning_rate="$ROUND_LR" \
-    "${EXTRA[@]}" --resume
+    "${EXTRA[@]}" "${resume[@]}"
   # 4. The clearance head, from the shipped round's flights.
   head_fit dagger clearance clearance dagger
   echo "== finished $(date -u +%FT%TZ): $R/dagger is the model"
