@@ -286,8 +286,7 @@ def collect_round(model_dir: Path, r: int, cfg: DaggerConfig, data: DataConfig, 
     jobs = [(i, ep, f"dagger{r}-{ep.episode_id}") for i, ep in enumerate(episodes)]
     out.mkdir(parents=True, exist_ok=True)
     init = (str(model_dir), eval_cfg, out, beta, data.max_merge, cfg.teacher)
-    flown = sorted(pool_map(_fly, jobs, cfg.workers, _init_worker, init, desc=f"dagger round {r}", unit="ep"),
-                   key=lambda f: f["episode_id"])
+    flown = pool_map(_fly, jobs, cfg.workers, _init_worker, init, desc=f"dagger round {r}", unit="ep")
     decisions = sum(len(f["decisions"]) for f in flown)
     summary = {"round": r, "beta": beta, "episodes": len(flown), "decisions": decisions,
                "learner_agreement": float(np.mean([f["agreement"] for f in flown])),
