@@ -31,3 +31,20 @@ def test_a_dagger_round_flown_by_a_model_that_does_not_load_says_why(tmp_path):
     cfg = DaggerConfig(rounds=1, episodes=2, workers=2)
     with pytest.raises(FileNotFoundError, match="not a model checkpoint"):
         collect_round(tmp_path, 1, cfg, DataConfig(), 64, tmp_path / "dagger-1")
+
+
+def _mark(path):
+    """A job that leaves a file, so the test can count the jobs that ran; "" fails."""
+    if not path:
+        raise ValueError("this job fails")
+    with open(path, "w"):
+        pass
+
+
+def test_jobs_after_an_error_are_skipped(tmp_path):
+    # The first job fails; of the 40 behind it at most the one or two the workers had already
+    # taken run, where before all 40 ran before the error was raised.
+    jobs = [""] + [str(tmp_path / f"{i}") for i in range(40)]
+    with pytest.raises(ValueError, match="this job fails"):
+        pool_map(_mark, jobs, 2)
+    assert len(list(tmp_path.iterdir())) <= 3

@@ -3,8 +3,9 @@
 Two ways a `multiprocessing.Pool` hung our evaluations: it respawns a worker whose initializer
 raised, forever; and leaving it at a job's error terminates the workers, one of which may be
 killed while it writes its result to the queue, so it keeps the queue's lock and the pool's
-shutdown waits on it forever (seen in CI). `pool_map` catches both errors in the workers, lets
-every job finish, joins the pool and only then raises the first one.
+shutdown waits on it forever (seen in CI). `pool_map` catches both errors in the workers, joins
+the pool and only then raises the first one. After the first error the jobs not yet started are
+skipped, not run: a sweep of 300 flights that fails at its fifth stops in seconds, not minutes.
 """
 from __future__ import annotations
 
@@ -23,9 +24,11 @@ class _Failed:
 
 
 _INIT_ERROR: list[BaseException] = []  # this worker's initializer error, if it raised
+_FAILED: list[Any] = []  # this worker's handle on the pool's "a job failed" event
 
 
-def _init(initializer: Callable[..., None] | None, *args: Any) -> None:
+def _init(failed: Any, initializer: Callable[..., None] | None, *args: Any) -> None:
+    _FAILED.append(failed)
     try:
         if initializer is not None:
             initializer(*args)
@@ -35,11 +38,14 @@ def _init(initializer: Callable[..., None] | None, *args: Any) -> None:
 
 def _call(fn: Callable[[Any], Any], job: tuple[int, Any]) -> tuple[int, Any]:
     index, item = job
-    if _INIT_ERROR:
-        return index, _Failed(_INIT_ERROR[0])
+    if _FAILED[0].is_set():
+        return index, None  # skipped: an earlier job failed, so this call raises anyway
     try:
+        if _INIT_ERROR:
+            raise _INIT_ERROR[0]
         return index, fn(item)
     except Exception as exc:  # noqa: BLE001
+        _FAILED[0].set()
         return index, _Failed(exc)
 
 
@@ -54,7 +60,9 @@ def pool_map(fn: Callable[[Any], Any], jobs: Sequence[Any], workers: int,
             initializer(*initargs)
         return [fn(job) for job in tqdm(jobs, **bar)]
     results: list[Any] = [None] * len(jobs)
-    with mp.get_context("spawn").Pool(workers, initializer=_init, initargs=(initializer, *initargs)) as pool:
+    context = mp.get_context("spawn")
+    failed_event = context.Event()
+    with context.Pool(workers, initializer=_init, initargs=(failed_event, initializer, *initargs)) as pool:
         for index, result in tqdm(pool.imap_unordered(partial(_call, fn), enumerate(jobs)),
                                   **{"total": len(jobs), **bar}):
             results[index] = result
