@@ -2,6 +2,7 @@
 from __future__ import annotations
 
 import math
+import time
 
 import pytest
 
@@ -33,18 +34,25 @@ def test_a_dagger_round_flown_by_a_model_that_does_not_load_says_why(tmp_path):
         collect_round(tmp_path, 1, cfg, DataConfig(), 64, tmp_path / "dagger-1")
 
 
+def _warm():
+    """A no-op initializer: handing the workers a function of this module makes each import it
+    at start, before it takes a job (else a worker importing it while holding the failing first
+    job lets the other run every job meanwhile)."""
+
+
 def _mark(path):
     """A job that leaves a file, so the test can count the jobs that ran; "" fails."""
     if not path:
         raise ValueError("this job fails")
+    time.sleep(0.05)  # paces the jobs: the first job's error is known before the second worker's next
     with open(path, "w"):
         pass
 
 
 def test_jobs_after_an_error_are_skipped(tmp_path):
-    # The first job fails; of the 40 behind it at most the one or two the workers had already
-    # taken run, where before all 40 ran before the error was raised.
+    # The first job fails; of the 40 behind it at most the one the other worker took at the same
+    # time runs, where before all 40 ran before the error was raised.
     jobs = [""] + [str(tmp_path / f"{i}") for i in range(40)]
     with pytest.raises(ValueError, match="this job fails"):
-        pool_map(_mark, jobs, 2)
-    assert len(list(tmp_path.iterdir())) <= 3
+        pool_map(_mark, jobs, 2, initializer=_warm)
+    assert len(list(tmp_path.iterdir())) <= 2
