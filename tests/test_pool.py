@@ -50,8 +50,8 @@ def _mark(path):
 
 
 def test_jobs_after_an_error_are_skipped(tmp_path):
-    # The first job fails; of the 40 behind it at most the one the other worker took at the same
-    # time runs, where before all 40 ran before the error was raised.
+    # The first job fails; of the 40 behind it only the one the other worker took at the same time
+    # should run (the bound leaves one more), where before all 40 ran before the error was raised.
     jobs = [""] + [str(tmp_path / f"{i}") for i in range(40)]
     with pytest.raises(ValueError, match="this job fails"):
         pool_map(_mark, jobs, 2, initializer=_warm)
