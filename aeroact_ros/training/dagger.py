@@ -321,8 +321,10 @@ def select_round(round_dirs: Sequence[Path], cfg: DaggerConfig, data: DataConfig
     scores = []
     for r, directory in enumerate(round_dirs):
         out = directory / "val_seen"
-        if resume and (out / "metrics.json").is_file():
-            metrics = json.loads((out / "metrics.json").read_text())
+        saved = json.loads((out / "metrics.json").read_text()) if resume and (out / "metrics.json").is_file() else {}
+        # a resumed run asked for another number of episodes scores the round again
+        if saved.get("episodes") == cfg.select_episodes:
+            metrics = saved
         else:
             metrics = evaluate(str(directory), flight_config(data, image_size, split="val_seen",
                                                              episodes=cfg.select_episodes, seed=0),
