@@ -217,3 +217,26 @@ def test_a_round_weighs_its_mixture_by_the_mixtures_own_labels():
                                      DataConfig(normalize_weights=True))
     assert counts == {"A": 3, "B": 1} and weights["B"] / weights["A"] == pytest.approx(3 ** 0.5)
     assert sum(s.weight for s in weighed if s.task == "nav") == pytest.approx(4.0) and weighed[-1].weight == 0.25
+
+
+def test_a_resumed_selection_rescores_rounds_scored_on_another_number_of_episodes(tmp_path, monkeypatch):
+    from aeroact_ros.training import evaluate as evaluate_module
+    from aeroact_ros.training.dagger import select_round
+
+    flown = []
+
+    def fake_evaluate(model_dir, cfg, out, workers):
+        flown.append((model_dir, cfg.episodes))
+        return {"sr": 50.0 if model_dir.endswith("round-1") else 10.0, "ndtw": 0.0, "ne": 0.0,
+                "collision_rate": 0.0, "episodes": cfg.episodes}
+
+    monkeypatch.setattr(evaluate_module, "evaluate", fake_evaluate)
+    rounds = [tmp_path / f"round-{r}" for r in range(2)]
+    for r, directory in enumerate(rounds):  # both scored on 40 episodes before; round 0 then looked best
+        (directory / "val_seen").mkdir(parents=True)
+        (directory / "val_seen" / "metrics.json").write_text(json.dumps(
+            {"sr": 40.0 - 30 * r, "ndtw": 0.0, "ne": 0.0, "collision_rate": 0.0, "episodes": 40}))
+    cfg = DaggerConfig(rounds=1, select="val_seen", select_episodes=40)
+    assert select_round(rounds, cfg, DataConfig(), 64, resume=True)[0] == 0 and flown == []
+    chosen, scores = select_round(rounds, replace(cfg, select_episodes=100), DataConfig(), 64, resume=True)
+    assert chosen == 1 and [n for _, n in flown] == [100, 100] and scores[1]["sr"] == 50.0
