@@ -13,10 +13,13 @@ stage() {  # stage NAME COMMAND...: run COMMAND unless $R/NAME holds a checkpoin
   if [ -f "$R/$name/model.safetensors" ]; then echo "== $name: done, skipped"; return; fi
   echo "== $name: $(date -u +%FT%TZ)"; "$@"
 }
-train() {  # train NAME CONFIG OVERRIDES...
-  local name=$1 config=$2; shift 2
+train() {  # train NAME CONFIG OVERRIDES...: an interrupted stage (its work dir holds a checkpoint or
+  # a finished DAgger collection) goes on from there with --resume, so a recipe spans sessions
+  local name=$1 config=$2 resume=(); shift 2
+  [ -n "$(find "$R/${name}_work" \( -name 'checkpoint-*' -o -name dagger.json \) -print -quit 2>/dev/null)" ] \
+    && resume=(--resume)
   stage "$name" "$PY" -m aeroact_ros.training.train --config "$config" "$@" \
-    --set train.output_dir="$R/$name" --set train.work_dir="$R/${name}_work"
+    --set train.output_dir="$R/$name" --set train.work_dir="$R/${name}_work" "${resume[@]}"
 }
 head_fit() {  # head_fit NAME KIND COMMAND...: fit a head (KIND: sight or clearance) beside $R/NAME unless it is there
   local name=$1 kind=$2; shift 2

@@ -9,8 +9,8 @@
 # clearance head: val_unseen SR 20 in 1 h 47 min (docs/learner.md, "Capped, the shipped recipe's
 # round size"). Uncapped, rounds like these taught the copy the climb-descend loop; a third round,
 # at 3e-4 or at 1e-4 for 500 steps, raised the collisions and was not selected. A stage whose
-# checkpoint exists is skipped, and the DAgger stage resumes its finished rounds: after an
-# interruption run it again and it goes on from there.
+# checkpoint exists is skipped, and an interrupted one resumes from its last checkpoint (the DAgger
+# stage from its finished rounds): after an interruption, or in the next session, run it again.
 #
 #   scripts/train_fast.sh               # log: runs/fast.log; the model: runs/fast/dagger
 #   ROUNDS=3 ROUND_STEPS=500 ROUND_LR=1.0e-4 scripts/train_fast.sh   # three gentle rounds instead
@@ -32,10 +32,9 @@ run() {
   # 3. DAgger rounds: each round the model flies 300 training episodes and the teacher relabels its
   #    states; the val_seen selection (40 episodes) ships the best round (round 0: no DAgger).
   #    An interrupted stage resumes its finished rounds (only then: PROVENANCE's "resumed" says so).
-  local resume=(); [ -d "$R/dagger_work" ] && resume=(--resume)
   train dagger "${TAUGHT[@]}" "${DAGGER[@]}" "${GAP[@]}" --set train.init_from="$R/taught" \
     --set dagger.rounds="$ROUNDS" --set dagger.steps="$ROUND_STEPS" --set dagger.learning_rate="$ROUND_LR" \
-    "${EXTRA[@]}" "${resume[@]}"
+    "${EXTRA[@]}"
   # 4. The clearance head, from the shipped round's flights.
   head_fit dagger clearance clearance dagger
   echo "== finished $(date -u +%FT%TZ): $R/dagger is the model"

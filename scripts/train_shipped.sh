@@ -54,12 +54,12 @@ run() {
     --set dagger.steps=1200
   # 8. The height gap in the prompt ("4 m to climb", data.takeoff_height): two more DAgger rounds
   #    from stage 7's model, on the states stage 7's rounds flew (their collections, linked in and
-  #    reused by --resume; the prompts are rebuilt with the gap, the labels are the teacher's).
+  #    reused by the resumed stage; the prompts are rebuilt with the gap, the labels are the teacher's).
   if [ ! -f "$R/height/model.safetensors" ] && [ ! -d "$R/height_work/dagger-1" ]; then
     mkdir -p "$R/height_work" && cp -al "$R/dagger_work/dagger-1" "$R/dagger_work/dagger-2" "$R/height_work/"
   fi
   train height "${TAUGHT[@]}" "${DAGGER[@]}" --set data.takeoff_height=1.5 --set train.init_from="$R/dagger" \
-    --set dagger.rounds=2 --set dagger.steps=1000 --resume
+    --set dagger.rounds=2 --set dagger.steps=1000
   # 9. A third round on the model's own states, gentler: stage 8's rounds (checkpoints copied, collections
   #    linked) are resumed as they are, and round 3 flies 300 new training episodes with stage 8's
   #    model, then trains 500 steps at a third of the learning rate; the val_seen selection ships it.
@@ -68,7 +68,7 @@ run() {
       && cp -al "$R/height_work"/dagger-{1,2} "$R/own_work/"
   fi
   train own "${TAUGHT[@]}" "${DAGGER[@]}" --set data.takeoff_height=1.5 --set train.init_from="$R/dagger" \
-    --set dagger.rounds=3 --set dagger.steps=500 --set dagger.learning_rate=1.0e-4 --resume
+    --set dagger.rounds=3 --set dagger.steps=500 --set dagger.learning_rate=1.0e-4
   # 10. The clearance head: the model flies 300 training episodes, and a head on the frozen tower learns from
   #     those poses and 10 000 jittered views how far a forward move can fly (the depth layer's corridor).
   head_fit own clearance clearance own
