@@ -321,7 +321,8 @@ def select_round(round_dirs: Sequence[Path], cfg: DaggerConfig, data: DataConfig
     scores = []
     for r, directory in enumerate(round_dirs):
         out = directory / "val_seen"
-        saved = json.loads((out / "metrics.json").read_text()) if resume and (out / "metrics.json").is_file() else {}
+        scored = out / "metrics.json"
+        saved = json.loads(scored.read_text()) if resume and scored.is_file() else {}
         # a resumed run asked for another number of episodes scores the round again
         if saved.get("episodes") == cfg.select_episodes:
             metrics = saved
