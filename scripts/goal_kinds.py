@@ -3,11 +3,12 @@
 
 Reads the episode records `aeroact-eval --out DIR` wrote (simulator episodes) and sorts them by
 their last part's kind ("above": hover over the landmark, or "stop_near": stop a stated distance
-short of it; every episode ends with one of the two) and difficulty. The goal of an "above" part is the landmark's centre (the river's
-nearest centre-line point), while the sight sentence says "below you" as soon as the drone is over
-any part of it; so each stop that missed its goal is placed against the landmark's rectangle:
-"short of it" (not over it yet: how far from its nearest edge) or "over it, off the goal" (over the
-landmark, farther than the success radius from its centre).
+short of it; every episode ends with one of the two) and difficulty. The goal of an "above" part
+is the landmark's centre (the river's nearest centre-line point), while the sight sentence says
+"below you" as soon as the drone is over any part of it; so each stop that missed its goal is
+placed against the landmark's rectangle: "short of it" (not over it yet: how far from its nearest
+edge) or "over it, off the goal" (over the landmark, farther than the success radius from its
+centre).
 
     .venv/bin/python scripts/goal_kinds.py runs/eval_fast_seed1_val_unseen [OUT ...]
 """
