@@ -44,9 +44,9 @@ FRAME_DIR = "rgb"
 SEGMENTS_FILE = "labeled_segments.json"
 QA_FILE = "spatial_qa.json"
 SIGHTS_FILE = "sights.json"
-#: What sights.json's sentences are read from; an older file (geometric visibility, or pixels at
-#: the former 0.5 % share) is rewritten.
-SIGHTS_SOURCE = "pixels-0.001"
+#: What sights.json's sentences are read from; an older file (geometric visibility, pixels at the
+#: former 0.5 % share, or "below you" over any part of a landmark instead of near its middle) is rewritten.
+SIGHTS_SOURCE = "pixels-0.001-middle"
 
 
 def frame_name(i: int) -> str:

@@ -6,7 +6,10 @@ sentence never says "not in view" of a river that fills the view, nor places a l
 pixels are elsewhere. The spatial QA's geometric test (the landmark's centre in the view, one line
 of sight to it) disagreed with the pixels on about a quarter of its "where" answers. How far it is
 is the horizontal distance to its nearest edge, the distance the instruction's stand-offs are
-stated to, and "below you" means the drone is over it.
+stated to, and "below you" means the drone is over it, within `MIDDLE` of its middle. Over it
+farther out (a stadium's edge is 23 m from its centre), the sentence says where and how far the
+middle is: a rule reading the sentences then flies on to the goal of hovering above it instead of
+stopping at the edge (docs/learner.md, "Where the goals are lost").
 """
 from __future__ import annotations
 
@@ -16,7 +19,7 @@ import numpy as np
 
 from aeroact_ros.prompts import sight_sentence, where_words
 from sim_bridge import instructions as ins
-from sim_bridge.episodes import Episode, landmark_rect, segment_at
+from sim_bridge.episodes import Episode, landmark_rect, rect_anchor, segment_at
 from sim_bridge.oracle import named_landmarks, perceive
 from sim_bridge.render import Renderer
 from sim_bridge.world import Scene
@@ -27,6 +30,7 @@ from sim_bridge.world import Scene
 #: sentences reached SR 35 on val_unseen against 66 (docs/learner.md, "A teacher that sees what
 #: the learner sees").
 MIN_SHARE = 0.001
+MIDDLE = 10.0  # metres from its middle a landmark below the drone is said "below you": half the success radius
 _STRIDE = 2  # `perceive` reads every 2nd row and column
 
 
@@ -45,15 +49,20 @@ def sight_text(renderer: Renderer, scene: Scene, position: np.ndarray, yaw: floa
                min_share: float = MIN_SHARE) -> str:
     """What the frame at the pose shows of the landmark `name` means near `position`: below the
     drone, or where its pixels are in the view (as the spatial QA's `where_answer`) and how far its
-    nearest edge is, or not in view."""
+    nearest edge is (over it but farther than `MIDDLE` from its middle: how far the middle is, the
+    goal of hovering above it), or not in view."""
     found = named_landmarks(scene, position, [name])
     if not found:
         return sight_sentence(name, "not in view")
     lo, hi = landmark_rect(scene, found[0][1])
     gap = float(np.linalg.norm(np.clip(position[:2], lo, hi) - position[:2]))
-    if gap == 0.0:
-        return sight_sentence(name, "below you")
     bearing = pixel_bearing(renderer, scene, position, yaw, name, min_share)
+    if gap == 0.0:
+        # over it: "below you" near its middle (the goal of "above" it) or when no pixels place it
+        middle = float(np.linalg.norm(rect_anchor(lo, hi, found[0][1].kind == "river", position[:2]) - position[:2]))
+        if middle <= MIDDLE or bearing is None:
+            return sight_sentence(name, "below you")
+        return sight_sentence(name, where_words(bearing), ins.round_metres(middle))
     return sight_sentence(name, where_words(bearing), ins.round_metres(gap))
 
 

@@ -2,7 +2,7 @@ import math
 
 import numpy as np
 
-from sim_bridge.episodes import generate_episodes, landmark_rect, local_landmarks, scene_for, target_point
+from sim_bridge.episodes import episode_from_id, generate_episodes, landmark_rect, local_landmarks, scene_for, target_point
 from sim_bridge.export import renderer_for
 from sim_bridge.sights import episode_sights, pixel_bearing, sight_text
 
@@ -38,3 +38,15 @@ def test_episode_sights_name_each_frames_segment_landmark():
     for sub in ep.sub_instructions:
         name = sub.landmark[:1].upper() + sub.landmark[1:]
         assert all(s.startswith(name + " is ") for s in sights[sub.start:sub.end])
+
+
+def test_over_a_wide_landmark_the_sight_says_below_you_only_near_its_middle():
+    # val_unseen-0-00003's purple stadium fills x 73..119, y -119..-73: its edge is 23 m from its
+    # centre, the goal of "fly over the purple stadium and stop there", past the success radius.
+    ep = episode_from_id("val_unseen-0-00003")
+    scene, renderer = scene_for(ep.scene_seed), renderer_for(ep.scene_seed, 96)
+    name = "the purple stadium"
+    over_edge = np.array([76.0, -96.0, 25.0])  # over its west stand, the centre 20 m east
+    assert sight_text(renderer, scene, over_edge, 0.0, name) == "The purple stadium is straight ahead, about 20 metres away."
+    assert sight_text(renderer, scene, np.array([90.0, -96.0, 25.0]), 0.0, name) == "The purple stadium is below you."
+    assert sight_text(renderer, scene, np.array([60.0, -96.0, 25.0]), 0.0, name).endswith(" about 15 metres away.")  # its edge
