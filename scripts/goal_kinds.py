@@ -4,11 +4,11 @@
 Reads the episode records `aeroact-eval --out DIR` wrote (simulator episodes) and sorts them by
 their last part's kind ("above": hover over the landmark, or "stop_near": stop a stated distance
 short of it; every episode ends with one of the two) and difficulty. The goal of an "above" part
-is the landmark's centre (the river's nearest centre-line point), while the sight sentence says
-"below you" as soon as the drone is over any part of it; so each stop that missed its goal is
-placed against the landmark's rectangle: "short of it" (not over it yet: how far from its nearest
-edge) or "over it, off the goal" (over the landmark, farther than the success radius from its
-centre).
+is the landmark's centre (the river's nearest centre-line point), and a drone over a wide
+landmark's edge is past the success radius from it (the sight sentences said "below you" there
+before "below you" meant near its middle); so each stop that missed its goal is placed against the
+landmark's rectangle: "short of it" (not over it yet: how far from its nearest edge) or "over it,
+off the goal" (over the landmark, farther than the success radius from its centre).
 
     .venv/bin/python scripts/goal_kinds.py runs/eval_fast_seed1_val_unseen [OUT ...]
 """
@@ -22,7 +22,7 @@ from pathlib import Path
 import numpy as np
 
 from aeroact_ros.metrics import SUCCESS_RADIUS
-from sim_bridge.episodes import Episode, episode_from_id, landmark_rect, scene_for
+from sim_bridge.episodes import Episode, episode_from_id, landmark_rect, rect_gap, scene_for
 from sim_bridge.oracle import named_landmarks
 
 
@@ -35,8 +35,7 @@ def missed_stop(record: dict, episode: Episode) -> tuple[str, float]:
     at = np.asarray(record["path"][-1], float)
     if not found:  # a goal not anchored on a landmark: only its distance
         return "short of it", float(record["ne"])
-    lo, hi = landmark_rect(scene, found[0][1])
-    gap = float(np.linalg.norm(np.clip(at[:2], lo, hi) - at[:2]))
+    gap = rect_gap(*landmark_rect(scene, found[0][1]), at)
     if gap > 0.0:
         return "short of it", gap
     return "over it, off the goal", float(np.linalg.norm(at[:2] - np.asarray(episode.goal)[:2]))

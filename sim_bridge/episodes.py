@@ -135,6 +135,11 @@ def rect_anchor(lo: np.ndarray, hi: np.ndarray, river: bool, from_xy: np.ndarray
     return centre
 
 
+def rect_gap(lo: np.ndarray, hi: np.ndarray, xy: np.ndarray) -> float:
+    """Horizontal metres from `xy` to the xy rectangle (lo, hi)'s nearest edge; 0 over it."""
+    return float(np.linalg.norm(np.clip(xy[:2], lo, hi) - xy[:2]))
+
+
 def target_point(scene: Scene, lm: Landmark, from_xy: np.ndarray) -> np.ndarray:
     """The 3-D point looked at when checking visibility: well inside the landmark's volume."""
     z = 0.6 * lm.height if lm.box_ids and lm.kind != "park" else 0.5

@@ -19,7 +19,7 @@ import numpy as np
 
 from aeroact_ros.prompts import sight_sentence, where_words
 from sim_bridge import instructions as ins
-from sim_bridge.episodes import Episode, landmark_rect, rect_anchor, segment_at
+from sim_bridge.episodes import Episode, landmark_rect, rect_anchor, rect_gap, segment_at
 from sim_bridge.oracle import named_landmarks, perceive
 from sim_bridge.render import Renderer
 from sim_bridge.world import Scene
@@ -55,15 +55,16 @@ def sight_text(renderer: Renderer, scene: Scene, position: np.ndarray, yaw: floa
     if not found:
         return sight_sentence(name, "not in view")
     lo, hi = landmark_rect(scene, found[0][1])
-    gap = float(np.linalg.norm(np.clip(position[:2], lo, hi) - position[:2]))
+    metres = rect_gap(lo, hi, position)  # how far its nearest edge is; over it, how far its middle is
+    over = metres == 0.0
+    if over:  # the middle: the goal of hovering "above" it
+        metres = float(np.linalg.norm(rect_anchor(lo, hi, found[0][1].kind == "river", position[:2]) - position[:2]))
+    if over and metres <= MIDDLE:
+        return sight_sentence(name, "below you")
     bearing = pixel_bearing(renderer, scene, position, yaw, name, min_share)
-    if gap == 0.0:
-        # over it: "below you" near its middle (the goal of "above" it) or when no pixels place it
-        middle = float(np.linalg.norm(rect_anchor(lo, hi, found[0][1].kind == "river", position[:2]) - position[:2]))
-        if middle <= MIDDLE or bearing is None:
-            return sight_sentence(name, "below you")
-        return sight_sentence(name, where_words(bearing), ins.round_metres(middle))
-    return sight_sentence(name, where_words(bearing), ins.round_metres(gap))
+    if over and bearing is None:  # no pixels place it: still below
+        return sight_sentence(name, "below you")
+    return sight_sentence(name, where_words(bearing), ins.round_metres(metres))
 
 
 def episode_sights(renderer: Renderer, scene: Scene, episode: Episode) -> list[str]:
