@@ -15,6 +15,7 @@
 #   scripts/train_fast.sh               # log: runs/fast.log; the model: runs/fast/dagger
 #   ROUNDS=3 ROUND_STEPS=500 ROUND_LR=1.0e-4 scripts/train_fast.sh   # three gentle rounds instead
 #   RUNS=runs/fast_no_am EXTRA="--set data.max_merge=1" scripts/train_fast.sh   # an ablation: both runs get EXTRA
+#   ... EXTRA="--set data.max_merge=1 --set vision.tower_from=runs/fast/taught"  # paired: the full run's tower
 R_DEFAULT=runs/fast
 source "$(dirname "$0")/recipe.sh"
 STEPS=${STEPS:-2000} ROUNDS=${ROUNDS:-2} ROUND_STEPS=${ROUND_STEPS:-1000} ROUND_LR=${ROUND_LR:-3.0e-4}

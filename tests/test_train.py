@@ -186,6 +186,15 @@ def test_vision_pretraining_runs_first_and_freezes_the_tower(tmp_path):
     assert _vision_stage(cfg, model, tmp_path / "data", 32, tmp_path / "run", fresh=False, resume=False) is None
     assert not any(p.requires_grad for p in model.vision_tower.parameters())
     assert all(p.requires_grad for n, p in model.named_parameters() if not n.startswith("vision_tower"))
+    # A second run from scratch (another seed) that takes this run's tower instead of pre-training one.
+    shared = RunConfig.from_dict({**tiny_recipe(tmp_path, 2, "model2", "run2", max_steps=2, seed=7),
+                                  "vision": {"frames": 120, "freeze": True, "tower_from": str(tmp_path / "model")}})
+    record = train(shared)["vision_pretrain"]
+    assert record == {"tower_from": str(tmp_path / "model"), "source": summary}
+    second = AeroActForCausalLM.from_pretrained(tmp_path / "model2")
+    towers = zip(model.vision_tower.state_dict().items(), second.vision_tower.state_dict().items())
+    assert all(torch.equal(a, b) for (_, a), (_, b) in towers)
+    assert not torch.equal(model.projector.linear_1.weight, second.projector.linear_1.weight)
 
 
 def test_a_malformed_export_ends_training_with_a_one_line_error(tmp_path, capsys):

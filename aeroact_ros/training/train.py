@@ -332,7 +332,9 @@ def _vision_stage(cfg: RunConfig, model: Any, data_dir: Path, image_size: int, w
     skips the pre-training: its checkpoint already holds the tower."""
     summary_path = work_dir / "vision_pretrain.json"
     summary = None
-    if fresh and cfg.vision.frames > 0:
+    if fresh and cfg.vision.tower_from:
+        summary = _shared_tower(model, cfg.vision.tower_from)
+    elif fresh and cfg.vision.frames > 0:
         if resume and summary_path.is_file() and any(work_dir.glob("checkpoint-*")):
             summary = json.loads(summary_path.read_text())
         else:
@@ -340,6 +342,24 @@ def _vision_stage(cfg: RunConfig, model: Any, data_dir: Path, image_size: int, w
     if cfg.vision.freeze:
         model.vision_tower.requires_grad_(False)
     return summary
+
+
+def _shared_tower(model: Any, spec: str) -> dict[str, Any]:
+    """`vision.tower_from`: the tower of the checkpoint `spec` names, loaded into `model`; returns the
+    record for PROVENANCE: where the tower came from and that checkpoint's own pre-training summary."""
+    from safetensors.torch import load_file
+
+    directory = init_dir(spec)
+    prefix = "vision_tower."
+    weights = {k[len(prefix):]: v for k, v in load_file(directory / "model.safetensors").items() if k.startswith(prefix)}
+    try:
+        model.vision_tower.load_state_dict(weights)
+    except RuntimeError as exc:
+        raise TrainConfigError(f"vision.tower_from: the tower in {directory} does not fit this model "
+                               f"(give both the same model preset): {str(exc).splitlines()[0]}") from exc
+    provenance = directory / PROVENANCE
+    source = json.loads(provenance.read_text()).get("vision_pretrain") if provenance.is_file() else None
+    return {"tower_from": str(directory), "source": source}
 
 
 def init_dir(spec: str) -> Path:

@@ -65,6 +65,9 @@ class VisionConfig:
     # Loss weight of each surface class's own depth in a patch (0 = off, the shipped tower): how far the
     # red tower is when it is a sliver of its patch, which the patch's mean depth does not say.
     class_depth_weight: float = 0.0
+    # A finished run's checkpoint (dir or "embedded") whose tower a fresh model takes instead of
+    # pre-training its own: runs then share one tower (paired ablations) and skip the ~9 min here.
+    tower_from: str | None = None
 
 
 @dataclass(frozen=True)
