@@ -16,6 +16,7 @@
 #   ROUNDS=3 ROUND_STEPS=500 ROUND_LR=1.0e-4 scripts/train_fast.sh   # three gentle rounds instead
 #   RUNS=runs/fast_no_am EXTRA="--set data.max_merge=1" scripts/train_fast.sh   # an ablation: both runs get EXTRA
 #   ... EXTRA="--set data.max_merge=1 --set vision.tower_from=runs/fast/taught"  # paired: the full run's tower
+#   UNTIL=taught RUNS=... scripts/train_fast.sh   # stop before DAgger: runs/.../taught is the model
 R_DEFAULT=runs/fast
 source "$(dirname "$0")/recipe.sh"
 STEPS=${STEPS:-2000} ROUNDS=${ROUNDS:-2} ROUND_STEPS=${ROUND_STEPS:-1000} ROUND_LR=${ROUND_LR:-3.0e-4}
@@ -30,6 +31,8 @@ run() {
   # 2. The sight head on the frozen tower, from the demonstrations' and the teacher's frames.
   head_fit taught sight "$PY" -m aeroact_ros.training.sight_head --policy "$R/taught" \
     --data data/sim_train_v4 data/sim_train_v4-teacher
+  # UNTIL=taught ends here: the imitation model, before DAgger (the cheaper, ~50 min ablation)
+  if [ "${UNTIL:-}" = taught ]; then echo "== stopped after the sight head: $R/taught is the model"; return; fi
   # 3. DAgger rounds: each round the model flies 300 training episodes and the teacher relabels its
   #    states; the val_seen selection (40 episodes) ships the best round (round 0: no DAgger).
   #    An interrupted stage resumes its finished rounds (only then: PROVENANCE's "resumed" says so).
