@@ -15,22 +15,30 @@
 #   scripts/train_fast.sh               # log: runs/fast.log; the model: runs/fast/dagger
 #   ROUNDS=3 ROUND_STEPS=500 ROUND_LR=1.0e-4 scripts/train_fast.sh   # three gentle rounds instead
 #   RUNS=runs/fast_no_am EXTRA="--set data.max_merge=1" scripts/train_fast.sh   # an ablation: both runs get EXTRA
-#   ... EXTRA="--set data.max_merge=1 --set vision.tower_from=runs/fast/taught"  # paired: the full run's tower
+#   TOWER=runs/fast/taught RUNS=runs/fast_no_am EXTRA=...   # paired: the full run's tower and sight head
 #   UNTIL=taught RUNS=... scripts/train_fast.sh   # stop before DAgger: runs/.../taught is the model
 R_DEFAULT=runs/fast
 source "$(dirname "$0")/recipe.sh"
 STEPS=${STEPS:-2000} ROUNDS=${ROUNDS:-2} ROUND_STEPS=${ROUND_STEPS:-1000} ROUND_LR=${ROUND_LR:-3.0e-4}
 GAP=(--set data.part_odometry=true --set data.takeoff_height=1.5)
 read -ra EXTRA <<< "${EXTRA:-}"  # overrides given last, so they win (the ablations' variants)
+# TOWER: a finished run's taught dir (on the same export's sights) whose frozen tower and sight head
+# this run takes instead of drawing its own (~17 min less): two runs then differ only in EXTRA.
+TOWER=${TOWER:-}
+[ -z "$TOWER" ] || EXTRA+=(--set vision.tower_from="$TOWER")
 
 run() {
   # 1. From scratch (the export, its sights, the teacher's flights and the tower's dense pre-training
   #    come first, ~23 min here), at the from-scratch learning rate.
   train taught "${TAUGHT[@]}" "${GAP[@]}" --set train.init_from=null --set train.learning_rate=1.0e-3 \
     --set train.max_steps="$STEPS" "${EXTRA[@]}"
-  # 2. The sight head on the frozen tower, from the demonstrations' and the teacher's frames.
-  head_fit taught sight "$PY" -m aeroact_ros.training.sight_head --policy "$R/taught" \
-    --data data/sim_train_v4 data/sim_train_v4-teacher
+  # 2. The sight head on the frozen tower, from the demonstrations' and the teacher's frames (TOWER's: the same).
+  if [ -n "$TOWER" ]; then
+    head_fit taught sight cp "$TOWER/sight_head.safetensors" "$TOWER/sight_head.json" "$R/taught/"
+  else
+    head_fit taught sight "$PY" -m aeroact_ros.training.sight_head --policy "$R/taught" \
+      --data data/sim_train_v4 data/sim_train_v4-teacher
+  fi
   # UNTIL=taught ends here: the imitation model, before DAgger (the cheaper, ~50 min ablation)
   if [ "${UNTIL:-}" = taught ]; then echo "== stopped after the sight head: $R/taught is the model"; return; fi
   # 3. DAgger rounds: each round the model flies 300 training episodes and the teacher relabels its
