@@ -7,7 +7,7 @@ episodes, so the comparison is paired: only the episodes one model reached and t
 (the discordant ones) say which is better. With b of them for the baseline alone and c for the
 other alone, the exact two-sided McNemar test gives the chance of a split at least that uneven if
 neither model were better (b + c fair coin flips). On 100 episodes an SR gap of 5 points is
-usually noise; the p-value says how much.
+usually noise; the p-value says how much. Collisions are compared the same way, episode by episode.
 
     .venv/bin/python scripts/paired.py runs/eval_fast_middle_taught_val_unseen runs/eval_abl_no_lr_val_unseen [OUT ...]
 """
@@ -28,21 +28,36 @@ def mcnemar_p(b: int, c: int) -> float:
     return min(1.0, 2 * tail)
 
 
-def successes(out: Path) -> dict[str, tuple[str, bool]]:
-    """episode id -> (difficulty, reached the goal) from an `aeroact-eval --out` directory."""
+def p_text(p: float) -> str:
+    """Two decimals, or three below 0.01 (so that a small p does not print as 0.00)."""
+    return f"{p:.2f}" if p >= 0.01 else f"{p:.3f}"
+
+
+Outcome = tuple[str, bool, bool]  # difficulty, reached the goal, collided
+
+
+def successes(out: Path) -> dict[str, Outcome]:
+    """episode id -> (difficulty, reached the goal, collided) from an `aeroact-eval --out` directory."""
     records = [json.loads(p.read_text()) for p in sorted((out / "episodes").glob("*.json"))]
     if not records:
         raise SystemExit(f"{out}/episodes holds no episode records: run aeroact-eval --out {out} first")
-    return {r["episode_id"]: (r["difficulty"], r["success"] > 0) for r in records}
+    return {r["episode_id"]: (r["difficulty"], r["success"] > 0, r["collision"] > 0) for r in records}
 
 
-def compare(base: dict[str, tuple[str, bool]], other: dict[str, tuple[str, bool]]) -> str:
-    """One line: the shared episodes' SR for both, the discordant counts, the p-value, SR by level."""
+def discordant(base: dict[str, Outcome], other: dict[str, Outcome], shared: list[str], field: int) -> tuple[int, int]:
+    """How many shared episodes have `field` true for the base only, and for the other only."""
+    return (sum(base[e][field] and not other[e][field] for e in shared),
+            sum(other[e][field] and not base[e][field] for e in shared))
+
+
+def compare(base: dict[str, Outcome], other: dict[str, Outcome]) -> str:
+    """One line: the shared episodes' SR for both, the discordant counts, the p-value, SR by level,
+    then the collisions' counts and p-value."""
     shared = sorted(base.keys() & other.keys())
     if not shared:
         raise SystemExit("the two evaluations share no episode: fly them on the same split, seed and count")
-    b = sum(base[e][1] and not other[e][1] for e in shared)
-    c = sum(other[e][1] and not base[e][1] for e in shared)
+    b, c = discordant(base, other, shared, 1)
+    cb, cc = discordant(base, other, shared, 2)
     sr = [100 * sum(run[e][1] for e in shared) / len(shared) for run in (base, other)]
     levels = []
     for level in LEVELS:
@@ -50,8 +65,10 @@ def compare(base: dict[str, tuple[str, bool]], other: dict[str, tuple[str, bool]
         if ids:
             levels.append(f"{level} {sum(base[e][1] for e in ids)}→{sum(other[e][1] for e in ids)}/{len(ids)}")
     return (f"{len(shared)} episodes: SR {sr[0]:.1f} → {sr[1]:.1f} ({sr[1] - sr[0]:+.1f}); "
-            f"reached by the base only {b}, by the other only {c}, McNemar p = {mcnemar_p(b, c):.2f}; "
-            + ", ".join(levels))
+            f"reached by the base only {b}, by the other only {c}, McNemar p = {p_text(mcnemar_p(b, c))}; "
+            + ", ".join(levels)
+            + f"; collisions {sum(base[e][2] for e in shared)} → {sum(other[e][2] for e in shared)}, in the base only "
+              f"{cb}, in the other only {cc}, McNemar p = {p_text(mcnemar_p(cb, cc))}")
 
 
 def main() -> None:
