@@ -17,6 +17,7 @@ import argparse
 import json
 from math import comb
 from pathlib import Path
+from typing import NamedTuple
 
 LEVELS = ("easy", "moderate", "hard")
 
@@ -33,21 +34,34 @@ def p_text(p: float) -> str:
     return f"{p:.2f}" if p >= 0.01 else f"{p:.3f}"
 
 
-Outcome = tuple[str, bool, bool]  # difficulty, reached the goal, collided
+class Outcome(NamedTuple):
+    """One episode of one evaluation."""
+
+    level: str
+    reached: bool
+    collided: bool
 
 
-def successes(out: Path) -> dict[str, Outcome]:
-    """episode id -> (difficulty, reached the goal, collided) from an `aeroact-eval --out` directory."""
+def outcomes(out: Path) -> dict[str, Outcome]:
+    """episode id -> its Outcome, from an `aeroact-eval --out` directory."""
     records = [json.loads(p.read_text()) for p in sorted((out / "episodes").glob("*.json"))]
     if not records:
         raise SystemExit(f"{out}/episodes holds no episode records: run aeroact-eval --out {out} first")
-    return {r["episode_id"]: (r["difficulty"], r["success"] > 0, r["collision"] > 0) for r in records}
+    return {r["episode_id"]: Outcome(r["difficulty"], r["success"] > 0, r["collision"] > 0) for r in records}
 
 
-def discordant(base: dict[str, Outcome], other: dict[str, Outcome], shared: list[str], field: int) -> tuple[int, int]:
-    """How many shared episodes have `field` true for the base only, and for the other only."""
-    return (sum(base[e][field] and not other[e][field] for e in shared),
-            sum(other[e][field] and not base[e][field] for e in shared))
+def count(run: dict[str, Outcome], ids: list[str], field: str) -> int:
+    """How many of `ids` have `field` (reached / collided) true in `run`."""
+    return sum(getattr(run[e], field) for e in ids)
+
+
+def paired_counts(base: dict[str, Outcome], other: dict[str, Outcome], shared: list[str], field: str,
+                  by: str) -> str:
+    """`field`'s discordant episodes (true for the base only, for the other only) and their p-value;
+    `by`: the preposition the sentence needs ("reached by the base only", "collided in ...")."""
+    b = sum(getattr(base[e], field) and not getattr(other[e], field) for e in shared)
+    c = sum(getattr(other[e], field) and not getattr(base[e], field) for e in shared)
+    return f"{by} the base only {b}, {by} the other only {c}, McNemar p = {p_text(mcnemar_p(b, c))}"
 
 
 def compare(base: dict[str, Outcome], other: dict[str, Outcome]) -> str:
@@ -56,19 +70,17 @@ def compare(base: dict[str, Outcome], other: dict[str, Outcome]) -> str:
     shared = sorted(base.keys() & other.keys())
     if not shared:
         raise SystemExit("the two evaluations share no episode: fly them on the same split, seed and count")
-    b, c = discordant(base, other, shared, 1)
-    cb, cc = discordant(base, other, shared, 2)
-    sr = [100 * sum(run[e][1] for e in shared) / len(shared) for run in (base, other)]
+    sr = [100 * count(run, shared, "reached") / len(shared) for run in (base, other)]
     levels = []
     for level in LEVELS:
-        ids = [e for e in shared if base[e][0] == level]
+        ids = [e for e in shared if base[e].level == level]
         if ids:
-            levels.append(f"{level} {sum(base[e][1] for e in ids)}→{sum(other[e][1] for e in ids)}/{len(ids)}")
-    return (f"{len(shared)} episodes: SR {sr[0]:.1f} → {sr[1]:.1f} ({sr[1] - sr[0]:+.1f}); "
-            f"reached by the base only {b}, by the other only {c}, McNemar p = {p_text(mcnemar_p(b, c))}; "
+            levels.append(f"{level} {count(base, ids, 'reached')}→{count(other, ids, 'reached')}/{len(ids)}")
+    return (f"{len(shared)} episodes: SR {sr[0]:.1f} → {sr[1]:.1f} ({sr[1] - sr[0]:+.1f}); reached "
+            + paired_counts(base, other, shared, "reached", "by") + "; "
             + ", ".join(levels)
-            + f"; collisions {sum(base[e][2] for e in shared)} → {sum(other[e][2] for e in shared)}, in the base only "
-              f"{cb}, in the other only {cc}, McNemar p = {p_text(mcnemar_p(cb, cc))}")
+            + f"; collisions {count(base, shared, 'collided')} → {count(other, shared, 'collided')}, "
+            + paired_counts(base, other, shared, "collided", "in"))
 
 
 def main() -> None:
@@ -76,9 +88,9 @@ def main() -> None:
     ap.add_argument("base", type=Path, help="the baseline's `aeroact-eval --out` directory")
     ap.add_argument("other", type=Path, nargs="+", help="the compared models' directories, same split and seed")
     args = ap.parse_args()
-    base = successes(args.base)
+    base = outcomes(args.base)
     for out in args.other:
-        print(f"{out} against {args.base}: {compare(base, successes(out))}")
+        print(f"{out} against {args.base}: {compare(base, outcomes(out))}")
 
 
 if __name__ == "__main__":
